@@ -1,0 +1,45 @@
+# mirrorgen developer entry points. Every target works from a fresh clone: they depend on
+# `install`, which builds .venv/ once (re-run when pyproject.toml changes).
+SHELL := /bin/bash
+PY := .venv/bin/python
+STAMP := .venv/.mirrorgen-installed
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export PYTHONHASHSEED := 0
+
+.PHONY: install test demo bench sample clean sysdeps
+
+install: $(STAMP)
+
+# Offscreen rendering needs EGL + Mesa (CPU). Installed only when missing and when root.
+sysdeps:
+	@if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libGL.so.1'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing EGL/Mesa for offscreen rendering"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	      libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglx-mesa0 libosmesa6 >/dev/null; \
+	  else echo "warning: EGL/GL libraries missing; install libegl1 libgl1-mesa-dri for rendering" >&2; fi; \
+	fi
+
+$(STAMP): pyproject.toml scripts/install.sh
+	@$(MAKE) --no-print-directory sysdeps
+	bash scripts/install.sh
+	@touch $@
+
+test: install
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+demo: install
+	bash scripts/demo.sh
+
+bench: install
+	$(PY) -m bench.run $(BENCH_ARGS)
+
+# Regenerate the shipped sample dataset (deterministic: fixed seeds).
+sample: install
+	$(PY) -m mirrorgen record --task Stack --demos 3 --side left --seed 7 \
+	  --cameras agentview,robot0_eye_in_hand --image-size 84 \
+	  --overwrite mirrorgen/data/sample_stack.hdf5
+
+clean:
+	rm -rf .venv build dist *.egg-info .pytest_cache

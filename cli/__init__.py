@@ -1,0 +1,1 @@
+"""The `mirrorgen` command line (importable as ``mirrorgen.cli``)."""

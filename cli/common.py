@@ -1,0 +1,63 @@
+"""Shared pieces of the click commands: error reporting, exit codes, logging, JSON output.
+
+Exit codes (documented in the README): 0 success, 1 error in the data or the run,
+2 usage error, 3 validation below the requested success rate.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import os
+import sys
+from typing import Any, Callable
+
+import click
+
+from mirrorgen.errors import MirrorgenError
+
+log = logging.getLogger("mirrorgen")
+
+
+def setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, stream=sys.stderr, format="%(message)s", force=True)
+
+
+def verbosity_options(func: Callable) -> Callable:
+    func = click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors (no progress bars).")(func)
+    func = click.option("-v", "--verbose", count=True, help="More detail (-vv: debug, tracebacks).")(func)
+    return func
+
+
+def handle_errors(func: Callable) -> Callable:
+    """Turn every failure into one line on stderr and a documented exit code."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        verbose = kwargs.get("verbose", 0)
+        try:
+            return func(*args, **kwargs)
+        except MirrorgenError as exc:
+            if verbose > 1:
+                raise
+            click.echo(f"error: {exc.one_line()}", err=True)
+            sys.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            click.echo("interrupted: no output was written", err=True)
+            sys.exit(130)
+        except (click.exceptions.Exit, click.ClickException, SystemExit):
+            raise
+        except Exception as exc:  # a bug or an unforeseen input: still one line
+            if verbose > 1 or os.environ.get("MIRRORGEN_TRACEBACK"):
+                raise
+            first = str(exc).splitlines()[0][:200] if str(exc) else ""
+            click.echo(f"error: unexpected {type(exc).__name__}: {first} "
+                       "(re-run with -vv for a traceback and report it)", err=True)
+            sys.exit(1)
+
+    return wrapper
+
+
+def emit_json(data: Any) -> None:
+    click.echo(json.dumps(data, indent=2, sort_keys=False, default=str))

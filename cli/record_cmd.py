@@ -1,0 +1,46 @@
+"""`mirrorgen record`: scripted demonstrations in robosuite, written as robomimic HDF5."""
+from __future__ import annotations
+
+import click
+
+from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.errors import MirrorgenError
+
+TASKS = ("Lift", "Stack", "NutAssemblySquare")
+
+
+@click.command("record")
+@click.argument("output", type=click.Path(dir_okay=False))
+@click.option("--task", type=click.Choice(TASKS), default="Stack", show_default=True)
+@click.option("--demos", "n_demos", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Number of successful demos to keep.")
+@click.option("--side", type=click.Choice(["left", "right", "any"]), default="left", show_default=True,
+              help="Where objects start: world y > 0 (robot's left), y < 0, or the task default.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--cameras", default="", help="Comma-separated cameras to record, e.g. agentview,robot0_eye_in_hand.")
+@click.option("--image-size", type=click.IntRange(min=8, max=1024), default=84, show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@verbosity_options
+@handle_errors
+def record_command(output, task, n_demos, side, seed, cameras, image_size, overwrite, as_json, verbose, quiet):
+    """Record one-sided scripted demos of a robosuite task (needs mirrorgen[sim]).
+
+    \b
+    Example:
+      mirrorgen record stack.hdf5 --task Stack --demos 10 --side left \\
+          --cameras agentview,robot0_eye_in_hand --image-size 84
+    """
+    setup_logging(verbose, quiet)
+    try:
+        from mirrorgen.validators.record import record_dataset
+    except ImportError as exc:
+        raise MirrorgenError(f"recording needs robosuite ({exc.name or exc})",
+                             hint="pip install 'mirrorgen[sim]'") from None
+    cams = tuple(c.strip() for c in cameras.split(",") if c.strip())
+    summary = record_dataset(output, task, n_demos, side=side, seed=seed, cameras=cams,
+                             image_size=image_size, overwrite=overwrite, progress=not quiet)
+    if as_json:
+        emit_json(summary)
+    else:
+        click.echo(f"recorded {summary.get('demos')} {task} demos to {output}", err=True)

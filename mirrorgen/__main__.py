@@ -1,0 +1,5 @@
+"""`python -m mirrorgen` is the same as the `mirrorgen` console script."""
+from mirrorgen.cli.main import main
+
+if __name__ == "__main__":
+    main()

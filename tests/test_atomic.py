@@ -1,0 +1,72 @@
+"""Outputs appear whole or not at all."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from mirrorgen.atomic import TMP_MARK, atomic_output
+from mirrorgen.errors import MirrorgenError
+
+
+def test_success_renames_into_place(tmp_path):
+    target = tmp_path / "out.hdf5"
+    with atomic_output(target) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.startswith(".out.hdf5" + TMP_MARK)
+        tmp.write_bytes(b"done")
+    assert target.read_bytes() == b"done"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.hdf5"]
+
+
+def test_failure_leaves_nothing(tmp_path):
+    target = tmp_path / "out.hdf5"
+    with pytest.raises(RuntimeError):
+        with atomic_output(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_is_refused_unless_overwrite(tmp_path):
+    target = tmp_path / "out.hdf5"
+    target.write_bytes(b"old")
+    with pytest.raises(MirrorgenError, match="--overwrite"):
+        with atomic_output(target):
+            pass
+    assert target.read_bytes() == b"old"
+    with atomic_output(target, overwrite=True) as tmp:
+        tmp.write_bytes(b"new")
+    assert target.read_bytes() == b"new"
+
+
+def test_directory_outputs(tmp_path):
+    target = tmp_path / "store.zarr"
+    with atomic_output(target, directory=True) as tmp:
+        (tmp / "a").write_text("1")
+    assert (target / "a").read_text() == "1"
+
+
+def test_sigkill_leaves_no_output_and_next_run_cleans_up(tmp_path):
+    target = tmp_path / "out.hdf5"
+    code = textwrap.dedent(f"""
+        import os, time
+        from mirrorgen.atomic import atomic_output
+        with atomic_output({str(target)!r}) as tmp:
+            tmp.write_bytes(b"partial")
+            print("writing", flush=True)
+            time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "writing"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not target.exists()
+    leftovers = list(tmp_path.iterdir())
+    assert len(leftovers) == 1 and TMP_MARK in leftovers[0].name  # hidden, recognisable
+    with atomic_output(target) as tmp:
+        tmp.write_bytes(b"complete")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5"]
