@@ -1,0 +1,207 @@
+"""Rotation conventions used everywhere in mirrorgen.
+
+* Quaternions are ``xyzw`` (scalar last), as robosuite observations store them and as
+  scipy's :class:`~scipy.spatial.transform.Rotation` uses by default. Every function that
+  takes or returns a quaternion says ``xyzw`` in its name.
+* Rotation matrices are active and batch-first ``(..., 3, 3)``; ``R`` maps vectors from the
+  rotated (e.g. tool) frame into the fixed (e.g. world) frame: ``v_world = R @ v_tool``.
+* Rotation vectors (axis-angle) are ``(..., 3)``: unit axis times angle in radians.
+
+All functions accept a single item (``(4,)``, ``(3, 3)``, ``(3,)``) or any leading batch
+shape and return the same leading shape. Conversions go through scipy, which is exact
+near the angle pi where naive ``acos``/``log`` formulas lose the axis.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mirrorgen.errors import MirrorgenError
+
+__all__ = [
+    "quat_xyzw_to_matrix",
+    "matrix_to_quat_xyzw",
+    "rotvec_to_matrix",
+    "matrix_to_rotvec",
+    "quat_xyzw_multiply",
+    "mean_rotation",
+    "is_rotation",
+    "project_to_so3",
+    "rotation_angle_deg",
+]
+
+
+# --------------------------------------------------------------------------------------
+# Input checks shared by the geometry modules (private to the package).
+# --------------------------------------------------------------------------------------
+
+def _as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) -> np.ndarray:
+    """Float64 copy of ``x`` whose trailing dimensions must equal ``tail``; finite values only."""
+    try:
+        a = np.array(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MirrorgenError(f"{name} must be a numeric array ({exc})", key=name) from None
+    nt = len(tail)
+    if a.ndim < nt + min_batch_ndim or tuple(a.shape[a.ndim - nt:]) != tuple(tail):
+        lead = ["N"] * min_batch_ndim if min_batch_ndim else ["..."]
+        want = "(" + ", ".join(lead + [str(t) for t in tail]) + ")"
+        raise MirrorgenError(f"{name} must have shape {want}, got {tuple(a.shape)}", key=name)
+    if not np.all(np.isfinite(a)):
+        raise MirrorgenError(f"{name} contains non-finite values (nan or inf)", key=name)
+    return a
+
+
+def _as_unit_vector(x, name: str, *, eps: float = 1e-12) -> np.ndarray:
+    """A single (3,) vector scaled to unit length; zero vectors are rejected."""
+    v = _as_array(x, (3,), name)
+    if v.ndim != 1:
+        raise MirrorgenError(f"{name} must be a single 3-vector, got shape {v.shape}", key=name)
+    norm = float(np.linalg.norm(v))
+    if norm < eps:
+        raise MirrorgenError(f"{name} must be nonzero, got {v.tolist()}", key=name)
+    return v / norm
+
+
+def _as_rotation_matrices(x, name: str) -> np.ndarray:
+    return _as_array(x, (3, 3), name)
+
+
+# --------------------------------------------------------------------------------------
+# Conversions
+# --------------------------------------------------------------------------------------
+
+def quat_xyzw_to_matrix(quat_xyzw) -> np.ndarray:
+    """``(..., 4)`` xyzw quaternions -> ``(..., 3, 3)`` rotation matrices.
+
+    Inputs are normalised (robosuite stores float32 quaternions, slightly off unit length);
+    a zero quaternion is an error rather than a silent identity.
+    """
+    q = _as_array(quat_xyzw, (4,), "quat_xyzw")
+    lead = q.shape[:-1]
+    flat = q.reshape(-1, 4)
+    if flat.size and np.min(np.linalg.norm(flat, axis=-1)) < 1e-12:
+        raise MirrorgenError("quat_xyzw contains a zero quaternion", key="quat_xyzw")
+    if flat.shape[0] == 0:
+        return np.zeros(lead + (3, 3))
+    return Rotation.from_quat(flat).as_matrix().reshape(lead + (3, 3))
+
+
+def matrix_to_quat_xyzw(rot, *, canonical: bool = False) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices -> ``(..., 4)`` unit xyzw quaternions.
+
+    The sign of a quaternion is arbitrary; with ``canonical=True`` it is fixed to ``w >= 0``.
+    For time series prefer mirroring quaternions directly
+    (:func:`mirrorgen.poses.mirror_pos_quat_xyzw`), which keeps sign continuity.
+    """
+    r = _as_rotation_matrices(rot, "rot")
+    lead = r.shape[:-2]
+    flat = r.reshape(-1, 3, 3)
+    if flat.shape[0] == 0:
+        return np.zeros(lead + (4,))
+    return Rotation.from_matrix(flat).as_quat(canonical=canonical).reshape(lead + (4,))
+
+
+def rotvec_to_matrix(rotvec) -> np.ndarray:
+    """``(..., 3)`` axis-angle vectors (radians) -> ``(..., 3, 3)`` rotation matrices."""
+    v = _as_array(rotvec, (3,), "rotvec")
+    lead = v.shape[:-1]
+    flat = v.reshape(-1, 3)
+    if flat.shape[0] == 0:
+        return np.zeros(lead + (3, 3))
+    return Rotation.from_rotvec(flat).as_matrix().reshape(lead + (3, 3))
+
+
+def matrix_to_rotvec(rot) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices -> ``(..., 3)`` axis-angle vectors, angle in [0, pi].
+
+    Goes through the quaternion, so the axis stays accurate at angles near pi (where the
+    matrix logarithm's ``sin(theta)`` denominator vanishes). At exactly pi, ``w`` and ``-w``
+    are the same rotation and either may be returned.
+    """
+    r = _as_rotation_matrices(rot, "rot")
+    lead = r.shape[:-2]
+    flat = r.reshape(-1, 3, 3)
+    if flat.shape[0] == 0:
+        return np.zeros(lead + (3,))
+    return Rotation.from_matrix(flat).as_rotvec().reshape(lead + (3,))
+
+
+def quat_xyzw_multiply(a_xyzw, b_xyzw) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` of xyzw quaternions, broadcasting over leading dims.
+
+    Implemented directly (not via scipy) so that neither normalisation nor sign
+    canonicalisation touches the result: mirroring relies on the exact algebraic product.
+    The rotation of ``a ⊗ b`` is ``R(a) @ R(b)``.
+    """
+    a = _as_array(a_xyzw, (4,), "a_xyzw")
+    b = _as_array(b_xyzw, (4,), "b_xyzw")
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+# --------------------------------------------------------------------------------------
+# Averaging, checks, projection, distances
+# --------------------------------------------------------------------------------------
+
+def mean_rotation(rot) -> np.ndarray:
+    """Chordal L2 mean of ``(N, 3, 3)`` rotations (scipy ``Rotation.mean``) -> ``(3, 3)``.
+
+    Unlike averaging matrices element-wise, the result is a proper rotation, and it is
+    equivariant: ``mean(A R_i B) = A mean(R_i) B`` for rotations — and for the mirror map
+    ``R -> S R C`` — which is what makes the mirrored dataset share its reference frame.
+    A single ``(3, 3)`` rotation is returned as-is (projected onto SO(3)).
+    """
+    r = _as_rotation_matrices(rot, "rot")
+    flat = r.reshape(-1, 3, 3)
+    if flat.shape[0] == 0:
+        raise MirrorgenError("mean_rotation needs at least one rotation", key="rot")
+    return Rotation.from_matrix(flat).mean().as_matrix()
+
+
+def is_rotation(rot, atol: float = 1e-9):
+    """Whether each ``(..., 3, 3)`` matrix is orthonormal with determinant +1 (within atol).
+
+    Returns a boolean array of the leading shape (a numpy bool for a single matrix).
+    """
+    r = _as_rotation_matrices(rot, "rot")
+    eye = np.eye(3)
+    gram = np.swapaxes(r, -1, -2) @ r
+    ortho = np.all(np.abs(gram - eye) <= atol, axis=(-1, -2))
+    proper = np.abs(np.linalg.det(r) - 1.0) <= atol
+    return ortho & proper
+
+
+def project_to_so3(rot) -> np.ndarray:
+    """Nearest rotation (Frobenius norm) to each ``(..., 3, 3)`` matrix, via SVD.
+
+    Useful to clean accumulated float error or float32 storage before exact identities are
+    checked; the determinant fix keeps the result proper even for reflections.
+    """
+    r = _as_rotation_matrices(rot, "rot")
+    u, _, vt = np.linalg.svd(r)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return u @ vt
+
+
+def rotation_angle_deg(rot_a, rot_b) -> np.ndarray:
+    """Geodesic angle between rotations, in degrees in [0, 180]; broadcasts over batches.
+
+    Uses ``atan2(|sin|, cos)`` of the relative rotation ``Ra^T Rb``, accurate at 0 and at 180
+    degrees where ``acos((tr - 1) / 2)`` is not.
+    """
+    a = _as_rotation_matrices(rot_a, "rot_a")
+    b = _as_rotation_matrices(rot_b, "rot_b")
+    rel = np.swapaxes(a, -1, -2) @ b
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = rel - np.swapaxes(rel, -1, -2)
+    sin = np.linalg.norm(skew, axis=(-2, -1)) / (2.0 * np.sqrt(2.0))
+    return np.degrees(np.arctan2(sin, cos))
