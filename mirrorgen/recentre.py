@@ -152,3 +152,20 @@ def relative_poses(x_from, x_to, Q) -> np.ndarray:
         raise MirrorgenError(f"Q must be a single (3, 3) rotation, got shape {q.shape}", key="Q")
     qh = _homogeneous_rotation(q)
     return qh.T @ invert_pose_matrices(a) @ b @ qh
+
+
+def recentred_vectors(site_poses, target_poses, ref: ReferenceFrame) -> dict[str, np.ndarray]:
+    """The paper's per-step vectors from world-from-site poses ``(T, 4, 4)`` and the goals
+    ``(T, 4, 4)`` their actions command (:mod:`mirrorgen.controller_targets`):
+
+    * ``pose``: the current pose in the reference frame, ``vec9(F^-1 X_t Q)``;
+    * ``delta``: the target in the reference frame, ``vec9(F^-1 X_goal Q)``;
+    * ``relative``: the target relative to the current pose, ``vec9(Q^-1 X_t^-1 X_goal Q)``.
+
+    All three mirror as ``RHO * v`` (module docstring).
+    """
+    return {
+        "pose": pose_to_vec9(delta_poses(site_poses, ref)),
+        "delta": pose_to_vec9(delta_poses(target_poses, ref)),
+        "relative": pose_to_vec9(relative_poses(site_poses, target_poses, ref.Q)),
+    }

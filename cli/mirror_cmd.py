@@ -1,0 +1,70 @@
+"""`mirrorgen mirror`: the mirrored twin of a dataset."""
+from __future__ import annotations
+
+import click
+
+from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.errors import UsageError
+
+
+def parse_vector(text: str | None, what: str):
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise UsageError(f"{what} must be three comma-separated numbers like 0,1,0, got {text!r}")
+    return values
+
+
+@click.command("mirror")
+@click.argument("source", type=click.Path(dir_okay=False))
+@click.argument("output", type=click.Path(dir_okay=False))
+@click.option("--zarr", "zarr_path", type=click.Path(), metavar="MERGED.zarr",
+              help="Also write originals + twins as one zarr store (diffusion policy layout); .zarr.zip for a zip.")
+@click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc", show_default=True,
+              help="Image compression in the zarr store (jpeg2k needs imagecodecs, lossy).")
+@click.option("--normal", help="Mirror plane normal x,y,z (default: the robot base's lateral axis).")
+@click.option("--point", help="A point x,y,z on the mirror plane (default: the robot base).")
+@click.option("--camera", default="agentview", show_default=True,
+              help="Third-person camera whose image flip must agree with the plane.")
+@click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE (repeatable).")
+@click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable).")
+@click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
+              help="JSON layout of obs/object for environments mirrorgen does not know.")
+@click.option("--recentre", is_flag=True,
+              help="Add MirrorDuo's re-centred 9-D pose and 10-D delta/relative actions (twin and zarr).")
+@click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@verbosity_options
+@handle_errors
+def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout, recentre, overwrite, as_json,
+                   verbose, quiet):
+    """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
+
+    \b
+    Example:
+      mirrorgen mirror demo.hdf5 demo_mirrored.hdf5
+      mirrorgen mirror demo.hdf5 twin.hdf5 --zarr merged.zarr
+      mirrorgen mirror demo.hdf5 twin.hdf5 --drop obs/robot0_proprio-state
+    """
+    from mirrorgen.twin import MirrorOptions, mirror_file
+
+    setup_logging(verbose, quiet)
+    options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
+                            camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
+                            object_layout=object_layout, recentre=recentre)
+    summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
+                          progress=not quiet)
+    check = summary["camera_check"]
+    if check.get("status") == "disagrees":
+        click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "
+                   f"{check['distance_mm']:.1f} mm from the robot's mirror plane; the flipped images are not the "
+                   "mirror of the scene (see --centre)", err=True)
+    if as_json:
+        emit_json(summary)
+    elif not quiet:
+        click.echo(f"mirrored {summary['demos']} demos ({summary['steps']} steps, {summary['keys']} keys) "
+                   f"in {summary['seconds']:.1f} s -> {output}", err=True)

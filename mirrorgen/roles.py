@@ -1,0 +1,122 @@
+"""The role registry: which mirror rule every dataset key gets.
+
+A *role* names a rule (``image``: horizontal flip, ``eef_pos``: affine reflection, ...). Every
+dataset inside a demo group must resolve to a role; a key with none is an error naming the
+key and both ways out (``--rule KEY=ROLE`` or ``--drop KEY``), so nothing is ever copied
+unmirrored by accident. Keys are matched by their path inside the demo group
+(``obs/robot0_eef_pos``, ``datagen_info/object_poses/square_nut``); ``obs/`` patterns apply to
+``next_obs/`` too. User rules and drops come first, then the defaults below, first match wins.
+"""
+from __future__ import annotations
+
+import fnmatch
+from dataclasses import dataclass, field
+
+from mirrorgen.errors import MirrorgenError
+
+#: role -> what it does (shown by `mirrorgen inspect` and in error messages).
+ROLES: dict[str, str] = {
+    "image": "flip horizontally (every camera, eye-in-hand too; depth and segmentation alike)",
+    "eef_pos": "world position of the controller site: reflect across the plane",
+    "eef_quat": "world orientation (xyzw) of the hand body: q* = n (x) q (x) m_hand",
+    "site_pose": "4x4 world pose of the controller site (MimicGen eef/target pose): P X C_site",
+    "object_pose": "4x4 world pose of a scene object: P X C_obj with the object's own symmetry",
+    "gripper_qpos": "parallel-finger positions: (q1, q2) -> (-q2, -q1)",
+    "gripper_qvel": "parallel-finger velocities: (v1, v2) -> (-v2, -v1)",
+    "joint_pos": "arm joints: q* = q_ref + s (q - q_ref), signs s from the kinematic tree",
+    "joint_pos_cos": "cos of the mirrored arm joints (computed with the matching _sin key)",
+    "joint_pos_sin": "sin of the mirrored arm joints (computed with the matching _cos key)",
+    "joint_vel": "arm joint velocities: s qd",
+    "world_point": "a world-frame point: reflect across the plane",
+    "world_vector": "a world-frame displacement/velocity: S v",
+    "world_pseudovector": "a world-frame angular velocity/axis: -S w",
+    "object": "robosuite object-state vector: each component by its meaning (layout table)",
+    "actions": "controller actions per env_args (OSC_POSE delta/absolute, OSC_POSITION); gripper unchanged",
+    "states": "flattened MuJoCo state: joints by the joint map, objects reflected with their symmetry",
+    "recentred_pose": "re-centred 9-D pose [t, r1, r2] (MirrorDuo): RHO * v",
+    "recentred_action": "re-centred 10-D action (9-D pose + gripper): RHO * v, gripper unchanged",
+    "unchanged": "copied as is (rewards, dones, gripper actions, task signals): mirror-invariant",
+}
+
+#: (pattern, role), first match wins. Patterns are fnmatch globs on the path in a demo group.
+DEFAULT_RULES: tuple[tuple[str, str], ...] = (
+    ("actions", "actions"),
+    ("states", "states"),
+    ("rewards", "unchanged"),
+    ("dones", "unchanged"),
+    ("obs/*_image", "image"),
+    ("obs/*_depth", "image"),
+    ("obs/*_segmentation*", "image"),
+    ("obs/robot0_eef_pos", "eef_pos"),
+    ("obs/robot0_eef_quat", "eef_quat"),
+    ("obs/robot0_gripper_qpos", "gripper_qpos"),
+    ("obs/robot0_gripper_qvel", "gripper_qvel"),
+    ("obs/robot0_joint_pos", "joint_pos"),
+    ("obs/robot0_joint_pos_cos", "joint_pos_cos"),
+    ("obs/robot0_joint_pos_sin", "joint_pos_sin"),
+    ("obs/robot0_joint_vel", "joint_vel"),
+    ("obs/robot0_eef_vel_lin", "world_vector"),
+    ("obs/robot0_eef_vel_ang", "world_pseudovector"),
+    ("obs/object", "object"),
+    ("obs/robot0_eef_pose_recentred", "recentred_pose"),
+    ("actions_recentred_*", "recentred_action"),
+    ("datagen_info/eef_pose", "site_pose"),
+    ("datagen_info/target_pose", "site_pose"),
+    ("datagen_info/object_poses/*", "object_pose"),
+    ("datagen_info/gripper_action", "unchanged"),
+    ("datagen_info/subtask_term_signals/*", "unchanged"),
+)
+
+
+def _normalise(path: str) -> str:
+    """``next_obs/x`` follows the rules of ``obs/x``."""
+    return "obs/" + path[len("next_obs/"):] if path.startswith("next_obs/") else path
+
+
+@dataclass(frozen=True)
+class RoleRegistry:
+    """Resolve keys to roles: user rules, then drops, then the defaults."""
+
+    rules: tuple[tuple[str, str], ...] = ()
+    drop: tuple[str, ...] = ()
+    defaults: tuple[tuple[str, str], ...] = field(default=DEFAULT_RULES)
+
+    @classmethod
+    def from_options(cls, rules=(), drop=()) -> "RoleRegistry":
+        parsed = []
+        for item in rules:
+            if isinstance(item, str):
+                if "=" not in item:
+                    raise MirrorgenError(f"--rule {item!r} must be KEY=ROLE", hint=_roles_hint())
+                key, role = (s.strip() for s in item.split("=", 1))
+            else:
+                key, role = item
+            if role not in ROLES:
+                raise MirrorgenError(f"--rule {key}={role}: unknown role {role!r}", hint=_roles_hint())
+            parsed.append((_normalise(key), role))
+        return cls(tuple(parsed), tuple(_normalise(d) for d in drop))
+
+    def role_of(self, path: str) -> str | None:
+        """The role of ``path``, ``"drop"``, or None when no rule applies."""
+        p = _normalise(path)
+        for pattern, role in self.rules:
+            if fnmatch.fnmatchcase(p, pattern):
+                return role
+        if any(fnmatch.fnmatchcase(p, d) for d in self.drop):
+            return "drop"
+        for pattern, role in self.defaults:
+            if fnmatch.fnmatchcase(p, pattern):
+                return role
+        return None
+
+    def require(self, path: str, *, file: str | None = None, demo: str | None = None) -> str:
+        role = self.role_of(path)
+        if role is None:
+            raise MirrorgenError(
+                "no mirror rule for this key, refusing to copy it unmirrored", file=file, demo=demo, key=path,
+                hint=f"give it one with --rule {path}=ROLE (roles: {', '.join(ROLES)}) or leave it out with --drop {path}")
+        return role
+
+
+def _roles_hint() -> str:
+    return "roles: " + ", ".join(ROLES)

@@ -1,0 +1,701 @@
+"""`mirrorgen mirror`: write the mirrored twin of a robomimic / MimicGen HDF5 file.
+
+The twin has the input's schema exactly: the same groups, datasets (dtype, shape, chunks,
+compression), attributes and demo names; only values change, each by its key's role
+(:mod:`mirrorgen.roles`). Demos stream one at a time (memory bounded by the largest demo);
+the output is written beside the target and renamed into place (:mod:`mirrorgen.atomic`).
+
+Frames (robosuite 1.4): ``robot0_eef_pos`` is the world position of the gripper's
+``grip_site`` (the OSC controller frame); ``robot0_eef_quat`` (xyzw) the world orientation of
+the hand body, a constant rotation away from the site. Their tool-frame flips ``C`` come from
+the robot's own mirror symmetry at its reference configuration: ``m = R(q_ref)^T n`` for each
+frame, which is exactly what the mirrored simulator shows (the joint map is a symmetry of the
+kinematics).
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import h5py
+import mujoco
+import numpy as np
+
+from mirrorgen import __version__, dataset
+from mirrorgen.actions import (mirror_osc_pose_absolute, mirror_osc_pose_delta, mirror_osc_position,
+                               mirror_osc_position_absolute)
+from mirrorgen.atomic import atomic_output
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.joints import (mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities,
+                              mirror_parallel_gripper)
+from mirrorgen.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
+from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
+from mirrorgen.roles import RoleRegistry
+from mirrorgen.scene import SceneModel
+from mirrorgen.states import _axes_for_rows, mirror_model_xml, mirror_states
+
+log = logging.getLogger("mirrorgen")
+
+HAND_BODY = "robot0_right_hand"
+QUAT_TOL = 1e-3
+
+
+@dataclass
+class MirrorOptions:
+    """What the user chose (CLI flags / config file)."""
+
+    normal: tuple[float, float, float] | None = None
+    point: tuple[float, float, float] | None = None
+    camera: str = "agentview"
+    rules: tuple[str, ...] = ()
+    drop: tuple[str, ...] = ()
+    overwrite: bool = False
+    object_layout: str | None = None
+    recentre: bool = False
+
+
+#: keys --recentre adds (HDF5 path in a demo group -> zarr key)
+RECENTRED_KEYS = {
+    "obs/robot0_eef_pose_recentred": "robot0_eef_pose_recentred",
+    "actions_recentred_delta": "action_recentred_delta",
+    "actions_recentred_relative": "action_recentred_relative",
+}
+
+
+@dataclass
+class SceneFrames:
+    """Per-model_file facts: the scene, the plane, and each frame's tool-frame normal."""
+
+    scene: SceneModel
+    plane: Plane
+    site_normal: np.ndarray   # grip site frame, m = R_site(q_ref)^T n
+    hand_normal: np.ndarray   # hand body frame, m = R_hand(q_ref)^T n
+    hand_to_site: np.ndarray  # (3, 3) rotation of the grip site in the hand frame (constant)
+    camera_check: dict[str, Any] = field(default_factory=dict)
+
+
+def _frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFrames:
+    m = scene.model
+    d = mujoco.MjData(m)
+    for j in scene.arm_joints:
+        d.qpos[j.qpos_adr] = scene.q_ref[scene.arm_joints.index(j)]
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_camlight(m, d)
+    n = plane.normal
+    hid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
+    hand = d.xmat[hid].reshape(3, 3).T @ n if hid >= 0 else None
+    site = scene.tool_normal
+    if site is None or hand is None:
+        raise MirrorgenError(f"the model has no {'gripper0_grip_site' if site is None else HAND_BODY}",
+                             key="model_file", hint="mirrorgen needs robosuite's single-arm naming")
+    sid_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, scene.grip_site)
+    hand_to_site = d.xmat[hid].reshape(3, 3).T @ d.site_xmat[sid_site].reshape(3, 3)
+    check: dict[str, Any] = {"camera": camera}
+    cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cid < 0:
+        check["status"] = f"camera {camera!r} not in model_file"
+    else:
+        xmat = d.cam_xmat[cid].reshape(3, 3)
+        cam_plane = Plane.from_normal_point(xmat[:, 0], d.cam_xpos[cid])  # image x-axis is the normal
+        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, scene.grip_site)
+        at = d.site_xpos[sid].copy()
+        angle = float(angle_between_planes_deg(cam_plane, plane))
+        dist = float(np.max(plane_distance_at(cam_plane, plane, at)))
+        check.update(angle_deg=round(angle, 4), distance_mm=round(dist * 1000, 3),
+                     status="agrees" if angle <= 1.0 and dist <= 0.01 else "disagrees")
+    return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site, check)
+
+
+def object_symmetry_normals(states: np.ndarray, scene: SceneModel, plane: Plane) -> dict[str, np.ndarray]:
+    """Each free object's local mirror normal ``m`` for this demo, the same choice
+    :func:`mirror_states` makes (from the first state), so obs and states agree."""
+    out = {}
+    for o in scene.free_objects:
+        if o.chiral:
+            continue
+        quat = states[:1, 1 + o.qpos_adr + 3: 1 + o.qpos_adr + 7]
+        out[o.body] = np.asarray(_axes_for_rows(o, quat, plane.normal, "first")[0], float)
+    return out
+
+
+def resolve_plane(scene: SceneModel, options: MirrorOptions) -> Plane:
+    if options.normal is None and options.point is None:
+        return scene.plane
+    normal = options.normal if options.normal is not None else scene.plane.normal
+    point = options.point if options.point is not None else scene.plane.point
+    return Plane.from_normal_point(normal, point)
+
+
+# ---------------------------------------------------------------------------------------------
+# one demo
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class DemoContext:
+    """Everything a role rule needs for one demo."""
+
+    file: str
+    demo: str
+    frames: SceneFrames
+    space: dataset.ActionSpace
+    states: np.ndarray | None
+    object_normals: dict[str, np.ndarray]
+    sibling: Callable[[str], np.ndarray]
+    object_layout: Any = None
+
+    @property
+    def plane(self) -> Plane:
+        return self.frames.plane
+
+    def error(self, key: str, message: str, hint: str | None = None) -> MirrorgenError:
+        return MirrorgenError(message, file=self.file, demo=self.demo, key=key, hint=hint)
+
+
+def _check_width(ctx: DemoContext, key: str, x: np.ndarray, width: int) -> None:
+    if x.ndim != 2 or x.shape[1] != width:
+        raise ctx.error(key, f"expected shape (T, {width}), got {x.shape}")
+
+
+def _unit_quats(ctx: DemoContext, key: str, q: np.ndarray) -> None:
+    norms = np.linalg.norm(q.reshape(-1, 4), axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > QUAT_TOL)
+    if bad.size:
+        raise ctx.error(key, f"quaternion at step {int(bad[0])} has norm {norms[bad[0]]:.4f}, expected 1",
+                        hint="the file is corrupt or the key is not a quaternion (use --rule/--drop)")
+
+
+def _sibling_pair(ctx: DemoContext, key: str, suffix: str, other: str) -> np.ndarray:
+    return ctx.sibling(key[: -len(suffix)] + other)
+
+
+def _arm(ctx: DemoContext):
+    s = ctx.frames.scene
+    return s.q_ref, s.joint_signs
+
+
+def rule_image(x, ctx, key):
+    if x.ndim < 3:
+        raise ctx.error(key, f"image role needs (T, H, W[, C]) arrays, got shape {x.shape}")
+    return np.ascontiguousarray(x[:, :, ::-1])
+
+
+def rule_eef_pos(x, ctx, key):
+    _check_width(ctx, key, x, 3)
+    return ctx.plane.reflect_points(x)
+
+
+def _quat_rule(x, ctx, key, normal):
+    _check_width(ctx, key, x, 4)
+    _unit_quats(ctx, key, x)
+    return mirror_pos_quat_xyzw(np.zeros((len(x), 3)), x, ctx.plane, normal)[1]
+
+
+def rule_eef_quat(x, ctx, key):
+    return _quat_rule(x, ctx, key, ctx.frames.hand_normal)
+
+
+def rule_site_pose(x, ctx, key):
+    if x.shape[1:] != (4, 4):
+        raise ctx.error(key, f"expected (T, 4, 4) poses, got {x.shape}")
+    m = ctx.frames.site_normal
+    return mirror_pose_matrices(x, ctx.plane, np.eye(3) - 2 * np.outer(m, m))
+
+
+def rule_object_pose(x, ctx, key):
+    if x.shape[1:] != (4, 4):
+        raise ctx.error(key, f"expected (T, 4, 4) poses, got {x.shape}")
+    body = _match_object(ctx, key, x[0, :3, 3])
+    m = ctx.object_normals[body]
+    return mirror_pose_matrices(x, ctx.plane, np.eye(3) - 2 * np.outer(m, m))
+
+
+def _match_object(ctx: DemoContext, key: str, pos0: np.ndarray) -> str:
+    """The free object whose start position (from states[0]) is this pose's start position."""
+    if ctx.states is None:
+        raise ctx.error(key, "object poses need the demo's states to identify the object")
+    scene = ctx.frames.scene
+    best, dist = None, np.inf
+    for o in scene.free_objects:
+        p = ctx.states[0, 1 + o.qpos_adr: 4 + o.qpos_adr]
+        dd = float(np.linalg.norm(p - pos0))
+        if dd < dist:
+            best, dist = o.body, dd
+    if best is None or dist > 0.01:
+        raise ctx.error(key, f"no free object starts at {np.round(pos0, 4).tolist()} (closest {dist * 1000:.1f} mm)",
+                        hint="pass --rule KEY=ROLE or --drop KEY")
+    return best
+
+
+def rule_gripper(x, ctx, key):
+    _check_width(ctx, key, x, 2)
+    return mirror_parallel_gripper(x)
+
+
+def rule_joint_pos(x, ctx, key):
+    q_ref, s = _arm(ctx)
+    _check_width(ctx, key, x, len(s))
+    return mirror_joint_positions(x, q_ref, s)
+
+
+def rule_joint_vel(x, ctx, key):
+    q_ref, s = _arm(ctx)
+    _check_width(ctx, key, x, len(s))
+    return mirror_joint_velocities(x, s)
+
+
+def rule_joint_cos(x, ctx, key):
+    q_ref, s = _arm(ctx)
+    _check_width(ctx, key, x, len(s))
+    sin = _sibling_pair(ctx, key, "_cos", "_sin")
+    return mirror_joint_cos_sin(x, sin, q_ref, s)[0]
+
+
+def rule_joint_sin(x, ctx, key):
+    q_ref, s = _arm(ctx)
+    _check_width(ctx, key, x, len(s))
+    cos = _sibling_pair(ctx, key, "_sin", "_cos")
+    return mirror_joint_cos_sin(cos, x, q_ref, s)[1]
+
+
+def rule_world_point(x, ctx, key):
+    _check_width(ctx, key, x, 3)
+    return ctx.plane.reflect_points(x)
+
+
+def rule_world_vector(x, ctx, key):
+    _check_width(ctx, key, x, 3)
+    return ctx.plane.reflect_vectors(x)
+
+
+def rule_world_pseudovector(x, ctx, key):
+    _check_width(ctx, key, x, 3)
+    return -ctx.plane.reflect_vectors(x)
+
+
+def rule_object(x, ctx, key):
+    from mirrorgen.object_state import mirror_object_obs
+
+    if ctx.object_layout is None:
+        raise ctx.error(key, "the object-state layout of this environment is unknown",
+                        hint="pass --object-layout FILE.json, or --drop obs/object")
+    try:
+        return mirror_object_obs(x, ctx.object_layout, ctx.plane, object_normals=ctx.object_normals,
+                                 eef_tool_normal=ctx.frames.hand_normal)
+    except MirrorgenError as exc:
+        raise ctx.error(key, exc.message, exc.hint) from None
+
+
+def rule_actions(x, ctx, key):
+    sp = ctx.space
+    if x.ndim != 2 or x.shape[1] < sp.arm_dims:
+        raise ctx.error(key, f"{sp.name} actions need at least {sp.arm_dims} columns, got shape {x.shape}")
+    m = ctx.frames.site_normal
+    if sp.controller == "OSC_POSE":
+        if sp.delta:
+            return mirror_osc_pose_delta(x, ctx.plane.linear)
+        return mirror_osc_pose_absolute(x, ctx.plane, np.eye(3) - 2 * np.outer(m, m))
+    if sp.delta:
+        return mirror_osc_position(x, ctx.plane.linear)
+    return mirror_osc_position_absolute(x, ctx.plane)
+
+
+def rule_states(x, ctx, key):
+    try:
+        return mirror_states(x, ctx.frames.scene, ctx.plane)
+    except MirrorgenError as exc:
+        raise ctx.error(key, exc.message, exc.hint) from None
+
+
+def rule_unchanged(x, ctx, key):
+    return x
+
+
+def rule_recentred_pose(x, ctx, key):
+    from mirrorgen.recentre import RHO
+
+    _check_width(ctx, key, x, 9)
+    return x * RHO
+
+
+def rule_recentred_action(x, ctx, key):
+    from mirrorgen.recentre import RHO
+
+    if x.ndim != 2 or x.shape[1] < 9:
+        raise ctx.error(key, f"expected (T, 9 + gripper), got {x.shape}")
+    out = x.copy()
+    out[:, :9] *= RHO
+    return out
+
+
+RULES: dict[str, Callable[[np.ndarray, DemoContext, str], np.ndarray]] = {
+    "image": rule_image, "eef_pos": rule_eef_pos, "eef_quat": rule_eef_quat, "site_pose": rule_site_pose,
+    "object_pose": rule_object_pose, "gripper_qpos": rule_gripper, "gripper_qvel": rule_gripper,
+    "joint_pos": rule_joint_pos, "joint_pos_cos": rule_joint_cos, "joint_pos_sin": rule_joint_sin,
+    "joint_vel": rule_joint_vel, "world_point": rule_world_point, "world_vector": rule_world_vector,
+    "world_pseudovector": rule_world_pseudovector, "object": rule_object, "actions": rule_actions,
+    "states": rule_states, "unchanged": rule_unchanged, "recentred_pose": rule_recentred_pose,
+    "recentred_action": rule_recentred_action,
+}
+
+
+def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFrames) -> np.ndarray:
+    """World-from-site poses from robosuite's observations (site position, hand quaternion)."""
+    from mirrorgen.poses import pose_matrices
+    from mirrorgen.rotations import quat_xyzw_to_matrix
+
+    return pose_matrices(eef_pos, quat_xyzw_to_matrix(eef_quat_xyzw) @ frames.hand_to_site)
+
+
+def recentred_arrays(arrays: dict[str, np.ndarray], frames: SceneFrames, ref, space: dataset.ActionSpace,
+                     controller_config) -> dict[str, np.ndarray]:
+    """``--recentre`` keys of one demo from its (original or mirrored) arrays."""
+    from mirrorgen.controller_targets import osc_targets
+    from mirrorgen.recentre import recentred_vectors
+
+    out = {}
+    for group in ("obs", "next_obs"):
+        if f"{group}/robot0_eef_pos" in arrays:
+            X = site_poses(arrays[f"{group}/robot0_eef_pos"], arrays[f"{group}/robot0_eef_quat"], frames)
+            if group == "obs":
+                X_obs = X
+            out[f"{group}/robot0_eef_pose_recentred"] = recentred_vectors(X, X, ref)["pose"]
+    actions = arrays["actions"]
+    targets = osc_targets(X_obs[:, :3, 3], X_obs[:, :3, :3], actions, controller_config)
+    v = recentred_vectors(X_obs, targets, ref)
+    grip = actions[:, space.arm_dims:]
+    out["actions_recentred_delta"] = np.concatenate([v["delta"], grip], axis=1)
+    out["actions_recentred_relative"] = np.concatenate([v["relative"], grip], axis=1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole file
+# ---------------------------------------------------------------------------------------------
+
+def file_digest(path: str | Path, block: int = 1 << 24) -> str:
+    """BLAKE2b of the file's bytes: identifies the exact source of a twin."""
+    h = hashlib.blake2b(digest_size=20)
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return "blake2b:" + h.hexdigest()
+
+
+def _datasets(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, h5py.Dataset]]:
+    for name, obj in group.items():
+        path = f"{prefix}{name}"
+        if isinstance(obj, h5py.Dataset):
+            yield path, obj
+        elif isinstance(obj, h5py.Group):
+            yield from _datasets(obj, path + "/")
+
+
+def _creation_kwargs(src: h5py.Dataset) -> dict[str, Any]:
+    kw: dict[str, Any] = {"dtype": src.dtype}
+    if src.chunks is not None:
+        kw.update(chunks=src.chunks, maxshape=src.maxshape)
+    if src.compression is not None:
+        kw.update(compression=src.compression, compression_opts=src.compression_opts)
+    if src.shuffle:
+        kw["shuffle"] = True
+    if src.fletcher32:
+        kw["fletcher32"] = True
+    if src.scaleoffset is not None:
+        kw["scaleoffset"] = src.scaleoffset
+    return kw
+
+
+def _copy_attrs(src, dst, skip: tuple[str, ...] = ()) -> None:
+    for k, v in src.attrs.items():
+        if k not in skip:
+            dst.attrs[k] = v
+
+
+class TwinBuilder:
+    """Mirror one file demo by demo. ``plan()`` checks everything it can before any writing."""
+
+    def __init__(self, src: str | Path, options: MirrorOptions):
+        self.src = Path(src)
+        self.options = options
+        self.registry = RoleRegistry.from_options(options.rules, options.drop)
+        self._scenes: dict[str, SceneFrames] = {}
+        self._layout = None
+        self.reference = None
+
+    # -- planning ----------------------------------------------------------------------------
+    def plan(self, f: h5py.File) -> dict[str, Any]:
+        file = str(self.src)
+        names = dataset.demo_names(f)
+        if not names:
+            raise MirrorgenError("no demo_<i> groups under data/", file=file)
+        self.env_args = dataset.env_args(f, file)
+        self.space = dataset.action_space(self.env_args, file)
+        for top in f.keys():
+            if top not in ("data", "mask"):
+                raise MirrorgenError(f"unexpected top-level entry {top!r}", file=file, key=top,
+                                     hint="mirrorgen mirrors robomimic files (data/, mask/)")
+        extra = [k for k in f["data"].keys() if k not in names]
+        if extra:
+            raise MirrorgenError(f"unexpected entries under data/: {extra[:5]}", file=file, key=f"data/{extra[0]}")
+        roles: dict[str, str] = {}
+        for name in names:
+            grp = f["data"][name]
+            if "actions" not in grp:
+                raise MirrorgenError("demo has no actions", file=file, demo=name, key="actions")
+            if "model_file" not in grp.attrs and "states" in grp:
+                raise MirrorgenError("demo has states but no model_file attribute", file=file, demo=name,
+                                     key="model_file", hint="re-record it, or --drop states")
+            for path, _ in _datasets(grp):
+                roles[path] = self.registry.require(path, file=file, demo=name)
+        self.names = names
+        self.roles = roles
+        if "object" in roles.values():
+            self._load_layout()
+        self.reference = self._reference_frame(f) if self.options.recentre else None
+        return {"demos": len(names), "roles": roles}
+
+    def _reference_frame(self, f: h5py.File):
+        """``--recentre``: one reference frame for the dataset, from the initial site poses of
+        all demos *and their twins*. The union is mirror-symmetric, so its mean pose is an
+        exact fixed point and the alignment's flip equals the robot's own (``RHO`` is exact)."""
+        from mirrorgen.poses import mirror_pose_matrices
+        from mirrorgen.recentre import reference_frame
+
+        file = str(self.src)
+        poses, frames = [], None
+        for name in self.names:
+            grp = f["data"][name]
+            for key in ("obs/robot0_eef_pos", "obs/robot0_eef_quat"):
+                if key not in grp:
+                    raise MirrorgenError("--recentre needs the end-effector observations", file=file, demo=name,
+                                         key=key)
+            xml = grp.attrs.get("model_file")
+            frames = self.frames_for(xml.decode() if isinstance(xml, bytes) else xml, name)
+            poses.append(site_poses(grp["obs/robot0_eef_pos"][0][None], grp["obs/robot0_eef_quat"][0][None],
+                                    frames)[0])
+        X = np.array(poses)
+        m = frames.site_normal
+        Xm = mirror_pose_matrices(X, frames.plane, np.eye(3) - 2 * np.outer(m, m))
+        both = np.concatenate([X, Xm])
+        return reference_frame(both[:, :3, 3], both[:, :3, :3], frames.plane)
+
+    def _load_layout(self) -> None:
+        from mirrorgen.object_state import load_object_layout
+
+        try:
+            self._layout = load_object_layout(self.env_args["env_name"], path=self.options.object_layout)
+        except MirrorgenError as exc:
+            raise MirrorgenError(exc.message, file=str(self.src), key="obs/object", hint=exc.hint) from None
+
+    def frames_for(self, xml: str, demo: str) -> SceneFrames:
+        key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
+        if key not in self._scenes:
+            try:
+                scene = SceneModel.from_xml(xml)
+                plane = resolve_plane(scene, self.options)
+                self._scenes[key] = _frames_at_reference(scene, plane, self.options.camera)
+            except MirrorgenError as exc:
+                raise MirrorgenError(exc.message, file=str(self.src), demo=demo, key="model_file",
+                                     hint=exc.hint) from None
+        return self._scenes[key]
+
+    def provenance(self, f: h5py.File) -> dict[str, Any]:
+        """What the twin records about how it was made (``data.attrs["mirrorgen"]``)."""
+        first_name = self.names[0]
+        xml = f["data"][first_name].attrs.get("model_file")
+        if isinstance(xml, bytes):
+            xml = xml.decode("utf-8", "replace")
+        if not isinstance(xml, str) or not xml.strip():
+            raise MirrorgenError("model_file attribute missing or empty", file=str(self.src), demo=first_name,
+                                 key="model_file")
+        first = self.frames_for(xml, first_name)
+        return {
+            "mirrorgen_version": __version__,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "source_file": self.src.name,
+            "source_digest": file_digest(self.src),
+            "source_mirrorgen": _json_attr(f["data"].attrs.get("mirrorgen")),
+            "plane": {"normal": first.plane.normal.tolist(), "point": first.plane.point.tolist()},
+            "camera_check": first.camera_check,
+            "tool_normals": {"grip_site": first.site_normal.tolist(), "hand": first.hand_normal.tolist()},
+            "joint_signs": first.scene.joint_signs.tolist(),
+            "q_ref": np.asarray(first.scene.q_ref).tolist(),
+            "action_space": self.space.name,
+            "rules": list(self.options.rules), "dropped": list(self.options.drop),
+            "roles": dict(sorted(self.roles.items())),
+            "chiral_objects": list(first.scene.chiral_objects),
+            "recentre": None if self.reference is None else {
+                "F": self.reference.F.tolist(), "Q": self.reference.Q.tolist(), "C": self.reference.C.tolist(),
+                "frame": "grip site (OSC control frame); reference from the initial poses of all demos and twins",
+                "keys": list(RECENTRED_KEYS)},
+        }
+
+    # -- one demo ----------------------------------------------------------------------------
+    def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Mirrored arrays by path, and the demo's mirrored attrs."""
+        file = str(self.src)
+        T = int(grp["actions"].shape[0])
+        if "num_samples" in grp.attrs and int(grp.attrs["num_samples"]) != T:
+            raise MirrorgenError(f"num_samples = {int(grp.attrs['num_samples'])} but actions has {T} rows",
+                                 file=file, demo=name, key="num_samples")
+        xml = grp.attrs.get("model_file")
+        if isinstance(xml, bytes):
+            xml = xml.decode("utf-8", "replace")
+        if not isinstance(xml, str) or not xml.strip():
+            raise MirrorgenError("model_file attribute missing or empty", file=file, demo=name, key="model_file")
+        frames = self.frames_for(xml, name)
+        cache: dict[str, np.ndarray] = {}
+
+        def read(path: str) -> np.ndarray:
+            if path not in cache:
+                if path not in grp or not isinstance(grp[path], h5py.Dataset):
+                    raise MirrorgenError("needed by its sibling key but missing", file=file, demo=name, key=path)
+                ds = grp[path]
+                if ds.dtype.kind not in "fiub":
+                    raise MirrorgenError(f"unsupported dtype {ds.dtype} (expected numbers)", file=file, demo=name,
+                                         key=path)
+                if ds.ndim == 0 or ds.shape[0] != T:
+                    raise MirrorgenError(f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {T}",
+                                         file=file, demo=name, key=path, hint="lengths of a demo's keys must agree")
+                x = ds[()]
+                if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+                    step = int(np.argwhere(~np.isfinite(x))[0][0])
+                    raise MirrorgenError(f"non-finite value (NaN/Inf) at step {step}", file=file, demo=name, key=path)
+                cache[path] = x
+            return cache[path]
+
+        states = read("states") if "states" in grp else None
+        normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
+        ctx = DemoContext(file, name, frames, self.space, states, normals, read, self._layout)
+        out: dict[str, np.ndarray] = {}
+        for path, ds in _datasets(grp):
+            role = self.roles.get(path) or self.registry.require(path, file=file, demo=name)
+            if role == "drop":
+                continue
+            x = read(path)
+            y = RULES[role](x, ctx, path)
+            out[path] = np.asarray(y).astype(ds.dtype, copy=False)
+        if self.reference is not None:
+            out.update(self.recentred(out, frames))
+        attrs = dict(grp.attrs)
+        attrs["model_file"] = self._mirror_xml(xml, frames, name)
+        return out, attrs
+
+    def recentred(self, arrays: dict[str, np.ndarray], frames: SceneFrames) -> dict[str, np.ndarray]:
+        cfg = self.env_args.get("env_kwargs", {}).get("controller_configs", {})
+        return recentred_arrays(arrays, frames, self.reference, self.space, cfg)
+
+    def original_episode(self, grp: h5py.Group, twin_arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The source demo's arrays for the zarr store (same keys as the twin's)."""
+        arrays = {p: grp[p][()] for p in twin_arrays if p in grp and p not in RECENTRED_KEYS}
+        if self.reference is not None:
+            xml = grp.attrs.get("model_file")
+            frames = self.frames_for(xml.decode() if isinstance(xml, bytes) else xml, grp.name)
+            arrays.update(self.recentred(arrays, frames))
+        return arrays
+
+    def _mirror_xml(self, xml: str, frames: SceneFrames, demo: str) -> str:
+        try:
+            return mirror_model_xml(xml, frames.scene, frames.plane)
+        except MirrorgenError as exc:
+            raise MirrorgenError(exc.message, file=str(self.src), demo=demo, key="model_file", hint=exc.hint) from None
+
+
+def episode_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A demo's arrays as one zarr episode: ``obs/<key>`` -> ``<key>``, ``actions`` -> ``action``
+    (diffusion policy's names); next_obs, states and the rest stay in the HDF5 files."""
+    out = {"action": arrays["actions"]}
+    out.update({k[len("obs/"):]: v for k, v in arrays.items() if k.startswith("obs/")})
+    out.update({RECENTRED_KEYS[k]: v for k, v in arrays.items() if k.startswith("actions_recentred")})
+    return out
+
+
+def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
+                zarr_path: str | Path | None = None, image_codec: str = "blosc",
+                progress: bool = True) -> dict[str, Any]:
+    """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
+
+    With ``zarr_path``, also write the merged store: for every demo its original and then its
+    twin, as consecutive episodes (``meta/episode_mirrored``, ``meta/episode_source``).
+    """
+    from tqdm import tqdm
+
+    options = options or MirrorOptions()
+    src, dst = Path(src), Path(dst)
+    for target in (dst, Path(zarr_path) if zarr_path else None):
+        if target is not None and target.resolve() == src.resolve():
+            raise MirrorgenError("output is the input: mirrorgen never writes to its input", file=str(target))
+    t0 = time.perf_counter()
+    builder = TwinBuilder(src, options)
+    steps = 0
+    with contextlib.ExitStack() as stack:
+        f = stack.enter_context(dataset.open_dataset(src))
+        builder.plan(f)
+        provenance = builder.provenance(f)
+        store = None
+        if zarr_path is not None:
+            from mirrorgen.zarr_store import ZarrEpisodeWriter
+
+            store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=options.overwrite,
+                                                          image_codec=image_codec, attrs=provenance))
+        tmp = stack.enter_context(atomic_output(dst, overwrite=options.overwrite))
+        out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
+        _copy_attrs(f, out)
+        data = out.create_group("data", track_order=True)
+        for name in tqdm(builder.names, desc="mirror", unit="demo", disable=not progress, leave=False):
+            src_grp = f["data"][name]
+            arrays, attrs = builder.mirror_demo(src_grp, name)
+            _write_demo(data, src_grp, name, arrays, attrs)
+            if store is not None:
+                store.add_episode(episode_arrays(builder.original_episode(src_grp, arrays)), mirrored=False,
+                                  source=name)
+                store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
+            steps += int(src_grp["actions"].shape[0])
+        if "mask" in f:
+            f.copy(f["mask"], out, name="mask")
+        _copy_attrs(f["data"], data, skip=("mirrorgen",))
+        data.attrs["mirrorgen"] = json.dumps(provenance)
+    return {"input": str(src), "output": str(dst), "demos": len(builder.names), "steps": steps,
+            "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
+            "camera_check": provenance["camera_check"], "plane": provenance["plane"],
+            "zarr": str(zarr_path) if zarr_path else None}
+
+
+def _json_attr(raw):
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw)
+    except (TypeError, ValueError):
+        return None
+
+
+def _write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[str, np.ndarray],
+                attrs: dict[str, Any]) -> None:
+    grp = data.create_group(name, track_order=True)
+    for k, v in attrs.items():
+        grp.attrs[k] = v
+
+    def make_groups(src: h5py.Group, dst: h5py.Group, prefix: str) -> None:
+        for key, obj in src.items():
+            path = prefix + key
+            if isinstance(obj, h5py.Group):
+                sub = dst.create_group(key, track_order=True)
+                _copy_attrs(obj, sub)
+                make_groups(obj, sub, path + "/")
+            elif path in arrays:
+                ds = dst.create_dataset(key, data=arrays[path], **_creation_kwargs(obj))
+                _copy_attrs(obj, ds)
+
+    make_groups(src_grp, grp, "")
+    for path, arr in arrays.items():  # keys the source does not have (--recentre)
+        if path not in grp:
+            grp.create_dataset(path, data=arr)

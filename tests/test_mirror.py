@@ -1,0 +1,236 @@
+"""`mirrorgen mirror` on real recorded demos: every rule, involution, FK and simulator replay."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import mujoco
+import numpy as np
+import pytest
+
+from mirrorgen.joints import mirror_joint_positions
+from mirrorgen.reflection import Plane
+from mirrorgen.rotations import quat_xyzw_to_matrix, rotation_angle_deg
+from mirrorgen.scene import SceneModel, kinematic_model
+from mirrorgen.twin import MirrorOptions, mirror_file
+
+pytestmark = pytest.mark.sim
+PLANE = Plane.world_y()
+S = PLANE.linear
+PANDA_S = np.array([-1, 1, -1, 1, -1, 1, -1])
+Q_REF = np.array([0, np.pi / 16, 0, -np.pi / 2 - np.pi / 3, 0, np.pi - 0.2, np.pi / 4])
+FIXTURES = ["stack_lowdim", "square_lowdim", "lift_lowdim", "stack_images"]
+
+
+@pytest.fixture(scope="session")
+def twins(request, tmp_path_factory):
+    """source path -> (twin path, twin-of-twin path), mirrored once per session."""
+    cache: dict[str, tuple[Path, Path]] = {}
+
+    def get(name: str):
+        if name not in cache:
+            src = request.getfixturevalue(name)
+            d = tmp_path_factory.mktemp(f"twin_{name}")
+            twin, back = d / "twin.hdf5", d / "back.hdf5"
+            mirror_file(src, twin, progress=False)
+            mirror_file(twin, back, progress=False)
+            cache[name] = (src, twin, back)
+        return cache[name]
+
+    return get
+
+
+def _arrays(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[()]
+        f.visititems(visit)
+    return out
+
+
+def _structure(path):
+    rows = {}
+    with h5py.File(path, "r") as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                rows[name] = (obj.shape, str(obj.dtype), obj.chunks, obj.compression, tuple(sorted(obj.attrs)))
+            else:
+                rows[name] = tuple(sorted(obj.attrs))
+        f.visititems(visit)
+        rows["/"] = tuple(sorted(f.attrs))
+    return rows
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_twin_has_the_source_schema(twins, name):
+    src, twin, _ = twins(name)
+    a, b = _structure(src), _structure(twin)
+    data_attrs_a = set(a.pop("data")) | {"mirrorgen"}
+    assert set(b.pop("data")) == data_attrs_a
+    assert a == b
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        assert ft["data"].attrs["env_args"] == fs["data"].attrs["env_args"]
+        assert int(ft["data"].attrs["total"]) == int(fs["data"].attrs["total"])
+        assert list(ft["data"].keys()) == list(fs["data"].keys())
+        for k in fs["mask"]:
+            np.testing.assert_array_equal(ft["mask"][k][()], fs["mask"][k][()])
+        prov = json.loads(ft["data"].attrs["mirrorgen"])
+        assert prov["source_file"] == Path(src).name and prov["source_digest"].startswith("blake2b:")
+        assert prov["joint_signs"] == PANDA_S.tolist()
+        assert prov["camera_check"]["status"] == "agrees"
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_every_rule_holds(twins, name):
+    src, twin, _ = twins(name)
+    a, b = _arrays(src), _arrays(twin)
+    with h5py.File(twin, "r") as f:
+        m_hand = np.array(json.loads(f["data"].attrs["mirrorgen"])["tool_normals"]["hand"])
+    assert abs(abs(m_hand[1]) - 1) < 1e-5  # Panda hand: its y axis lies along the normal at q_ref
+    C_hand = np.eye(3) - 2 * np.outer(m_hand, m_hand)
+    demos = sorted({k.split("/")[1] for k in a if k.startswith("data/")})
+    for d in demos:
+        p = f"data/{d}/"
+        for g in ("obs/", "next_obs/"):
+            o, m = (lambda k: a[p + g + k]), (lambda k: b[p + g + k])
+            np.testing.assert_allclose(m("robot0_eef_pos"), PLANE.reflect_points(o("robot0_eef_pos")), atol=1e-6)
+            R, Rm = quat_xyzw_to_matrix(o("robot0_eef_quat")), quat_xyzw_to_matrix(m("robot0_eef_quat"))
+            np.testing.assert_allclose(Rm, S @ R @ C_hand, atol=1e-6)
+            q = o("robot0_joint_pos")
+            qm = mirror_joint_positions(q, Q_REF, PANDA_S)
+            np.testing.assert_allclose(m("robot0_joint_pos"), qm, atol=1e-6)
+            np.testing.assert_allclose(m("robot0_joint_pos_cos"), np.cos(qm), atol=1e-6)
+            np.testing.assert_allclose(m("robot0_joint_pos_sin"), np.sin(qm), atol=1e-6)
+            np.testing.assert_allclose(m("robot0_joint_vel"), PANDA_S * o("robot0_joint_vel"), atol=1e-6)
+            gq = o("robot0_gripper_qpos")
+            np.testing.assert_allclose(m("robot0_gripper_qpos"), -gq[:, ::-1], atol=1e-6)
+            for k in a:
+                if k.startswith(p + g) and k.endswith("_image"):
+                    np.testing.assert_array_equal(b[k], a[k][:, :, ::-1])
+        act, actm = a[p + "actions"], b[p + "actions"]
+        np.testing.assert_allclose(actm[:, :3], act[:, :3] @ S, atol=1e-9)
+        np.testing.assert_allclose(actm[:, 3:6], -(act[:, 3:6] @ S), atol=1e-9)
+        np.testing.assert_array_equal(actm[:, 6:], act[:, 6:])
+        np.testing.assert_array_equal(b[p + "rewards"], a[p + "rewards"])
+        np.testing.assert_array_equal(b[p + "dones"], a[p + "dones"])
+        # the arm joints inside states obey the same map
+        np.testing.assert_allclose(b[p + "states"][:, 1:8], mirror_joint_positions(a[p + "states"][:, 1:8], Q_REF,
+                                                                                  PANDA_S), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_mirroring_twice_gives_back_the_source(twins, name):
+    src, _, back = twins(name)
+    a, c = _arrays(src), _arrays(back)
+    assert a.keys() == c.keys()
+    for k in a:
+        if a[k].dtype == np.uint8:
+            np.testing.assert_array_equal(c[k], a[k], err_msg=k)
+        elif a[k].dtype.kind in "fi":
+            np.testing.assert_allclose(c[k], a[k], atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_array_equal(c[k], a[k], err_msg=k)
+    with h5py.File(src, "r") as fs, h5py.File(back, "r") as fb:
+        for d in fs["data"]:
+            xs, xb = fs["data"][d].attrs["model_file"], fb["data"][d].attrs["model_file"]
+            ms, mb = kinematic_model(xs), kinematic_model(xb)
+            np.testing.assert_allclose(mb.body_pos, ms.body_pos, atol=1e-6)
+
+
+def _fk(model_xml, states):
+    """Grip-site positions and hand rotations of each state, from the model XML alone."""
+    model = kinematic_model(model_xml)
+    data = mujoco.MjData(model)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot0_right_hand")
+    pos, rot = [], []
+    for s in states:
+        data.qpos[:] = s[1:1 + model.nq]
+        mujoco.mj_kinematics(model, data)
+        pos.append(data.site_xpos[site].copy())
+        rot.append(data.xmat[hand].reshape(3, 3).copy())
+    return np.array(pos), np.array(rot)
+
+
+@pytest.mark.parametrize("name", ["stack_lowdim", "square_lowdim"])
+def test_mirrored_states_reproduce_mirrored_eef_observations(twins, name):
+    _, twin, _ = twins(name)
+    worst_mm = worst_deg = 0.0
+    with h5py.File(twin, "r") as f:
+        for d in list(f["data"])[:10]:
+            g = f["data"][d]
+            pos, rot = _fk(g.attrs["model_file"], g["states"][()])
+            worst_mm = max(worst_mm, np.linalg.norm(pos - g["obs/robot0_eef_pos"][()], axis=1).max() * 1000)
+            worst_deg = max(worst_deg, rotation_angle_deg(rot, quat_xyzw_to_matrix(g["obs/robot0_eef_quat"][()])).max())
+    print(f"\n{name}: FK of mirrored states vs mirrored eef obs: {worst_mm:.4f} mm, {worst_deg:.4f} deg")
+    assert worst_mm < 1.0 and worst_deg < 1.0
+
+
+@pytest.fixture(scope="session")
+def replay_env():
+    from mirrorgen.validators.envs import make_env
+
+    envs = {}
+
+    def get(path):
+        with h5py.File(path, "r") as f:
+            args = json.loads(f["data"].attrs["env_args"])
+        if args["env_name"] not in envs:
+            envs[args["env_name"]] = make_env(args, render_cameras=False)
+        return envs[args["env_name"]]
+
+    yield get
+    for e in envs.values():
+        e.close()
+
+
+@pytest.mark.parametrize("name", ["stack_lowdim", "square_lowdim"])
+def test_twin_replays_in_its_mirrored_scene(twins, replay_env, name):
+    """Plain robosuite loop: twin model_file, twin states[0], twin actions -> mirrored task."""
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    _, twin, _ = twins(name)
+    env = replay_env(twin)
+    site = None
+    successes, worst = 0, 0.0
+    with h5py.File(twin, "r") as f:
+        names = list(f["data"])
+        for d in names:
+            g = f["data"][d]
+            load_model_xml(env, g.attrs["model_file"])
+            reset_to_state(env, g["states"][0])
+            site = env.sim.model.site_name2id("gripper0_grip_site")
+            target = g["next_obs/robot0_eef_pos"][()]
+            ok = False
+            for t, a in enumerate(g["actions"][()]):
+                env.step(a)
+                worst = max(worst, float(np.linalg.norm(env.sim.data.site_xpos[site] - target[t])))
+                ok = ok or bool(env._check_success())
+            successes += ok
+    print(f"\n{name}: mirrored replay success {successes}/{len(names)}, max eef deviation {worst * 1000:.3f} mm")
+    assert successes == len(names)
+    assert worst < 0.002
+
+
+def _run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "mirrorgen", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_cli_mirror_summary_and_refusals(lift_lowdim, tmp_path):
+    out = tmp_path / "twin.hdf5"
+    r = _run_cli("mirror", lift_lowdim, out, "--json", "-q")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["demos"] == 5 and summary["camera_check"]["status"] == "agrees"
+    r = _run_cli("mirror", lift_lowdim, out)
+    assert r.returncode == 1 and "--overwrite" in r.stderr and "Traceback" not in r.stderr
+    r = _run_cli("mirror", lift_lowdim, lift_lowdim)
+    assert r.returncode == 1 and "input" in r.stderr
+    r = _run_cli("mirror", lift_lowdim, tmp_path / "x.hdf5", "--normal", "0,1")
+    assert r.returncode == 2 and "--normal" in r.stderr
