@@ -39,7 +39,7 @@ from mirrorgen.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
 from mirrorgen.roles import RoleRegistry
 from mirrorgen.scene import SceneModel
-from mirrorgen.states import _axes_for_rows, mirror_model_xml, mirror_states
+from mirrorgen.states import mirror_model_xml, mirror_states, object_symmetry_normals
 
 log = logging.getLogger("mirrorgen")
 
@@ -112,18 +112,6 @@ def _frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneF
         check.update(angle_deg=round(angle, 4), distance_mm=round(dist * 1000, 3),
                      status="agrees" if angle <= 1.0 and dist <= 0.01 else "disagrees")
     return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site, check)
-
-
-def object_symmetry_normals(states: np.ndarray, scene: SceneModel, plane: Plane) -> dict[str, np.ndarray]:
-    """Each free object's local mirror normal ``m`` for this demo, the same choice
-    :func:`mirror_states` makes (from the first state), so obs and states agree."""
-    out = {}
-    for o in scene.free_objects:
-        if o.chiral:
-            continue
-        quat = states[:1, 1 + o.qpos_adr + 3: 1 + o.qpos_adr + 7]
-        out[o.body] = np.asarray(_axes_for_rows(o, quat, plane.normal, "first")[0], float)
-    return out
 
 
 def resolve_plane(scene: SceneModel, options: MirrorOptions) -> Plane:

@@ -1,0 +1,320 @@
+"""Mirroring flattened MuJoCo states and the scene XML (``states``, ``model_file`` of a demo).
+
+State layout (robosuite 1.4.1 ``MjSimState.flatten``): ``[time, qpos (nq), qvel (nv)]``,
+length ``1 + nq + nv``; robosuite 1.4 asserts ``na == 0`` (no actuator activations in the
+state), so models with activations are refused.
+
+The mirror acts on each block of the state (``P(x) = S x + d`` the plane's reflection):
+
+* time: unchanged;
+* arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.joints`);
+* parallel gripper fingers: ``(q1, q2) -> (k q2, k q1)``, velocities alike (Panda ``k = -1``:
+  ``(-q2, -q1)``, the fingers slide along the hand's y axis, which at ``q_ref`` is the normal);
+* free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
+  frame]`` (MuJoCo's free joint convention): ``p* = P(p)``, orientation ``R* = S R C`` with the
+  object's own mirror symmetry ``C = I - 2 m m^T`` (local normal ``m``), as the quaternion
+  ``q* = (0, n) ⊗ q ⊗ (0, m)`` (wxyz; linear in ``q``, so sign-continuous, and an exact
+  involution); ``v* = S v``; the angular velocity is a pseudovector: in the world frame
+  ``w* = -S w``, hence in the body frame ``w_b* = R*^T w* = -C w_b``.
+
+Which symmetry ``m`` an object uses (a cube has three) does not change the physical result;
+by default it is picked once per call from the first state (the local axis closest to the
+mirror normal), so a trajectory's quaternions stay continuous and stay close to the
+original's.
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
+from mirrorgen.reflection import Plane
+from mirrorgen.rotations import quat_xyzw_multiply
+from mirrorgen.scene import SceneModel, choose_axis
+
+__all__ = [
+    "mirror_states",
+    "object_symmetry_normals",
+    "mirror_limit_slack",
+    "mirror_free_pose_wxyz",
+    "mirror_model_xml",
+    "quat_wxyz_to_matrix",
+]
+
+
+def quat_wxyz_to_matrix(q_wxyz) -> np.ndarray:
+    """``(..., 4)`` MuJoCo (wxyz) quaternions -> ``(..., 3, 3)`` rotation matrices (normalised)."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def _mirror_quat_wxyz(q_wxyz: np.ndarray, n: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``(0, n) ⊗ q ⊗ (0, m)`` in wxyz; ``m`` may be (3,) or per-row (..., 3)."""
+    q_xyzw = np.concatenate([q_wxyz[..., 1:], q_wxyz[..., :1]], axis=-1)
+    qn = np.concatenate([n, [0.0]])
+    m = np.broadcast_to(m, q_xyzw.shape[:-1] + (3,))
+    qm = np.concatenate([m, np.zeros(m.shape[:-1] + (1,))], axis=-1)
+    out = quat_xyzw_multiply(quat_xyzw_multiply(qn, q_xyzw), qm)
+    return np.concatenate([out[..., 3:], out[..., :3]], axis=-1)
+
+
+def mirror_free_pose_wxyz(pos, quat_wxyz, plane: Plane, local_normal):
+    """Mirror a rigid body pose: ``P(pos)`` and ``(0, n) ⊗ q ⊗ (0, m)`` (MuJoCo wxyz order).
+
+    ``local_normal`` ``m`` is the body-frame normal of a mirror symmetry of the body
+    (``(3,)`` or one per row). The result's rotation is ``S R (I - 2 m m^T)``.
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    q = np.asarray(quat_wxyz, dtype=np.float64)
+    m = np.asarray(local_normal, dtype=np.float64)
+    m = m / np.linalg.norm(m, axis=-1, keepdims=True)
+    return plane.reflect_points(pos), _mirror_quat_wxyz(q, plane.normal, m)
+
+
+def _axes_for_rows(obj, quats_wxyz: np.ndarray, n: np.ndarray, axis_choice: str) -> np.ndarray:
+    """Body-frame symmetry normal per state row (T, 3)."""
+    rots = quat_wxyz_to_matrix(quats_wxyz)
+    local_n = np.einsum("tji,j->ti", rots, n)  # R^T n
+    if axis_choice == "first":
+        m = choose_axis(obj.preferred_axes, local_n[0])
+        return np.broadcast_to(m, (len(quats_wxyz), 3))
+    return np.array([choose_axis(obj.preferred_axes, u) for u in local_n])
+
+
+def object_symmetry_normals(states, scene: SceneModel, plane: Plane | None = None) -> dict[str, np.ndarray]:
+    """The body-frame symmetry normal ``m`` each (non-chiral) free object uses for this demo.
+
+    Picked from the first state like :func:`mirror_states` does (``axis_choice="first"``), so
+    object poses stored elsewhere (observations, ``(T, 4, 4)`` poses, xyzw quaternions) can be
+    mirrored with the same ``C = I - 2 m m^T`` and agree with the mirrored states. Keys are
+    body names (``FreeObject.body``).
+    """
+    plane = scene.check_plane(plane)
+    x = np.asarray(states, dtype=np.float64)
+    x0 = x if x.ndim == 1 else x[0]
+    if x0.shape[-1] != scene.state_size:
+        raise MirrorgenError(f"states have {x0.shape[-1]} columns, expected {scene.state_size}", key="states")
+    out = {}
+    for o in scene.free_objects:
+        if o.chiral:
+            continue
+        q = x0[1 + o.qpos_adr + 3:1 + o.qpos_adr + 7]
+        if np.linalg.norm(q) < 1e-9:
+            raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in states[0]", key="states")
+        out[o.body] = np.array(_axes_for_rows(o, q[None], plane.normal, "first")[0])
+    return out
+
+
+def _given_normal(obj, normals: dict) -> np.ndarray:
+    m = np.asarray(normals[obj.body], dtype=np.float64)
+    m = m / np.linalg.norm(m)
+    if not any(abs(float(a @ m)) > 1 - 1e-9 for a in obj.symmetry_axes):
+        raise MirrorgenError(f"normal {np.round(m, 6).tolist()} given for {obj.body!r} is not one of its mirror "
+                             f"symmetries ({[a.tolist() for a in obj.symmetry_axes]})", key="normals")
+    return m
+
+
+def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
+                  axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
+    """Mirror flattened states ``(T, 1+nq+nv)`` (or one ``(1+nq+nv,)``) across ``plane``.
+
+    ``plane`` must be the scene's robot plane (default ``scene.plane``). ``axis_choice``:
+    ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
+    the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
+    -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
+    scene, when a joint is not covered by the mirror, or when a free object is chiral.
+    """
+    if axis_choice not in ("first", "each"):
+        raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
+    plane = scene.check_plane(plane)
+    x = np.array(states, dtype=np.float64)
+    single = x.ndim == 1
+    if single:
+        x = x[None]
+    if x.ndim != 2:
+        raise MirrorgenError(f"states must have shape (T, {scene.state_size}), got {np.shape(states)}",
+                             key="states")
+    if scene.na:
+        raise MirrorgenError(f"the model has {scene.na} actuator activations; robosuite 1.4 states "
+                             "[time, qpos, qvel] cannot hold them", key="states")
+    if x.shape[1] != scene.state_size:
+        raise MirrorgenError(
+            f"states have {x.shape[1]} columns, expected 1 + nq + nv = 1 + {scene.nq} + {scene.nv} = "
+            f"{scene.state_size} for this model_file", key="states",
+            hint="states and model_file must come from the same demo (robosuite 1.4 layout [time, qpos, qvel])")
+    if not np.all(np.isfinite(x)):
+        raise MirrorgenError("states contain non-finite values", key="states")
+    if scene.uncovered:
+        name, why = scene.uncovered[0]
+        more = f" (and {len(scene.uncovered) - 1} more)" if len(scene.uncovered) > 1 else ""
+        raise MirrorgenError(f"joint {name!r} cannot be mirrored: {why}{more}", key="states",
+                             hint="remove it from the scene, or extend mirrorgen.scene with its mirror map")
+    chiral = [o for o in scene.free_objects if o.chiral]
+    if chiral:
+        o = chiral[0]
+        raise MirrorgenError(f"free object {o.body!r} is chiral ({o.chiral_reason}): its mirror image is a "
+                             "different object that no pose of it reproduces", key="states",
+                             hint="mirror only tasks whose objects have a mirror symmetry, or build with "
+                             "SceneModel.from_xml(..., symmetry_geoms='collision') if only visual geoms differ")
+
+    if x.shape[0] == 0:
+        return x[0] if single else x
+    nq = scene.nq
+    qpos = x[:, 1:1 + nq]
+    qvel = x[:, 1 + nq:]
+    out = x.copy()
+    oq = out[:, 1:1 + nq]
+    ov = out[:, 1 + nq:]
+    done_q = np.zeros(nq, bool)
+    done_v = np.zeros(scene.nv, bool)
+
+    if scene.arm_joints:
+        s = scene.joint_signs
+        qa = [j.qpos_adr for j in scene.arm_joints]
+        va = [j.qvel_adr for j in scene.arm_joints]
+        oq[:, qa] = mirror_joint_positions(qpos[:, qa], scene.q_ref, s)
+        ov[:, va] = mirror_joint_velocities(qvel[:, va], s)
+        done_q[qa] = True
+        done_v[va] = True
+
+    g = scene.gripper
+    if g is not None:
+        qa, va = list(g.qpos_adr), list(g.qvel_adr)
+        if g.k == -1:
+            oq[:, qa] = mirror_parallel_gripper(qpos[:, qa])
+            ov[:, va] = mirror_parallel_gripper(qvel[:, va])
+        else:  # fingers whose slide axes point opposite ways: a plain swap
+            oq[:, qa] = qpos[:, qa[::-1]]
+            ov[:, va] = qvel[:, va[::-1]]
+        done_q[qa] = True
+        done_v[va] = True
+
+    n = plane.normal
+    for o in scene.free_objects:
+        a, b = o.qpos_adr, o.qvel_adr
+        quat = qpos[:, a + 3:a + 7]
+        if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
+            raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in qpos[{a + 3}:{a + 7}]",
+                                 key="states")
+        if normals is not None and o.body in normals:
+            m = np.broadcast_to(_given_normal(o, normals), (len(quat), 3))
+        else:
+            m = _axes_for_rows(o, quat, n, axis_choice)
+        oq[:, a:a + 3] = plane.reflect_points(qpos[:, a:a + 3])
+        oq[:, a + 3:a + 7] = _mirror_quat_wxyz(quat, n, m)
+        ov[:, b:b + 3] = plane.reflect_vectors(qvel[:, b:b + 3])
+        w = qvel[:, b + 3:b + 6]
+        ov[:, b + 3:b + 6] = -(w - 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m)
+        done_q[a:a + 7] = True
+        done_v[b:b + 6] = True
+
+    if not (done_q.all() and done_v.all()):  # cannot happen for a consistent SceneModel
+        raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} / qvel entries "
+                             f"{np.flatnonzero(~done_v).tolist()} are not covered by the mirror", key="states")
+    return out[0] if single else out
+
+
+def mirror_limit_slack(states, scene: SceneModel) -> np.ndarray:
+    """Per state and arm joint, how far inside its mirror-safe range the joint is, ``(T, J)``.
+
+    The joint map is exact only while neither the original nor its twin is against a joint
+    limit the other is not against. For joints whose limits are not symmetric about ``q_ref``
+    (Panda joint 7: range +-2.8973 about q_ref = pi/4) the safe range is the intersection of
+    the range and its mirror image (:attr:`ArmJoint.safe_range`). Slack <= 0 marks states where
+    the twin will behave differently (e.g. the original wrist stops at its limit, the twin's
+    does not); unlimited joints have slack ``inf``.
+    """
+    x = np.asarray(states, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[None]
+    if x.shape[-1] != scene.state_size:
+        raise MirrorgenError(f"states have {x.shape[-1]} columns, expected {scene.state_size}", key="states")
+    out = np.full((x.shape[0], len(scene.arm_joints)), np.inf)
+    for k, j in enumerate(scene.arm_joints):
+        if j.range is None:
+            continue
+        lo, hi = j.safe_range
+        q = x[:, 1 + j.qpos_adr]
+        out[:, k] = np.minimum(q - lo, hi - q)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# model_file
+# ---------------------------------------------------------------------------------------
+
+_ORIENT_ATTRS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
+
+
+def _fmt(v) -> str:
+    return " ".join(f"{float(c):.12g}" if abs(float(c)) > 1e-15 else "0" for c in v)
+
+
+def _has_attr(tag: str, name: str) -> bool:
+    return re.search(r'\s' + name + r'\s*=', tag) is not None
+
+
+def _set_attr(tag: str, name: str, value: str | None) -> str:
+    """Set (or with ``value=None`` remove) attribute ``name`` in the start tag text ``tag``."""
+    pat = re.compile(r'(\s)' + name + r'\s*=\s*("[^"]*"|\'[^\']*\')')
+    if value is None:
+        return pat.sub("", tag)
+    if pat.search(tag):
+        return pat.sub(lambda mt: f'{mt.group(1)}{name}="{value}"', tag, count=1)
+    end = len(tag) - (2 if tag.endswith("/>") else 1)
+    return tag[:end].rstrip() + f' {name}="{value}"' + tag[end:]
+
+
+def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = None, *,
+                     allow_chiral: bool = False) -> str:
+    """The model XML with the scene's fixed non-robot bodies reflected (e.g. NutAssembly's
+    pegs): position ``P(p)``, orientation ``S R C`` with the body's own symmetry ``C``.
+
+    Only those bodies' start tags change (``pos``, ``quat``; an ``euler``/``axisangle``/
+    ``xyaxes``/``zaxis`` orientation is replaced by the equivalent ``quat``); the rest of the
+    string, asset paths included, is kept byte for byte. Free objects keep their XML pose (the
+    state sets it) and the robot is symmetric. A fixed body without a mirror symmetry raises
+    (its mirror image is a different shape), unless ``allow_chiral`` (then it is left as is).
+    """
+    plane = scene.check_plane(plane)
+    out = xml_string
+    n = plane.normal
+    for body in scene.fixed_bodies:
+        if body.chiral:
+            if allow_chiral:
+                continue
+            raise MirrorgenError(f"fixed scene body {body.body!r} is not mirror-symmetric ({body.chiral_reason}); "
+                                 "reflecting its pose cannot reproduce its mirror image", key="model_file",
+                                 hint="mirror tasks whose fixed bodies are symmetric, or pass allow_chiral=True "
+                                 "to leave it unmirrored")
+        if body.body.startswith("<"):
+            raise MirrorgenError(f"unnamed top-level body {body.body} must be reflected but cannot be located "
+                                 "in the XML", key="model_file", hint="name the body in the MJCF")
+        pattern = re.compile(r'<body\b[^>]*?\sname\s*=\s*(["\'])' + re.escape(body.body) + r'\1[^>]*>')
+        hits = list(pattern.finditer(out))
+        if len(hits) != 1:
+            raise MirrorgenError(f"found {len(hits)} <body name={body.body!r}> tags in the XML, expected one",
+                                 key="model_file")
+        r = quat_wxyz_to_matrix(body.quat_wxyz)
+        m = choose_axis(body.preferred_axes, r.T @ n)
+        pos, quat = mirror_free_pose_wxyz(body.pos, body.quat_wxyz, plane, m)
+        if quat[0] < 0 or (quat[0] == 0 and quat[np.flatnonzero(quat)[0]] < 0):
+            quat = -quat  # a static pose: pick the sign with w >= 0
+        tag = hits[0].group(0)
+        had_orientation = any(_has_attr(tag, a) for a in _ORIENT_ATTRS)
+        new = tag
+        for a in _ORIENT_ATTRS[1:]:
+            new = _set_attr(new, a, None)
+        new = _set_attr(new, "pos", _fmt(pos))
+        if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
+            new = _set_attr(new, "quat", _fmt(quat))
+        out = out[:hits[0].start()] + new + out[hits[0].end():]
+    return out
