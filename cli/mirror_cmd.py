@@ -36,12 +36,14 @@ def parse_vector(text: str | None, what: str):
               help="JSON layout of obs/object for environments mirrorgen does not know.")
 @click.option("--recentre", is_flag=True,
               help="Add MirrorDuo's re-centred 9-D pose and 10-D delta/relative actions (twin and zarr).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes mirroring demos in parallel (output order unchanged).")
 @click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @verbosity_options
 @handle_errors
-def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout, recentre, overwrite, as_json,
-                   verbose, quiet):
+def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout,
+                   recentre, workers, overwrite, as_json, verbose, quiet):
     """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
 
     \b
@@ -57,7 +59,7 @@ def mirror_command(source, output, zarr_path, image_codec, normal, point, camera
                             camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
                             object_layout=object_layout, recentre=recentre)
     summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
-                          progress=not quiet)
+                          progress=not quiet, workers=workers)
     check = summary["camera_check"]
     if check.get("status") == "disagrees":
         click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "

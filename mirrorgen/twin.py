@@ -36,6 +36,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.joints import (mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities,
                               mirror_parallel_gripper)
 from mirrorgen.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
+from mirrorgen.progress import progress_bar
 from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
 from mirrorgen.roles import RoleRegistry
 from mirrorgen.scene import SceneModel
@@ -419,7 +420,9 @@ class TwinBuilder:
         self.reference = None
 
     # -- planning ----------------------------------------------------------------------------
-    def plan(self, f: h5py.File) -> dict[str, Any]:
+    def plan(self, f: h5py.File, *, reference=None) -> dict[str, Any]:
+        """Check the whole file's schema and roles; ``reference`` skips recomputing the
+        ``--recentre`` frame (workers get the parent's)."""
         file = str(self.src)
         names = dataset.demo_names(f)
         if not names:
@@ -447,7 +450,8 @@ class TwinBuilder:
         self.roles = roles
         if "object" in roles.values():
             self._load_layout()
-        self.reference = self._reference_frame(f) if self.options.recentre else None
+        if self.options.recentre:
+            self.reference = reference if reference is not None else self._reference_frame(f)
         return {"demos": len(names), "roles": roles}
 
     def _reference_frame(self, f: h5py.File):
@@ -606,16 +610,63 @@ def episode_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+# -- parallel workers: each opens the input itself and mirrors whole demos -----------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool) -> None:
+    builder = TwinBuilder(src, options)
+    f = dataset.open_dataset(src)
+    builder.plan(f, reference=reference)
+    _WORKER.update(builder=builder, file=f, want_original=want_original)
+
+
+def _worker_mirror(name: str):
+    builder, f = _WORKER["builder"], _WORKER["file"]
+    return _mirror_one(builder, f["data"][name], name, _WORKER["want_original"])
+
+
+def _mirror_one(builder: "TwinBuilder", grp: h5py.Group, name: str, want_original: bool):
+    arrays, attrs = builder.mirror_demo(grp, name)
+    original = builder.original_episode(grp, arrays) if want_original else None
+    return arrays, attrs, original
+
+
+def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool) -> Iterator:
+    """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight."""
+    if workers <= 1:
+        for name in builder.names:
+            yield (name, *_mirror_one(builder, f["data"][name], name, want_original))
+        return
+    import multiprocessing as mp
+    from collections import deque
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")  # no inherited HDF5 handles
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(str(builder.src), builder.options, builder.reference, want_original)) as pool:
+        pending: deque = deque()
+        names = iter(builder.names)
+        for name in names:
+            pending.append((name, pool.submit(_worker_mirror, name)))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            name, fut = pending.popleft()
+            yield (name, *fut.result())
+            nxt = next(names, None)
+            if nxt is not None:
+                pending.append((nxt, pool.submit(_worker_mirror, nxt)))
+
+
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
-                progress: bool = True) -> dict[str, Any]:
+                progress: bool = True, workers: int = 1) -> dict[str, Any]:
     """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
 
     With ``zarr_path``, also write the merged store: for every demo its original and then its
     twin, as consecutive episodes (``meta/episode_mirrored``, ``meta/episode_source``).
     """
-    from tqdm import tqdm
-
     options = options or MirrorOptions()
     src, dst = Path(src), Path(dst)
     for target in (dst, Path(zarr_path) if zarr_path else None):
@@ -638,13 +689,13 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
-        for name in tqdm(builder.names, desc="mirror", unit="demo", disable=not progress, leave=False):
+        demos = _mirrored_demos(builder, f, workers, want_original=store is not None)
+        for name, arrays, attrs, original in progress_bar(demos, desc="mirror", total=len(builder.names),
+                                                          enabled=progress):
             src_grp = f["data"][name]
-            arrays, attrs = builder.mirror_demo(src_grp, name)
             _write_demo(data, src_grp, name, arrays, attrs)
             if store is not None:
-                store.add_episode(episode_arrays(builder.original_episode(src_grp, arrays)), mirrored=False,
-                                  source=name)
+                store.add_episode(episode_arrays(original), mirrored=False, source=name)
                 store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
             steps += int(src_grp["actions"].shape[0])
         if "mask" in f:

@@ -234,3 +234,106 @@ def test_cli_mirror_summary_and_refusals(lift_lowdim, tmp_path):
     assert r.returncode == 1 and "input" in r.stderr
     r = _run_cli("mirror", lift_lowdim, tmp_path / "x.hdf5", "--normal", "0,1")
     assert r.returncode == 2 and "--normal" in r.stderr
+
+
+@pytest.fixture(scope="session")
+def recentred(stack_images, tmp_path_factory):
+    d = tmp_path_factory.mktemp("recentred")
+    twin, store = d / "twin.hdf5", d / "merged.zarr"
+    mirror_file(stack_images, twin, MirrorOptions(recentre=True), zarr_path=store, progress=False)
+    return stack_images, twin, store
+
+
+def test_zarr_store_equals_the_hdf5_files_episode_by_episode(recentred):
+    from mirrorgen.zarr_store import read_episode, store_summary
+
+    src, twin, store = recentred
+    summary = store_summary(store)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        names = list(fs["data"])
+        assert summary["n_episodes"] == 2 * len(names)
+        for i, name in enumerate(names):
+            for j, f in enumerate((fs, ft)):
+                ep = read_episode(store, 2 * i + j)
+                g = f["data"][name]
+                np.testing.assert_array_equal(ep["action"], g["actions"][()].astype(np.float32))
+                for k in g["obs"]:
+                    want = g["obs"][k][()]
+                    np.testing.assert_array_equal(ep[k], want if want.dtype == np.uint8 else want.astype(np.float32))
+                if j == 1:
+                    np.testing.assert_array_equal(ep["robot0_eef_pose_recentred"],
+                                                  g["obs/robot0_eef_pose_recentred"][()].astype(np.float32))
+    import zarr
+
+    root = zarr.open_group(str(store), mode="r")
+    assert root.metadata.zarr_format == 2
+    np.testing.assert_array_equal(root["meta/episode_mirrored"][:], [False, True] * len(names))
+    assert list(root["meta/episode_source"][:]) == [n for n in names for _ in (0, 1)]
+
+
+def test_recentred_twin_vectors_are_rho_times_the_originals(recentred):
+    from mirrorgen.recentre import RHO
+    from mirrorgen.zarr_store import read_episode
+
+    src, _, store = recentred
+    with h5py.File(src, "r") as fs:
+        n = len(fs["data"])
+    worst = 0.0
+    for i in range(n):
+        a, b = read_episode(store, 2 * i), read_episode(store, 2 * i + 1)
+        for k, w in (("robot0_eef_pose_recentred", 9), ("action_recentred_delta", 10),
+                     ("action_recentred_relative", 10)):
+            rho = np.r_[RHO, np.ones(w - 9)]
+            assert a[k].shape[1] == w
+            worst = max(worst, float(np.abs(b[k] - rho * a[k]).max()))
+        # the first re-centred pose sits near the reference (the mean start), the relative action is small
+        assert np.abs(a["robot0_eef_pose_recentred"][0, :3]).max() < 0.05
+    print(f"\nre-centred twin vs RHO * original: max {worst:.2e}")
+    assert worst < 1e-6
+
+
+def test_recentred_targets_match_the_simulator_controller_goals(stack_lowdim, replay_env):
+    """The goal each native action commands, as robosuite's OSC computes it.
+
+    Step 0 is left out: after ``reset_from_xml_string`` robosuite 1.4's controller computes
+    its first goal from a kinematic snapshot of the noise-free reset posture, not from
+    ``states[0]`` (a robosuite quirk, see ``validators/record.py``); every later goal is
+    computed from the current pose, as ``osc_targets`` does for every step."""
+    from mirrorgen.controller_targets import osc_targets
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    env = replay_env(stack_lowdim)
+    worst_mm = worst_deg = 0.0
+    with h5py.File(stack_lowdim, "r") as f:
+        cfg = json.loads(f["data"].attrs["env_args"])["env_kwargs"]["controller_configs"]
+        for d in list(f["data"])[:3]:
+            g = f["data"][d]
+            load_model_xml(env, g.attrs["model_file"])
+            reset_to_state(env, g["states"][0])
+            ctrl = env.robots[0].controller
+            site = env.sim.model.site_name2id("gripper0_grip_site")
+            pos, rot, goals_p, goals_r = [], [], [], []
+            held = env.sim.data.site_xmat[site].reshape(3, 3).copy()
+            ctrl.goal_ori = held.copy()
+            for a in g["actions"][()]:
+                env.sim.forward()  # positions of the current state, as the controller reads them
+                pos.append(env.sim.data.site_xpos[site].copy())
+                rot.append(env.sim.data.site_xmat[site].reshape(3, 3).copy())
+                env.step(a)
+                goals_p.append(np.array(ctrl.goal_pos))
+                goals_r.append(np.array(ctrl.goal_ori))
+            X = osc_targets(np.array(pos), np.array(rot), g["actions"][()], cfg)
+            worst_mm = max(worst_mm, np.linalg.norm(X[1:, :3, 3] - np.array(goals_p)[1:], axis=1).max() * 1000)
+            worst_deg = max(worst_deg, rotation_angle_deg(X[1:, :3, :3], np.array(goals_r)[1:]).max())
+    print(f"\ncontroller goals vs osc_targets: {worst_mm:.2e} mm, {worst_deg:.2e} deg")
+    assert worst_mm < 1e-3 and worst_deg < 1e-3
+
+
+def test_workers_give_identical_bytes_in_every_array(square_lowdim, tmp_path):
+    one, two = tmp_path / "one.hdf5", tmp_path / "two.hdf5"
+    mirror_file(square_lowdim, one, progress=False)
+    mirror_file(square_lowdim, two, progress=False, workers=2)
+    a, b = _arrays(one), _arrays(two)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].tobytes() == b[k].tobytes(), k
