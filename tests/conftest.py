@@ -1,0 +1,172 @@
+"""Session-wide fixtures: scripted robomimic datasets recorded once per pytest session.
+
+Each fixture returns the ``Path`` of an ``.hdf5`` recorded into ``tmp_path_factory``; all
+tests share the file. Tests that use them are marked ``@pytest.mark.sim``; without
+robosuite the fixtures skip.
+
+Recording is the slow part of the suite, so the first time any recording fixture is
+requested, every recording fixture the *collected* tests need is started in a small pool of
+worker processes (``MIRRORGEN_TEST_JOBS``, default ``min(2, cpu_count)``; set it to 1 to
+record in-process, one fixture at a time, when it is first requested). Recording times are
+printed in the terminal summary ("mirrorgen recordings").
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import importlib.util
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] == "egl":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+HAVE_ROBOSUITE = importlib.util.find_spec("robosuite") is not None
+
+#: fixture name -> record_dataset arguments
+FIXTURE_SPECS = {
+    "stack_lowdim": dict(task="Stack", n_demos=30, side="left", seed=0),
+    "square_lowdim": dict(task="NutAssemblySquare", n_demos=30, side="left", seed=0),
+    "stack_images": dict(task="Stack", n_demos=2, side="left", seed=1,
+                         cameras=("agentview", "robot0_eye_in_hand"), image_size=84),
+    "lift_lowdim": dict(task="Lift", n_demos=5, side="left", seed=0),
+}
+# longest first, so two workers finish at about the same time
+_SUBMIT_ORDER = ("square_lowdim", "stack_images", "stack_lowdim", "lift_lowdim")
+
+#: name -> record_dataset summary (``seconds`` is the recording time inside its process)
+RECORDINGS: dict[str, dict] = {}
+
+
+def _wanted(item) -> set[str]:
+    """Recording fixtures a collected test uses: by argument name, or as a parametrize value
+    naming one (tests that call ``request.getfixturevalue(name)``)."""
+    names = {n for n in getattr(item, "fixturenames", ()) if n in FIXTURE_SPECS}
+    callspec = getattr(item, "callspec", None)
+    if callspec is not None:
+        names |= {v for v in callspec.params.values() if isinstance(v, str) and v in FIXTURE_SPECS}
+    return names
+
+
+class _Recorder:
+    """Starts the recordings (in worker processes or in-process) and hands out paths."""
+
+    def __init__(self, session, tmp_path_factory):
+        self.tmp = tmp_path_factory
+        self.paths: dict[str, Path] = {}
+        self.futures: dict[str, cf.Future] = {}
+        self.t0 = time.perf_counter()
+        self.wall: float | None = None
+        jobs = int(os.environ.get("MIRRORGEN_TEST_JOBS", min(2, os.cpu_count() or 1)))
+        self.pool = None
+        needed = {n for item in session.items for n in _wanted(item)}
+        if jobs > 1 and len(needed) > 1:
+            self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+            for name in _SUBMIT_ORDER:
+                if name in needed:
+                    self._submit(name)
+
+    def _path(self, name: str) -> Path:
+        if name not in self.paths:
+            self.paths[name] = self.tmp.mktemp(name) / f"{name}.hdf5"
+        return self.paths[name]
+
+    def _submit(self, name: str) -> None:
+        from mirrorgen.validators.record import record_dataset
+
+        spec = dict(FIXTURE_SPECS[name])
+        self.futures[name] = self.pool.submit(record_dataset, self._path(name), spec.pop("task"),
+                                              spec.pop("n_demos"), progress=False, **spec)
+
+    def get(self, name: str) -> Path:
+        if name not in RECORDINGS:
+            if self.pool is not None:
+                if name not in self.futures:
+                    self._submit(name)
+                RECORDINGS[name] = self.futures[name].result()
+            else:
+                from mirrorgen.validators.record import record_dataset
+
+                spec = dict(FIXTURE_SPECS[name])
+                RECORDINGS[name] = record_dataset(self._path(name), spec.pop("task"), spec.pop("n_demos"),
+                                                  progress=False, **spec)
+            if all(n in RECORDINGS for n in self.futures):
+                self.wall = time.perf_counter() - self.t0
+        return self.paths[name]
+
+    def close(self) -> None:
+        if self.pool is None:
+            return
+        for fut in self.futures.values():
+            fut.cancel()
+        # terminate only our own workers that are still recording (interrupted session)
+        procs = list(getattr(self.pool, "_processes", {}).values())
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive() and any(not f.done() for f in self.futures.values()):
+                proc.terminate()
+        self.pool = None
+
+
+_RECORDER: _Recorder | None = None
+
+
+def _recording(request, tmp_path_factory, name: str) -> Path:
+    global _RECORDER
+    if not HAVE_ROBOSUITE:
+        pytest.skip("robosuite is not installed (pip install 'mirrorgen[sim]')")
+    if _RECORDER is None:
+        _RECORDER = _Recorder(request.session, tmp_path_factory)
+    return _RECORDER.get(name)
+
+
+@pytest.fixture(scope="session")
+def stack_lowdim(request, tmp_path_factory) -> Path:
+    """30 Stack demos, both cubes on the robot's left (y > 0), no cameras."""
+    return _recording(request, tmp_path_factory, "stack_lowdim")
+
+
+@pytest.fixture(scope="session")
+def square_lowdim(request, tmp_path_factory) -> Path:
+    """30 NutAssemblySquare demos, square nut on the left (robosuite's default side)."""
+    return _recording(request, tmp_path_factory, "square_lowdim")
+
+
+@pytest.fixture(scope="session")
+def stack_images(request, tmp_path_factory) -> Path:
+    """2 Stack demos (left) with agentview and robot0_eye_in_hand 84x84 images."""
+    return _recording(request, tmp_path_factory, "stack_images")
+
+
+@pytest.fixture(scope="session")
+def lift_lowdim(request, tmp_path_factory) -> Path:
+    """5 Lift demos, cube on the left, no cameras."""
+    return _recording(request, tmp_path_factory, "lift_lowdim")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _RECORDER is not None:
+        _RECORDER.close()
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if not RECORDINGS:
+        return
+    tr = terminalreporter
+    tr.section("mirrorgen recordings")
+    total = 0.0
+    for name, s in RECORDINGS.items():
+        total += s["seconds"]
+        tr.write_line(
+            f"{name:14s} {s['task']:18s} demos={s['demos']:3d} attempts={s['attempts']:3d} "
+            f"success={s['success_rate']:.0%} steps={s['steps']:5d} "
+            f"time={s['seconds']:6.1f}s ({s['seconds'] / s['demos']:.2f}s/demo)")
+    wall = _RECORDER.wall if _RECORDER is not None else None
+    line = f"recording time {total:.1f}s summed"
+    if wall is not None and _RECORDER.futures:
+        line += f", {wall:.1f}s wall with {len(_RECORDER.futures)} recordings in parallel workers"
+    tr.write_line(line)

@@ -1,0 +1,488 @@
+"""Scripted demonstrators for robosuite single-arm tasks (Panda, OSC_POSE delta control).
+
+Each policy is a small state machine that reads the *true* poses from the simulator (the
+gripper site, object bodies and sites, the pegs) and emits robosuite's 7-D OSC_POSE delta
+action::
+
+    [dx, dy, dz, rx, ry, rz, gripper]
+
+with the first six in [-1, 1] (the controller scales them by ``output_max``: 0.05 m and
+0.5 rad, axis-angle in the world frame) and ``gripper`` -1 open / +1 closed.
+
+The gripper is kept pointing straight down; only its yaw about world z changes. In
+robosuite 1.4's Panda model the fingers close along the gripper site's local x axis, which
+at the nominal downward pose points along world +y (:data:`R_DOWN`).
+
+Policies are deterministic functions of the sim state (optional action noise draws from the
+``rng`` passed in), so a recording is reproducible from its seed.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Bumped whenever a policy's behaviour changes (recorded in ``mirrorgen_record``).
+POLICY_VERSION = "1"
+
+#: Nominal gripper-site orientation (columns = site axes in world): x -> +y (closing axis),
+#: y -> +x, z -> -z (pointing down).
+R_DOWN = np.array([[0.0, 1.0, 0.0],
+                   [1.0, 0.0, 0.0],
+                   [0.0, 0.0, -1.0]])
+
+POS_SCALE = 0.05  # OSC_POSE output_max for position (m per unit action)
+ROT_SCALE = 0.5   # OSC_POSE output_max for rotation (rad per unit action)
+OPEN, CLOSE = -1.0, 1.0
+
+
+def wrap(angle: float, period: float = 2 * math.pi) -> float:
+    """``angle`` wrapped to (-period/2, period/2]."""
+    half = period / 2
+    a = (angle + half) % period - half
+    return half if a == -half else a
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def axis_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle) of rotation matrix ``R``."""
+    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = math.acos(cos)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-8:
+        return 0.5 * v
+    if math.pi - angle < 1e-4:  # near pi: use the symmetric part
+        axis = np.sqrt(np.maximum((np.diag(R) + 1.0) / 2.0, 0.0))
+        i = int(np.argmax(axis))
+        axis = (R[:, i] + np.eye(3)[:, i]) / 2.0
+        axis /= np.linalg.norm(axis)
+        return axis * angle
+    return v / (2.0 * math.sin(angle)) * angle
+
+
+def body_yaw(xmat: np.ndarray) -> float:
+    """Yaw (about world z) of a body whose orientation matrix is ``xmat`` (3x3)."""
+    return math.atan2(xmat[1, 0], xmat[0, 0])
+
+
+class ScriptedPolicy:
+    """Base class: gripper-site servoing helpers and the phase bookkeeping.
+
+    Call :meth:`reset` after every ``env.reset()``; call :meth:`act` once per step. The
+    policy reads the sim directly, so call ``env.sim.forward()`` after ``env.step`` if you
+    want it to see positions at the stepped state (the recorder does; it does not change
+    the trajectory, robosuite forwards before every substep anyway).
+    """
+
+    task = ""
+    #: proportional gains (fraction of the error commanded per step, before scaling)
+    kp_pos = 10.0
+    kp_rot = 2.0
+    max_pos_action = 1.0
+    max_rot_action = 1.0
+
+    def __init__(self, env, *, rng: np.random.Generator | None = None, noise: float = 0.0):
+        self.env = env
+        self.rng = rng
+        self.noise = float(noise)
+        self.phase = "start"
+        self.phase_steps = 0
+        self.steps = 0
+
+    # -- sim readouts --------------------------------------------------------------------
+    @property
+    def sim(self):
+        return self.env.sim
+
+    @property
+    def robot(self):
+        return self.env.robots[0]
+
+    def eef_pos(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xpos[self.robot.eef_site_id])
+
+    def eef_mat(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xmat[self.robot.eef_site_id]).reshape(3, 3)
+
+    def eef_yaw(self) -> float:
+        M = self.eef_mat() @ R_DOWN.T
+        return math.atan2(M[1, 0], M[0, 0])
+
+    def body_pos(self, body_id: int) -> np.ndarray:
+        return np.array(self.sim.data.body_xpos[body_id])
+
+    def body_mat(self, body_id: int) -> np.ndarray:
+        return np.array(self.sim.data.body_xmat[body_id]).reshape(3, 3)
+
+    def gripper_closed_amount(self) -> np.ndarray:
+        qpos_ids = self.robot._ref_gripper_joint_pos_indexes
+        return np.array(self.sim.data.qpos[qpos_ids])
+
+    def gripper_qvel(self) -> np.ndarray:
+        return np.array(self.sim.data.qvel[self.robot._ref_gripper_joint_vel_indexes])
+
+    # -- action helpers ------------------------------------------------------------------
+    def servo(self, target_pos, target_yaw: float, gripper: float, *, max_pos: float | None = None,
+              xy_first: float = 0.0) -> np.ndarray:
+        """Action moving the gripper site towards ``target_pos`` with yaw ``target_yaw``.
+
+        ``xy_first`` > 0 slows the vertical motion while the horizontal error exceeds it
+        (descending onto a grasp point or a peg without sweeping sideways).
+        """
+        err = np.asarray(target_pos, dtype=float) - self.eef_pos()
+        dpos = self.kp_pos * err / POS_SCALE
+        if xy_first > 0:
+            xy_err = float(np.linalg.norm(err[:2]))
+            dpos[2] *= float(np.clip(2.0 - xy_err / xy_first, 0.15, 1.0))
+        lim = self.max_pos_action if max_pos is None else max_pos
+        norm = np.linalg.norm(dpos)
+        if norm > lim:
+            dpos *= lim / norm
+        R_target = rot_z(target_yaw) @ R_DOWN
+        rot_err = axis_angle(R_target @ self.eef_mat().T)
+        drot = np.clip(self.kp_rot * rot_err / ROT_SCALE, -self.max_rot_action, self.max_rot_action)
+        action = np.concatenate([dpos, drot, [gripper]])
+        if self.noise > 0 and self.rng is not None:
+            action[:6] += self.rng.normal(scale=self.noise, size=6)
+        action[:6] = np.clip(action[:6], -1.0, 1.0)
+        return action
+
+    def holding(self) -> bool:
+        """Fingers stopped on something (fully closed is about 0.0 per finger)."""
+        q = self.gripper_closed_amount()
+        return float(q[0] - q[1]) > 0.008
+
+    max_regrasps = 2
+
+    def check_regrasp(self, carrying_phases) -> None:
+        """Restart from the approach if the fingers closed on nothing while carrying."""
+        if self.phase in carrying_phases and not self.holding() and self.regrasps < self.max_regrasps:
+            self.regrasps += 1
+            self.goto("reopen")
+
+    def reopen_action(self) -> np.ndarray | None:
+        """Open and back off 1 cm up for 8 steps, then go back to the approach."""
+        if self.phase != "reopen":
+            return None
+        if self.phase_steps < 8:
+            return self.servo(self.eef_pos() + [0.0, 0.0, 0.01], self.eef_yaw(), OPEN)
+        self.goto("approach")
+        return None
+
+    def yaw_error(self, target_yaw: float) -> float:
+        return abs(wrap(target_yaw - self.eef_yaw()))
+
+    def goto(self, phase: str) -> None:
+        self.phase = phase
+        self.phase_steps = 0
+
+    def reset(self) -> None:
+        self.phase_steps = 0
+        self.steps = 0
+        self.regrasps = 0
+        self.goto(self.first_phase())
+
+    def first_phase(self) -> str:
+        return "approach"
+
+    def act(self) -> np.ndarray:
+        action = self._act()
+        self.phase_steps += 1
+        self.steps += 1
+        return np.asarray(action, dtype=np.float64)
+
+    def _act(self) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def done(self) -> bool:
+        """True once the script has nothing left to do."""
+        return self.phase == "idle"
+
+
+class _PickMixin:
+    """Approach / descend / grasp / lift phases on one graspable point with a yaw."""
+
+    approach_height = 0.08
+    grasp_steps = 10
+    xy_tol = 0.006
+    z_tol = 0.006
+    yaw_tol = 0.06
+
+    def pick_phases(self, grasp_point, grasp_yaw) -> np.ndarray | None:
+        """Return an action while approaching, descending or closing; None once grasped."""
+        above = np.array(grasp_point) + [0.0, 0.0, self.approach_height]
+        if self.phase == "approach":
+            xy_err = np.linalg.norm(above[:2] - self.eef_pos()[:2])
+            if (xy_err < 0.01 and self.yaw_error(grasp_yaw) < self.yaw_tol) or self.phase_steps > 80:
+                self.goto("descend")
+            else:
+                return self.servo(above, grasp_yaw, OPEN)
+        if self.phase == "descend":
+            err = np.asarray(grasp_point) - self.eef_pos()
+            if (np.linalg.norm(err[:2]) < self.xy_tol and abs(err[2]) < self.z_tol) or self.phase_steps > 60:
+                self.goto("grasp")
+            else:
+                return self.servo(grasp_point, grasp_yaw, OPEN, max_pos=0.6, xy_first=0.004)
+        if self.phase == "grasp":
+            if self.phase_steps >= self.grasp_steps:
+                self.goto("lift")
+                self._lift_xy = self.eef_pos()[:2]
+            else:
+                return self.servo(grasp_point, grasp_yaw, CLOSE, max_pos=0.3)
+        return None
+
+
+class LiftPolicy(ScriptedPolicy, _PickMixin):
+    """Lift: grasp the cube and raise it 15 cm."""
+
+    task = "Lift"
+
+    def reset(self) -> None:
+        super().reset()
+        self.cube_id = self.sim.model.body_name2id(self.env.cube.root_body)
+
+    def _act(self):
+        cube = self.body_pos(self.cube_id)
+        yaw = wrap(body_yaw(self.body_mat(self.cube_id)), math.pi / 2)
+        self.check_regrasp(("lift",))
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            self._grasp = (cube, yaw)
+            action = self.pick_phases(cube, yaw)
+            if action is not None:
+                return action
+        cube_g, yaw_g = self._grasp
+        target = np.array([*self._lift_xy, cube_g[2] + 0.15])
+        if self.phase == "lift" and (self.eef_pos()[2] > target[2] - 0.01 or self.phase_steps > 60):
+            self.goto("idle")
+        return self.servo(target, yaw_g, CLOSE)  # lift, then hold the cube up
+
+
+class StackPolicy(ScriptedPolicy, _PickMixin):
+    """Stack: pick cubeA, carry it above cubeB, lower it on top, release, retreat."""
+
+    task = "Stack"
+    carry_clearance = 0.04
+
+    def reset(self) -> None:
+        super().reset()
+        self.a_id = self.sim.model.body_name2id(self.env.cubeA.root_body)
+        self.b_id = self.sim.model.body_name2id(self.env.cubeB.root_body)
+        self.a_half = float(self.env.cubeA.size[2])
+        self.b_half = float(self.env.cubeB.size[2])
+
+    def grasp_yaw(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Gripper yaw closing across two faces of cubeA.
+
+        Of the two face pairs, take the one with the smaller turn, unless cubeB is close
+        (< 10 cm): then close across the pair whose finger axis is most perpendicular to
+        the direction to cubeB, so an open finger does not land on cubeB.
+        """
+        base = body_yaw(self.body_mat(self.a_id))
+        options = [wrap(base, math.pi / 2), wrap(wrap(base, math.pi / 2) + math.pi / 2, math.pi)]
+        d = (b - a)[:2]
+        dist = float(np.linalg.norm(d))
+        if dist >= 0.10:
+            return options[0]
+        d /= max(dist, 1e-9)
+
+        def along(yaw):  # |cos| between the finger axis (-sin, cos) and the direction to B
+            return abs(-math.sin(yaw) * d[0] + math.cos(yaw) * d[1])
+
+        return min(options, key=lambda y: (round(along(y), 3), abs(y)))
+
+    def _act(self):
+        a = self.body_pos(self.a_id)
+        b = self.body_pos(self.b_id)
+        self.check_regrasp(("lift", "carry", "lower"))
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            yaw = self.grasp_yaw(a, b)
+            self._yaw = yaw
+            action = self.pick_phases(a, yaw)
+            if action is not None:
+                return action
+        yaw = self._yaw
+        eef = self.eef_pos()
+        offset = eef - a  # gripper site relative to cubeA's centre (measured, closed loop)
+        stack_z = b[2] + self.b_half + self.a_half  # cubeA centre when resting on cubeB
+        carry_z = stack_z + self.carry_clearance
+        if self.phase == "lift":
+            target = np.array([*self._lift_xy, carry_z + offset[2]])
+            if a[2] > carry_z - 0.01 or self.phase_steps > 60:
+                self.goto("carry")
+            else:
+                return self.servo(target, yaw, CLOSE)
+        if self.phase == "carry":
+            target = np.array([b[0] + offset[0], b[1] + offset[1], carry_z + offset[2]])
+            if np.linalg.norm(a[:2] - b[:2]) < 0.004 or self.phase_steps > 100:
+                self.goto("lower")
+            else:
+                return self.servo(target, yaw, CLOSE)
+        if self.phase == "lower":
+            target = np.array([b[0] + offset[0], b[1] + offset[1], stack_z + 0.004 + offset[2]])
+            if a[2] < stack_z + 0.008 or self.phase_steps > 40:
+                self.goto("release")
+            else:
+                return self.servo(target, yaw, CLOSE, max_pos=0.5)
+        if self.phase == "release":
+            if self.phase_steps >= 8:
+                self.goto("retreat")
+                self._retreat_from = eef.copy()
+            else:
+                return np.array([0, 0, 0, 0, 0, 0, OPEN], dtype=float)
+        if self.phase == "retreat":
+            target = self._retreat_from + [0.0, 0.0, 0.08]
+            if eef[2] > target[2] - 0.01:
+                self.goto("idle")
+            return self.servo(target, yaw, OPEN)
+        return np.array([0, 0, 0, 0, 0, 0, OPEN], dtype=float)
+
+
+class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
+    """NutAssemblySquare: grasp the square nut by its handle, put it over peg1, drop it.
+
+    The gripper closes across the handle (yaw from the nut's orientation), at the middle of
+    the part of the handle that sticks out of the nut's ring so the fingers clear the ring.
+    While carrying, the gripper turns so that the nut's sides line up with the square peg
+    (nut yaw a multiple of 90 degrees), and the nut's *centre* (its body origin, not the
+    handle) is servoed above peg1 before descending. A failed grasp (fingers closed on
+    nothing) restarts from the approach; a nut that sits on the peg top instead of sliding
+    down is lifted and lined up again.
+    """
+
+    task = "NutAssemblySquare"
+    approach_height = 0.07
+    grasp_steps = 10
+    grasp_along_handle = 0.062  # m from the nut centre along its local x (handle: 0.029-0.079)
+    carry_z = 1.0        # nut centre height while carrying (peg1 top is at 0.95)
+    release_z = 0.862    # nut centre height at which the gripper opens (success: < 0.87)
+    max_reinserts = 2
+
+    def reset(self) -> None:
+        super().reset()
+        nut = self.env.nuts[self.env.nut_id]
+        self.nut_id = self.sim.model.body_name2id(nut.root_body)
+        self.handle_sid = self.sim.model.site_name2id(nut.important_sites["handle"])
+        self.peg_id = self.env.peg1_body_id
+        self._target_nut_yaw = None
+        self.reinserts = 0
+
+    def choose_nut_yaw(self, nut_yaw: float) -> float:
+        """Nut yaw to carry with: its sides parallel to the square peg's.
+
+        Of the four multiples of 90 degrees, take the cheapest: the turn (rad) plus a reach
+        penalty for where the gripper must be when the nut is on peg1 (the handle points
+        along the nut's yaw). The handle pointing towards the robot (-x) keeps the gripper
+        6 cm closer than peg1; pointing away (+x) puts it at the edge of the Panda's
+        workspace, sideways (+-y) is in between. Gripper yaws beyond +-100 degrees are
+        avoided (the wrist winds into awkward postures).
+        """
+        grasp_yaw = self.eef_yaw()
+        peg = self.body_pos(self.peg_id)[:2]
+        base = np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(self.robot.robot_model.root_body)])[:2]
+        best, best_cost = None, None
+        for target in (math.pi, math.pi / 2, -math.pi / 2, 0.0):
+            turn = wrap(target - nut_yaw)
+            final = grasp_yaw + turn
+            grip_xy = peg + self.grasp_along_handle * np.array([math.cos(target), math.sin(target)])
+            reach = float(np.linalg.norm(grip_xy - base))
+            cost = abs(turn) + 8.0 * max(0.0, reach - 0.74)
+            cost += 10.0 if abs(final) > math.radians(100) else 0.0
+            cost += 10.0 if reach > 0.83 else 0.0
+            if best_cost is None or cost < best_cost:
+                best, best_cost = target, cost
+        return best
+
+    def _act(self):
+        nut = self.body_pos(self.nut_id)
+        R_nut = self.body_mat(self.nut_id)
+        nut_yaw = body_yaw(R_nut)
+        peg = self.body_pos(self.peg_id)
+        eef = self.eef_pos()
+        self.check_regrasp(("lift", "carry", "insert"))
+        if self.phase == "reopen":
+            self._target_nut_yaw = None
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            # fingers close along the nut's local y axis (across the handle)
+            yaw = wrap(nut_yaw, math.pi)
+            self._yaw = yaw
+            handle_z = float(self.sim.data.site_xpos[self.handle_sid][2])
+            grasp = nut + R_nut[:, 0] * self.grasp_along_handle
+            grasp[2] = handle_z + 0.002
+            action = self.pick_phases(grasp, yaw)
+            if action is not None:
+                return action
+        if self._target_nut_yaw is None:
+            self._target_nut_yaw = self.choose_nut_yaw(nut_yaw)
+        # gripper yaw that brings the nut to its target yaw (closed loop on the nut's yaw)
+        yaw = self.eef_yaw() + wrap(self._target_nut_yaw - nut_yaw)
+        offset = eef - nut
+        if self.phase == "lift":
+            target = np.array([*self._lift_xy, self.carry_z + offset[2]])
+            if nut[2] > self.carry_z - 0.015 or self.phase_steps > 60:
+                self.goto("carry")
+            else:
+                return self.servo(target, yaw, CLOSE)
+        if self.phase == "carry":
+            target = np.array([peg[0] + offset[0], peg[1] + offset[1], self.carry_z + offset[2]])
+            aligned = (np.linalg.norm(nut[:2] - peg[:2]) < 0.003
+                       and abs(wrap(self._target_nut_yaw - nut_yaw)) < 0.05)
+            if aligned or self.phase_steps > 120:
+                self.goto("insert")
+            else:
+                return self.servo(target, yaw, CLOSE)
+        if self.phase == "insert":
+            target = np.array([peg[0] + offset[0], peg[1] + offset[1], self.release_z - 0.01 + offset[2]])
+            stuck = self.phase_steps > 50 and nut[2] > self.release_z + 0.03  # resting on the peg top
+            if stuck and self.reinserts < self.max_reinserts:
+                self.reinserts += 1
+                self.goto("carry")  # lift back to the carry height and line up again
+            elif nut[2] < self.release_z or self.phase_steps > 80:
+                self.goto("release")
+            else:
+                return self.servo(target, yaw, CLOSE, max_pos=0.3, xy_first=0.002)
+        if self.phase == "release":
+            q = self.gripper_closed_amount()
+            if (self.phase_steps >= 4 and float(q[0] - q[1]) > 0.07) or self.phase_steps >= 15:
+                self.goto("retreat")
+                self._retreat_from = eef.copy()
+                self._retreat_yaw = self.eef_yaw()
+            else:
+                return self.servo(eef, self.eef_yaw(), OPEN, max_pos=0.0)
+        if self.phase == "retreat":
+            target = self._retreat_from + [0.0, 0.0, 0.1]
+            if eef[2] > target[2] - 0.01:
+                self.goto("idle")
+            return self.servo(target, self._retreat_yaw, OPEN)
+        return self.servo(eef, self.eef_yaw(), OPEN, max_pos=0.0)
+
+
+POLICIES = {
+    "Lift": LiftPolicy,
+    "Stack": StackPolicy,
+    "NutAssemblySquare": NutAssemblySquarePolicy,
+}
+
+
+def make_policy(task: str, env, **kwargs) -> ScriptedPolicy:
+    """The scripted policy for ``task`` bound to ``env`` (call ``.reset()`` after env.reset)."""
+    try:
+        cls = POLICIES[task]
+    except KeyError:
+        from mirrorgen.errors import UsageError
+        raise UsageError(f"no scripted policy for task {task!r}",
+                         hint=f"scripted tasks: {', '.join(sorted(POLICIES))}") from None
+    return cls(env, **kwargs)
