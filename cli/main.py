@@ -5,6 +5,7 @@ import click
 
 from mirrorgen import __version__
 from mirrorgen.cli.inspect_cmd import inspect_command
+from mirrorgen.cli.merge_cmd import merge_command
 from mirrorgen.cli.mirror_cmd import mirror_command
 from mirrorgen.cli.record_cmd import record_command
 
@@ -20,5 +21,6 @@ def main() -> None:
 
 
 main.add_command(inspect_command)
+main.add_command(merge_command)
 main.add_command(mirror_command)
 main.add_command(record_command)

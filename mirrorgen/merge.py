@@ -1,0 +1,356 @@
+"""`mirrorgen merge`: originals and their mirrored twins in one robomimic file.
+
+robomimic trains on one HDF5 file, so ``merge`` writes SOURCE and its TWIN (made by
+``mirrorgen mirror``) into one::
+
+    data/                  attrs: total (recomputed), env_args (SOURCE's = TWIN's), SOURCE's
+                           other attrs, mirrorgen (JSON provenance of the merge)
+        demo_0 .. demo_{n-1}     SOURCE's demos in source order (sorted by integer index)
+        demo_n .. demo_{2n-1}    their twins, same order
+                           each with attrs mirrorgen_origin ("original" / "mirrored") and
+                           mirrorgen_source_demo (the demo's name in SOURCE, e.g. "demo_3")
+    mask/<key>             each SOURCE mask, now listing its demos *and* their twins
+    mask/original          the originals;  mask/mirrored  the twins
+    mask/<name>            optional: the first N originals and the first K twins
+
+Before writing, TWIN is checked to be the twin of SOURCE: its ``data.attrs["mirrorgen"]``
+``source_digest`` equals SOURCE's BLAKE2b digest (skippable), it has the same demos with the
+same lengths, the same keys (shape, dtype) in every demo, and the same ``env_args``.
+
+Demo groups are copied with HDF5's object copy (``h5py.Group.copy``): every dataset keeps
+its dtype, chunks, compression and attributes, bytes are copied without decoding, and only
+one demo is in flight at a time. The output is written beside the target and renamed into
+place (:mod:`mirrorgen.atomic`); the inputs are only ever opened read-only.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mirrorgen import __version__, dataset
+from mirrorgen.atomic import atomic_output
+from mirrorgen.errors import MirrorgenError, UsageError
+from mirrorgen.progress import progress_bar
+from mirrorgen.twin import _copy_attrs, _datasets, _json_attr, episode_arrays, file_digest
+
+log = logging.getLogger("mirrorgen")
+
+ORIGIN_ATTR = "mirrorgen_origin"
+SOURCE_DEMO_ATTR = "mirrorgen_source_demo"
+ORIGINAL, MIRRORED = "original", "mirrored"
+#: masks every merged file gets
+HALF_MASKS = (ORIGINAL, MIRRORED)
+_MASK_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
+
+
+@dataclass(frozen=True)
+class FilterKey:
+    """``--filter-key NAME=N,K``: mask NAME lists the first N originals and the first K twins."""
+
+    name: str
+    originals: int
+    mirrored: int
+
+    def as_json(self) -> dict[str, int]:
+        return {"originals": self.originals, "mirrored": self.mirrored}
+
+
+def parse_filter_key(text: str) -> FilterKey:
+    """``"NAME=N,K"`` -> :class:`FilterKey` (a :class:`UsageError` if malformed)."""
+    name, eq, counts = str(text).partition("=")
+    name = name.strip()
+    parts = counts.split(",")
+    try:
+        n, k = (int(p) for p in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        n = k = None
+    if not eq or n is None or k is None:
+        raise UsageError(f"--filter-key must look like NAME=N,K (e.g. few=10,5), got {text!r}")
+    _check_mask_name(name, f"--filter-key {text!r}")
+    if n < 0 or k < 0 or n + k == 0:
+        raise UsageError(f"--filter-key {text!r}: N and K must be >= 0 and not both 0")
+    return FilterKey(name, n, k)
+
+
+def _check_mask_name(name: str, what: str) -> None:
+    if not _MASK_NAME_RE.match(name):
+        raise UsageError(f"{what}: invalid filter key name {name!r}",
+                         hint="use letters, digits, '_', '-' and '.', not starting with '.' or '-'")
+
+
+@dataclass
+class MergeOptions:
+    """What the user chose (CLI flags)."""
+
+    overwrite: bool = False
+    check_digest: bool = True
+    filter_keys: tuple[FilterKey, ...] = field(default_factory=tuple)
+
+
+# ---------------------------------------------------------------------------------------------
+# checks
+# ---------------------------------------------------------------------------------------------
+
+def _same_path(a: Path, b: Path) -> bool:
+    if a.resolve() == b.resolve():
+        return True
+    with contextlib.suppress(OSError):
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    return False
+
+
+def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
+    """Dotted path of the first place two JSON values differ (``None`` if equal)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            sub = f"{path}.{k}" if path else str(k)
+            if k not in a or k not in b:
+                return sub
+            diff = _first_difference(a[k], b[k], sub)
+            if diff is not None:
+                return diff
+        return None
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            diff = _first_difference(x, y, f"{path}[{i}]")
+            if diff is not None:
+                return diff
+        return None
+    return None if a == b else (path or "(whole value)")
+
+
+def _demo_layout(grp: h5py.Group) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Every dataset of a demo group: path -> (shape, dtype), metadata only."""
+    return {path: (tuple(ds.shape), ds.dtype.str) for path, ds in _datasets(grp)}
+
+
+def _check_data_entries(f: h5py.File, names: list[str], file: str) -> None:
+    if not names:
+        raise MirrorgenError("no demo_<i> groups under data/", file=file)
+    extra = [k for k in f["data"].keys() if k not in set(names)]
+    if extra:
+        raise MirrorgenError(f"unexpected entries under data/: {extra[:5]}", file=file, key=f"data/{extra[0]}",
+                             hint="merge expects robomimic files with only demo_<i> groups under data/")
+
+
+def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
+                check_digest: bool = True) -> dict[str, Any]:
+    """Check that ``ft`` is the mirrored twin of ``fs``; return the twin's provenance.
+
+    Raises a one-line :class:`MirrorgenError` naming the first mismatch.
+    """
+    s_file, t_file = str(source), str(twin)
+    names = dataset.demo_names(fs)
+    _check_data_entries(fs, names, s_file)
+    prov = _json_attr(ft["data"].attrs.get("mirrorgen"))
+    if isinstance(prov, dict) and prov.get("kind") == "merge":
+        raise MirrorgenError("is a merged file (mirrorgen merge output), not a twin", file=t_file, key="mirrorgen",
+                             hint="pass the output of mirrorgen mirror as TWIN")
+    if not isinstance(prov, dict) or not isinstance(prov.get("source_digest"), str):
+        has_own = isinstance(_json_attr(fs["data"].attrs.get("mirrorgen")), dict)
+        hint = ("SOURCE has one: are SOURCE and TWIN swapped?" if has_own
+                else f"make the twin with: mirrorgen mirror {source.name} TWIN.hdf5")
+        raise MirrorgenError("is not a mirrorgen twin: no data.attrs['mirrorgen'] with a source_digest",
+                             file=t_file, key="mirrorgen", hint=hint)
+    result = {"provenance": prov, "source_digest": None}
+    if check_digest:
+        digest = file_digest(source)
+        result["source_digest"] = digest
+        if prov["source_digest"] != digest:
+            made_from = prov.get("source_file") or "another file"
+            raise MirrorgenError(
+                f"is not a twin of {source.name}: it was mirrored from {made_from!r} "
+                f"({_short_digest(prov['source_digest'])}), {source.name} is {_short_digest(digest)}",
+                file=t_file, key="mirrorgen.source_digest",
+                hint="if SOURCE is a rewritten copy (e.g. h5repack) of the twin's source, pass --no-check")
+    t_names = dataset.demo_names(ft)
+    _check_data_entries(ft, t_names, t_file)
+    if t_names != names:
+        only_s = [n for n in names if n not in set(t_names)]
+        only_t = [n for n in t_names if n not in set(names)]
+        what = (f"{only_s[0]} is in {source.name} but not in the twin" if only_s
+                else f"{only_t[0]} is in the twin but not in {source.name}")
+        raise MirrorgenError(f"demos differ from {source.name}'s ({len(t_names)} vs {len(names)} demos): {what}",
+                             file=t_file, demo=(only_s or only_t)[0])
+    for name in names:
+        n_s = dataset.num_samples(fs, name, s_file)
+        n_t = dataset.num_samples(ft, name, t_file)
+        if n_s != n_t:
+            raise MirrorgenError(f"has {n_t} samples but {source.name} has {n_s}", file=t_file, demo=name,
+                                 key="num_samples")
+        a, b = _demo_layout(fs["data"][name]), _demo_layout(ft["data"][name])
+        if a != b:
+            key = next((k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)))
+            what = ("missing in the twin" if key not in b else f"not in {source.name}" if key not in a
+                    else f"shape/dtype {b[key][0]} {b[key][1]} vs {a[key][0]} {a[key][1]} in {source.name}")
+            raise MirrorgenError(f"keys differ from {source.name}'s: {what}", file=t_file, demo=name, key=key,
+                                 hint="every demo of a robomimic file needs the same keys; mirror without "
+                                      "--drop/--recentre to merge")
+    e_s, e_t = dataset.env_args(fs, s_file), dataset.env_args(ft, t_file)
+    if e_s != e_t:
+        raise MirrorgenError(f"env_args differ from {source.name}'s at {_first_difference(e_s, e_t)}",
+                             file=t_file, key="env_args", hint="both halves must come from the same environment")
+    return result
+
+
+def _short_digest(d: str) -> str:
+    return d[: len("blake2b:") + 12] + "..." if len(d) > len("blake2b:") + 12 else d
+
+
+def _read_masks(f: h5py.File, names: list[str], file: str) -> dict[str, list[str]]:
+    """``mask/<key>`` -> demo names (decoded), checked to name existing demos."""
+    if "mask" not in f:
+        return {}
+    known = set(names)
+    out: dict[str, list[str]] = {}
+    for key, obj in f["mask"].items():
+        if not isinstance(obj, h5py.Dataset):
+            raise MirrorgenError("is not a dataset of demo names", file=file, key=f"mask/{key}")
+        values = [v.decode("utf-8") if isinstance(v, bytes) else str(v) for v in np.asarray(obj[()]).reshape(-1)]
+        unknown = [v for v in values if v not in known]
+        if unknown:
+            raise MirrorgenError(f"names {unknown[0]!r}, which is not a demo under data/", file=file,
+                                 key=f"mask/{key}")
+        out[key] = values
+    return out
+
+
+def _write_mask(mask: h5py.Group, key: str, names: list[str], attrs_from: h5py.Dataset | None = None) -> None:
+    """Bytes array (dtype ``S``) sorted by demo index, as robomimic writes and reads masks."""
+    names = sorted(set(names), key=lambda n: int(n[len("demo_"):]))
+    width = max([len(n) for n in names] + [1])
+    ds = mask.create_dataset(key, data=np.array([n.encode("ascii") for n in names], dtype=f"S{width}"))
+    if attrs_from is not None:
+        _copy_attrs(attrs_from, ds)
+
+
+# ---------------------------------------------------------------------------------------------
+# the merge
+# ---------------------------------------------------------------------------------------------
+
+def merge_files(source: str | Path, twin: str | Path, output: str | Path, options: MergeOptions | None = None, *,
+                zarr_path: str | Path | None = None, image_codec: str = "blosc",
+                progress: bool = True) -> dict[str, Any]:
+    """Write SOURCE's demos and then TWIN's into ``output`` (atomically). Returns a summary.
+
+    With ``zarr_path``, also write the merged store from the merged file: every merged demo as
+    one episode (``meta/episode_mirrored`` from its origin, ``meta/episode_source`` = the
+    demo's name in SOURCE), in the merged file's order.
+    """
+    options = options or MergeOptions()
+    source, twin, output = Path(source), Path(twin), Path(output)
+    zarr_target = Path(zarr_path) if zarr_path is not None else None
+    for target in (output, zarr_target):
+        if target is None:
+            continue
+        for inp in (source, twin):
+            if _same_path(target, inp):
+                raise MirrorgenError("output is an input: mirrorgen never writes to its inputs", file=str(target))
+    if zarr_target is not None and _same_path(zarr_target, output):
+        raise MirrorgenError("the zarr store and the HDF5 output are the same path", file=str(zarr_target))
+    seen: set[str] = set()
+    for fk in options.filter_keys:
+        if fk.name in seen:
+            raise UsageError(f"--filter-key {fk.name!r} given twice")
+        seen.add(fk.name)
+
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        fs = stack.enter_context(dataset.open_dataset(source))
+        ft = stack.enter_context(dataset.open_dataset(twin))
+        checked = verify_twin(fs, ft, source, twin, check_digest=options.check_digest)
+        names = dataset.demo_names(fs)
+        n = len(names)
+        s_masks = _read_masks(fs, names, str(source))
+        t_masks = _read_masks(ft, names, str(twin))
+        if t_masks != s_masks:
+            log.warning("warning: %s's masks differ from %s's; %s's masks are used for both halves",
+                        twin.name, source.name, source.name)
+        for key in HALF_MASKS:
+            if key in s_masks:
+                raise MirrorgenError(f"already has a mask named {key!r}, which merge writes itself", file=str(source),
+                                     key=f"mask/{key}", hint="rename or delete that mask (is SOURCE already merged?)")
+        for fk in options.filter_keys:
+            if fk.name in s_masks or fk.name in HALF_MASKS:
+                raise UsageError(f"--filter-key {fk.name!r}: a mask of that name already exists "
+                                 f"({', '.join(sorted([*s_masks, *HALF_MASKS]))})")
+            if fk.originals > n or fk.mirrored > n:
+                raise UsageError(f"--filter-key {fk.name}={fk.originals},{fk.mirrored}: the file has only {n} "
+                                 f"originals and {n} twins")
+
+        original_name = {old: f"demo_{i}" for i, old in enumerate(names)}
+        mirrored_name = {old: f"demo_{n + i}" for i, old in enumerate(names)}
+        provenance = {
+            "kind": "merge",
+            "mirrorgen_version": __version__,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            # nested, not top-level like a twin's, so a merged file never passes for a twin
+            "inputs": {"source": {"file": source.name, "digest": checked["source_digest"],
+                                  "digest_checked": options.check_digest},
+                       "twin": {"file": twin.name}},
+            "layout": {"original": ["demo_0", f"demo_{n - 1}"], "mirrored": [f"demo_{n}", f"demo_{2 * n - 1}"],
+                       "order": "source order (integer demo index); twins in the same order"},
+            "masks": sorted([*s_masks, *HALF_MASKS, *(fk.name for fk in options.filter_keys)]),
+            "filter_keys": {fk.name: fk.as_json() for fk in options.filter_keys},
+            "twin_mirrorgen": checked["provenance"],
+            "source_mirrorgen": _json_attr(fs["data"].attrs.get("mirrorgen")),
+        }
+
+        tmp = stack.enter_context(atomic_output(output, overwrite=options.overwrite))
+        store = None
+        if zarr_target is not None:
+            from mirrorgen.zarr_store import ZarrEpisodeWriter
+
+            # entered after the HDF5 temporary: it is finalised first, and if that fails the
+            # HDF5 output is discarded too
+            store = stack.enter_context(ZarrEpisodeWriter(zarr_target, overwrite=options.overwrite,
+                                                          image_codec=image_codec, attrs=provenance))
+        out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
+        _copy_attrs(fs, out)
+        data = out.create_group("data", track_order=True)
+        total = 0
+        jobs = [(fs, old, original_name[old], ORIGINAL) for old in names]
+        jobs += [(ft, old, mirrored_name[old], MIRRORED) for old in names]
+        for f, old, new, origin in progress_bar(jobs, desc="merge", enabled=progress):
+            f.copy(f["data"][old], data, name=new)
+            grp = data[new]
+            grp.attrs[ORIGIN_ATTR] = origin
+            grp.attrs[SOURCE_DEMO_ATTR] = old
+            if "num_samples" not in grp.attrs:
+                grp.attrs["num_samples"] = int(grp["actions"].shape[0])
+            total += int(grp.attrs["num_samples"])
+            if store is not None:
+                lazy = {path: ds for path, ds in _datasets(grp)}
+                store.add_episode({k: v[()] for k, v in episode_arrays(lazy).items()},
+                                  mirrored=origin == MIRRORED, source=old)
+
+        mask = out.create_group("mask", track_order=True)
+        mask_sizes: dict[str, int] = {}
+        for key, members in s_masks.items():
+            both = [original_name[m] for m in members] + [mirrored_name[m] for m in members]
+            _write_mask(mask, key, both, attrs_from=fs["mask"][key])
+        _write_mask(mask, ORIGINAL, list(original_name.values()))
+        _write_mask(mask, MIRRORED, list(mirrored_name.values()))
+        for fk in options.filter_keys:
+            _write_mask(mask, fk.name, [original_name[m] for m in names[: fk.originals]]
+                        + [mirrored_name[m] for m in names[: fk.mirrored]])
+        for key in mask:
+            mask_sizes[key] = int(mask[key].shape[0])
+
+        _copy_attrs(fs["data"], data, skip=("mirrorgen", "total"))
+        data.attrs["total"] = total
+        data.attrs["mirrorgen"] = json.dumps(provenance)
+    return {"source": str(source), "twin": str(twin), "output": str(output), "originals": n, "mirrored": n,
+            "demos": 2 * n, "steps": total, "masks": mask_sizes, "source_digest_checked": options.check_digest,
+            "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None}
