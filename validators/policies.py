@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 #: Bumped whenever a policy's behaviour changes (recorded in ``mirrorgen_record``).
-POLICY_VERSION = "1"
+POLICY_VERSION = "2"
 
 #: Nominal gripper-site orientation (columns = site axes in world): x -> +y (closing axis),
 #: y -> +x, z -> -z (pointing down).
@@ -375,6 +375,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         self.handle_sid = self.sim.model.site_name2id(nut.important_sites["handle"])
         self.peg_id = self.env.peg1_body_id
         self._target_nut_yaw = None
+        self._grasp_flip = None
         self.reinserts = 0
 
     def choose_nut_yaw(self, nut_yaw: float) -> float:
@@ -386,8 +387,16 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         6 cm closer than peg1; pointing away (+x) puts it at the edge of the Panda's
         workspace, sideways (+-y) is in between. Gripper yaws beyond +-100 degrees are
         avoided (the wrist winds into awkward postures).
+
+        Mirror safety: the Panda's last joint has limits +-2.8973 that are not symmetric about
+        its reference angle pi/4, so a twin is exact only while q7 stays inside
+        (-1.3265, 2.8973) (a demo that presses the wrist against its stop has a mirror that
+        would need a stop the robot does not have). A world-z turn of the pointing-down
+        gripper by ``turn`` moves q7 by about ``-turn``; targets whose predicted q7 leaves
+        (-1.0, 2.55) are avoided.
         """
         grasp_yaw = self.eef_yaw()
+        q7 = self.predicted_q7(self.body_pos(self.peg_id), 0.0)
         peg = self.body_pos(self.peg_id)[:2]
         base = np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(self.robot.robot_model.root_body)])[:2]
         best, best_cost = None, None
@@ -398,10 +407,23 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
             reach = float(np.linalg.norm(grip_xy - base))
             cost = abs(turn) + 8.0 * max(0.0, reach - 0.74)
             cost += 10.0 if abs(final) > math.radians(100) else 0.0
+            cost += 20.0 if not (-1.0 < q7 - turn < 2.55) else 0.0
             cost += 10.0 if reach > 0.83 else 0.0
             if best_cost is None or cost < best_cost:
                 best, best_cost = target, cost
         return best
+
+    def predicted_q7(self, target_xyz, turn: float) -> float:
+        """q7 after moving the pointing-down gripper over ``target_xyz`` and turning it by
+        ``turn`` about world z: the base joint swings by the change of bearing, and the
+        gripper's world yaw is q1 - q7 up to a constant, so q7 follows q1 and opposes ``turn``."""
+        idx = self.robot._ref_joint_pos_indexes
+        q7 = float(self.sim.data.qpos[idx[-1]])
+        base = self.sim.data.body_xpos[self.sim.model.body_name2id(self.robot.robot_model.root_body)]
+        eef = self.eef_pos()
+        bearing_now = math.atan2(eef[1] - base[1], eef[0] - base[0])
+        bearing = math.atan2(target_xyz[1] - base[1], target_xyz[0] - base[0])
+        return q7 + wrap(bearing - bearing_now) - turn
 
     def _act(self):
         nut = self.body_pos(self.nut_id)
@@ -412,12 +434,22 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         self.check_regrasp(("lift", "carry", "insert"))
         if self.phase == "reopen":
             self._target_nut_yaw = None
+            self._grasp_flip = None
         action = self.reopen_action()
         if action is not None:
             return action
         if self.phase in ("approach", "descend", "grasp"):
-            # fingers close along the nut's local y axis (across the handle)
+            # fingers close along the nut's local y axis (across the handle); of the two
+            # gripper yaws that do (180 degrees apart), keep the wrist mirror-safe (see
+            # choose_nut_yaw), chosen once per grasp so the approach stays smooth
             yaw = wrap(nut_yaw, math.pi)
+            if self._grasp_flip is None:
+                q7 = self.predicted_q7(nut, 0.0)
+                here = self.eef_yaw()
+                turn = {flip: wrap(yaw + flip - here) for flip in (0.0, math.pi)}  # servo turns the short way
+                safe = [flip for flip in turn if -1.0 < q7 - turn[flip] < 2.55]
+                self._grasp_flip = min(safe, key=lambda fl: abs(turn[fl])) if safe else 0.0
+            yaw = yaw + self._grasp_flip
             self._yaw = yaw
             handle_z = float(self.sim.data.site_xpos[self.handle_sid][2])
             grasp = nut + R_nut[:, 0] * self.grasp_along_handle
