@@ -34,6 +34,10 @@ def parse_vector(text: str | None, what: str):
 @click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable).")
 @click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
               help="JSON layout of obs/object for environments mirrorgen does not know.")
+@click.option("--centre", metavar="CAMERA",
+              help="Off-centre camera: roll its images so the initial TCP is on the centre line, then flip.")
+@click.option("--centred-source", type=click.Path(dir_okay=False), metavar="PATH",
+              help="With --centre: also write the source with the same centred images (train on both).")
 @click.option("--recentre", is_flag=True,
               help="Add MirrorDuo's re-centred 9-D pose and 10-D delta/relative actions (twin and zarr).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -43,7 +47,7 @@ def parse_vector(text: str | None, what: str):
 @verbosity_options
 @handle_errors
 def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout,
-                   recentre, workers, overwrite, as_json, verbose, quiet):
+                   centre, centred_source, recentre, workers, overwrite, as_json, verbose, quiet):
     """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
 
     \b
@@ -57,9 +61,9 @@ def mirror_command(source, output, zarr_path, image_codec, normal, point, camera
     setup_logging(verbose, quiet)
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
                             camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
-                            object_layout=object_layout, recentre=recentre)
+                            object_layout=object_layout, recentre=recentre, centre=centre)
     summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
-                          progress=not quiet, workers=workers)
+                          progress=not quiet, workers=workers, centred_source=centred_source)
     check = summary["camera_check"]
     if check.get("status") == "disagrees":
         click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "

@@ -60,6 +60,7 @@ class MirrorOptions:
     overwrite: bool = False
     object_layout: str | None = None
     recentre: bool = False
+    centre: str | None = None  # camera whose images are rolled so the initial TCP is centred
 
 
 #: keys --recentre adds (HDF5 path in a demo group -> zarr key)
@@ -139,6 +140,8 @@ class DemoContext:
     object_normals: dict[str, np.ndarray]
     sibling: Callable[[str], np.ndarray]
     object_layout: Any = None
+    centre_key: str | None = None   # image key name (e.g. "frontview_image") rolled before the flip
+    centre_shift: int = 0
 
     @property
     def plane(self) -> Plane:
@@ -173,7 +176,16 @@ def _arm(ctx: DemoContext):
 def rule_image(x, ctx, key):
     if x.ndim < 3:
         raise ctx.error(key, f"image role needs (T, H, W[, C]) arrays, got shape {x.shape}")
-    return np.ascontiguousarray(x[:, :, ::-1])
+    return np.ascontiguousarray(centred(x, ctx, key)[:, :, ::-1])
+
+
+def centred(x, ctx, key):
+    """``--centre``: the camera's images rolled so the demo's initial TCP is on the centre line."""
+    if ctx.centre_key is None or key.rsplit("/", 1)[-1] != ctx.centre_key:
+        return x
+    from mirrorgen.centring import roll_images
+
+    return roll_images(x, ctx.centre_shift)
 
 
 def rule_eef_pos(x, ctx, key):
@@ -524,6 +536,10 @@ class TwinBuilder:
             "rules": list(self.options.rules), "dropped": list(self.options.drop),
             "roles": dict(sorted(self.roles.items())),
             "chiral_objects": list(first.scene.chiral_objects),
+            "centre": None if not self.options.centre else {
+                "camera": self.options.centre, "shift_attr": "mirrorgen_centre_shift",
+                "rule": "images rolled by the per-demo shift (initial TCP on the centre column), strip filled "
+                        "with 0, then flipped"},
             "recentre": None if self.reference is None else {
                 "F": self.reference.F.tolist(), "Q": self.reference.Q.tolist(), "C": self.reference.C.tolist(),
                 "frame": "grip site (OSC control frame); reference from the initial poses of all demos and twins",
@@ -567,6 +583,8 @@ class TwinBuilder:
         states = read("states") if "states" in grp else None
         normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
         ctx = DemoContext(file, name, frames, self.space, states, normals, read, self._layout)
+        if self.options.centre:
+            ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
         out: dict[str, np.ndarray] = {}
         for path, ds in _datasets(grp):
             role = self.roles.get(path) or self.registry.require(path, file=file, demo=name)
@@ -579,7 +597,26 @@ class TwinBuilder:
             out.update(self.recentred(out, frames))
         attrs = dict(grp.attrs)
         attrs["model_file"] = self._mirror_xml(xml, frames, name)
+        if self.options.centre:
+            attrs["mirrorgen_centre_shift"] = int(ctx.centre_shift)
+        self._last_ctx = ctx
         return out, attrs
+
+    def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:
+        """Column roll for ``--centre CAMERA`` in this demo (from its first TCP position)."""
+        from mirrorgen.centring import camera_from_model, centring_shift
+
+        cam = self.options.centre
+        key = f"{cam}_image"
+        if f"obs/{key}" not in grp:
+            raise MirrorgenError(f"--centre {cam}: the demo has no obs/{key}", file=str(self.src), demo=name,
+                                 key=f"obs/{key}")
+        h, w = grp[f"obs/{key}"].shape[1:3]
+        try:
+            camera = camera_from_model(xml, cam, int(h), int(w))
+            return key, centring_shift(camera, read("obs/robot0_eef_pos")[0])
+        except MirrorgenError as exc:
+            raise MirrorgenError(exc.message, file=str(self.src), demo=name, key="model_file", hint=exc.hint) from None
 
     def recentred(self, arrays: dict[str, np.ndarray], frames: SceneFrames) -> dict[str, np.ndarray]:
         cfg = self.env_args.get("env_kwargs", {}).get("controller_configs", {})
@@ -588,6 +625,9 @@ class TwinBuilder:
     def original_episode(self, grp: h5py.Group, twin_arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The source demo's arrays for the zarr store (same keys as the twin's)."""
         arrays = {p: grp[p][()] for p in twin_arrays if p in grp and p not in RECENTRED_KEYS}
+        ctx = getattr(self, "_last_ctx", None)
+        if self.options.centre and ctx is not None and ctx.demo == grp.name.rsplit("/", 1)[-1]:
+            arrays = {p: centred(v, ctx, p) for p, v in arrays.items()}
         if self.reference is not None:
             xml = grp.attrs.get("model_file")
             frames = self.frames_for(xml.decode() if isinstance(xml, bytes) else xml, grp.name)
@@ -661,7 +701,8 @@ def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_ori
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
-                progress: bool = True, workers: int = 1) -> dict[str, Any]:
+                progress: bool = True, workers: int = 1,
+                centred_source: str | Path | None = None) -> dict[str, Any]:
     """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
 
     With ``zarr_path``, also write the merged store: for every demo its original and then its
@@ -669,7 +710,9 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
     """
     options = options or MirrorOptions()
     src, dst = Path(src), Path(dst)
-    for target in (dst, Path(zarr_path) if zarr_path else None):
+    if centred_source is not None and not options.centre:
+        raise MirrorgenError("--centred-source needs --centre CAMERA", file=str(centred_source))
+    for target in (dst, Path(zarr_path) if zarr_path else None, Path(centred_source) if centred_source else None):
         if target is not None and target.resolve() == src.resolve():
             raise MirrorgenError("output is the input: mirrorgen never writes to its input", file=str(target))
     t0 = time.perf_counter()
@@ -685,15 +728,26 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
 
             store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=options.overwrite,
                                                           image_codec=image_codec, attrs=provenance))
+        centred_data = None
+        if centred_source is not None:
+            ctmp = stack.enter_context(atomic_output(centred_source, overwrite=options.overwrite))
+            cout = stack.enter_context(h5py.File(ctmp, "w", track_order=True))
+            _copy_attrs(f, cout)
+            centred_data = cout.create_group("data", track_order=True)
         tmp = stack.enter_context(atomic_output(dst, overwrite=options.overwrite))
         out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
-        demos = _mirrored_demos(builder, f, workers, want_original=store is not None)
+        want_original = store is not None or centred_data is not None
+        demos = _mirrored_demos(builder, f, workers, want_original=want_original)
         for name, arrays, attrs, original in progress_bar(demos, desc="mirror", total=len(builder.names),
                                                           enabled=progress):
             src_grp = f["data"][name]
             _write_demo(data, src_grp, name, arrays, attrs)
+            if centred_data is not None:
+                src_attrs = dict(src_grp.attrs)
+                src_attrs["mirrorgen_centre_shift"] = attrs["mirrorgen_centre_shift"]
+                _write_demo(centred_data, src_grp, name, original, src_attrs)
             if store is not None:
                 store.add_episode(episode_arrays(original), mirrored=False, source=name)
                 store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
@@ -702,10 +756,16 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
             f.copy(f["mask"], out, name="mask")
         _copy_attrs(f["data"], data, skip=("mirrorgen",))
         data.attrs["mirrorgen"] = json.dumps(provenance)
+        if centred_data is not None:
+            if "mask" in f:
+                f.copy(f["mask"], centred_data.file, name="mask")
+            _copy_attrs(f["data"], centred_data, skip=("mirrorgen",))
+            centred_data.attrs["mirrorgen"] = json.dumps({**provenance, "kind": "centred source"})
     return {"input": str(src), "output": str(dst), "demos": len(builder.names), "steps": steps,
             "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
             "camera_check": provenance["camera_check"], "plane": provenance["plane"],
-            "zarr": str(zarr_path) if zarr_path else None}
+            "zarr": str(zarr_path) if zarr_path else None,
+            "centred_source": str(centred_source) if centred_source else None}
 
 
 def _json_attr(raw):

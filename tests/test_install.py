@@ -86,7 +86,7 @@ def test_wheel_installs_in_a_fresh_venv_and_runs(tmp_path):
     # the core installs light: no robosuite in the fresh venv
     out = run(py, "-c", "import importlib.util as u; print(u.find_spec('robosuite') is None)")
     assert out.stdout.strip() == "True"
-    sample = run(py, "-c", "import mirrorgen.samples as s; print(s.sample_path())").stdout.strip()
+    sample = run(py, "-c", "import mirrorgen.samples as s; print(s.sample_path())", cwd=tmp_path).stdout.strip()
     assert sample.startswith(str(env_dir)), sample
     out = run(exe, "inspect", sample, "--json", cwd=tmp_path)
     assert out.returncode == 0, out.stderr

@@ -353,3 +353,28 @@ def test_workers_give_identical_bytes_in_every_array(square_lowdim, tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         assert a[k].tobytes() == b[k].tobytes(), k
+
+
+def test_centre_rolls_then_flips_and_writes_the_centred_source(stack_images, tmp_path):
+    from mirrorgen.centring import camera_from_model, project_points, roll_images
+    from mirrorgen.zarr_store import read_episode
+
+    twin, centred_src, store = tmp_path / "twin.hdf5", tmp_path / "centred.hdf5", tmp_path / "m.zarr"
+    mirror_file(stack_images, twin, MirrorOptions(centre="agentview"), centred_source=centred_src,
+                zarr_path=store, progress=False)
+    with h5py.File(stack_images, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(centred_src, "r") as fc:
+        for i, d in enumerate(fs["data"]):
+            gs, gt, gc = fs["data"][d], ft["data"][d], fc["data"][d]
+            shift = int(gt.attrs["mirrorgen_centre_shift"])
+            assert shift == int(gc.attrs["mirrorgen_centre_shift"])
+            img = gs["obs/agentview_image"][()]
+            cam = camera_from_model(gs.attrs["model_file"], "agentview", *img.shape[1:3])
+            u = project_points(cam, gs["obs/robot0_eef_pos"][0])[0]
+            assert abs(u + shift - (img.shape[2] - 1) / 2) <= 0.5  # initial TCP on the centre line
+            np.testing.assert_array_equal(gc["obs/agentview_image"][()], roll_images(img, shift))
+            np.testing.assert_array_equal(gt["obs/agentview_image"][()], roll_images(img, shift)[:, :, ::-1])
+            # other cameras are only flipped; everything else in the centred source is the source
+            np.testing.assert_array_equal(gt["obs/robot0_eye_in_hand_image"][()],
+                                          gs["obs/robot0_eye_in_hand_image"][()][:, :, ::-1])
+            np.testing.assert_array_equal(gc["actions"][()], gs["actions"][()])
+            np.testing.assert_array_equal(read_episode(store, 2 * i)["agentview_image"], roll_images(img, shift))
