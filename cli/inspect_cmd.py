@@ -39,10 +39,10 @@ def inspect_command(path: str, as_json: bool, verbose: int, quiet: bool) -> None
     width = max(len(r[0]) for r in rows)
     for k, v in rows:
         click.echo(f"{k:<{width}}  {v}")
-    click.echo("\nkeys (first demo):")
+    click.echo("\nkeys (first demo) and the mirror rule each gets:")
     kw = max(len(k["path"]) for k in info["keys"])
     for k in info["keys"]:
-        click.echo(f"  {k['path']:<{kw}}  {str(tuple(k['shape'])):<18} {k['dtype']}")
+        click.echo(f"  {k['path']:<{kw}}  {str(tuple(k['shape'])):<18} {k['dtype']:<8} {k['role'] or 'NO RULE'}")
     if info["problems"]:
         click.echo("\nproblems:")
         for p in info["problems"]:

@@ -35,7 +35,16 @@ def inspect_dataset(path: str | Path) -> dict[str, Any]:
         total = f["data"].attrs.get("total")
         if total is not None and int(total) != int(lengths.sum()):
             problems.append(f"data.attrs['total'] = {int(total)} but the demos hold {int(lengths.sum())} samples")
-        keys = [k.__dict__ for k in dataset.describe_demo(f, names[0])]
+        from mirrorgen.roles import RoleRegistry
+
+        registry = RoleRegistry()
+        keys = []
+        for k in dataset.describe_demo(f, names[0]):
+            row = dict(k.__dict__)
+            row["role"] = registry.role_of(k.path)
+            if row["role"] is None:
+                problems.append(f"{k.path}: no mirror rule (mirror needs --rule {k.path}=ROLE or --drop {k.path})")
+            keys.append(row)
         masks = {k: int(len(v)) for k, v in f["mask"].items()} if "mask" in f else {}
         cameras = sorted({k["path"].split("/")[-1][: -len("_image")] for k in keys if k["path"].endswith("_image")})
         recorded = args.get("env_version")

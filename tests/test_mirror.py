@@ -378,3 +378,50 @@ def test_centre_rolls_then_flips_and_writes_the_centred_source(stack_images, tmp
                                           gs["obs/robot0_eye_in_hand_image"][()][:, :, ::-1])
             np.testing.assert_array_equal(gc["actions"][()], gs["actions"][()])
             np.testing.assert_array_equal(read_episode(store, 2 * i)["agentview_image"], roll_images(img, shift))
+
+
+def _with_controller(src, dst, ctype, delta, make_actions):
+    import shutil
+
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        cfg = args["env_kwargs"]["controller_configs"]
+        cfg["type"], cfg["control_delta"] = ctype, delta
+        f["data"].attrs["env_args"] = json.dumps(args)
+        for d in f["data"]:
+            g = f["data"][d]
+            new = make_actions(g)
+            del g["actions"]
+            g["actions"] = new
+
+
+@pytest.mark.parametrize("ctype,delta", [("OSC_POSE", False), ("OSC_POSITION", True), ("OSC_POSITION", False)])
+def test_other_action_spaces_mirror_by_their_definition(lift_lowdim, tmp_path, ctype, delta):
+    from mirrorgen.rotations import matrix_to_rotvec, rotvec_to_matrix
+
+    def make(g):
+        a, pos = g["actions"][()], g["obs/robot0_eef_pos"][()]
+        if ctype == "OSC_POSE":  # absolute: target position and world-from-site axis-angle
+            rot = quat_xyzw_to_matrix(g["obs/robot0_eef_quat"][()])
+            return np.concatenate([pos + 0.01 * a[:, :3], matrix_to_rotvec(rot), a[:, 6:]], axis=1)
+        arm = a[:, :3] if delta else pos + 0.01 * a[:, :3]
+        return np.concatenate([arm, a[:, 6:]], axis=1)
+
+    src, twin = tmp_path / "src.hdf5", tmp_path / "twin.hdf5"
+    _with_controller(lift_lowdim, src, ctype, delta, make)
+    mirror_file(src, twin, progress=False)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        m = np.array(json.loads(ft["data"].attrs["mirrorgen"])["tool_normals"]["grip_site"])
+        C = np.eye(3) - 2 * np.outer(m, m)
+        for d in fs["data"]:
+            a, b = fs["data"][d]["actions"][()], ft["data"][d]["actions"][()]
+            np.testing.assert_array_equal(b[:, -1], a[:, -1])  # gripper unchanged
+            if delta:
+                np.testing.assert_allclose(b[:, :3], a[:, :3] @ S, atol=1e-12)
+            else:
+                np.testing.assert_allclose(b[:, :3], PLANE.reflect_points(a[:, :3]), atol=1e-12)
+            if ctype == "OSC_POSE":
+                np.testing.assert_allclose(rotvec_to_matrix(b[:, 3:6]), S @ rotvec_to_matrix(a[:, 3:6]) @ C,
+                                           atol=1e-9)
+            assert json.loads(ft["data"].attrs["mirrorgen"])["action_space"].startswith(ctype)

@@ -674,3 +674,29 @@ def test_zarr2_reads_jpeg2k_images(zarr2_env, jpeg2k_writer, tmp_path):
                 assert arr["max_abs_diff"] <= 12 and arr["mean_abs_diff"] < 3
             else:
                 assert arr["sha256"] == want["sha256"]
+
+
+@pytest.mark.sim
+def test_zarr2_reads_the_store_mirror_writes(zarr2_env, stack_images, tmp_path):
+    """The real reader on the real output: `mirrorgen mirror --zarr` read by zarr 2.x the way
+    diffusion policy's ReplayBuffer reads it, episode by episode equal to the HDF5 files."""
+    import h5py
+
+    from mirrorgen.twin import mirror_file
+
+    twin, store = tmp_path / "twin.hdf5", tmp_path / "merged.zarr.zip"
+    mirror_file(stack_images, twin, zarr_path=store, progress=False)
+    got = run_reader(zarr2_env, tmp_path, [store])["stores"][str(store)]
+    with h5py.File(stack_images, "r") as fs, h5py.File(twin, "r") as ft:
+        names = list(fs["data"])
+        assert got["sources"] == [n for n in names for _ in (0, 1)]
+        assert got["mirrored"] == [False, True] * len(names)
+        want_ends = np.cumsum([len(f["data"][n]["actions"]) for n in names for f in (fs, ft)]).tolist()
+        assert got["episode_ends"] == want_ends
+        for key, arr in got["arrays"].items():
+            path = "actions" if key == "action" else f"obs/{key}"
+            for e, (n, f) in enumerate((n, f) for n in names for f in (fs, ft)):
+                x = f["data"][n][path][()]
+                x = x if x.dtype == np.uint8 else x.astype(np.float32)
+                assert arr["sha256"][e] == sha(x), (key, e)
+        assert got["attrs"]["mirrorgen"]["source_file"] == stack_images.name
