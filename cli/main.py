@@ -8,6 +8,7 @@ from mirrorgen.cli.inspect_cmd import inspect_command
 from mirrorgen.cli.merge_cmd import merge_command
 from mirrorgen.cli.mirror_cmd import mirror_command
 from mirrorgen.cli.record_cmd import record_command
+from mirrorgen.cli.validate_cmd import validate_command
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -24,3 +25,4 @@ main.add_command(inspect_command)
 main.add_command(merge_command)
 main.add_command(mirror_command)
 main.add_command(record_command)
+main.add_command(validate_command)

@@ -1,0 +1,110 @@
+"""`mirrorgen validate`: check a twin statically, or replay it in the simulator (--replay)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.errors import MirrorgenError, UsageError
+
+
+def _write_report(path, report) -> None:
+    from mirrorgen.atomic import atomic_output
+
+    with atomic_output(path, overwrite=True) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+
+
+@click.command("validate")
+@click.argument("twin", type=click.Path(dir_okay=False))
+@click.option("--source", type=click.Path(dir_okay=False), metavar="IN.hdf5",
+              help="Static: also check every source<->twin relation (re-mirror and compare, digest).")
+@click.option("--replay", is_flag=True, help="Replay every demo in robosuite; keep the successful ones (-o).")
+@click.option("-o", "--output", "kept", type=click.Path(dir_okay=False), metavar="KEPT.hdf5",
+              help="With --replay: write the successful demos (states/obs from the replay) here.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False), metavar="REPORT.json",
+              help="Write the full report as JSON.")
+@click.option("--render", is_flag=True, help="With --replay: re-render camera observations in the mirrored scene.")
+@click.option("--baseline", type=click.Path(dir_okay=False), metavar="SOURCE.hdf5",
+              help="With --replay: also replay the originals and compare open-loop success.")
+@click.option("--success-at", type=click.Choice(["any", "end"]), default="any", show_default=True,
+              help="Success at any step, or only at the last step.")
+@click.option("--min-success-rate", type=click.FloatRange(min=0.0), default=None, metavar="R",
+              help="With --replay: exit 3 if the mirrored success rate is below R (0..1).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --replay: simulator processes (each builds its env once).")
+@click.option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --replay: only the first N demos (quick checks).")
+@click.option("--overwrite", is_flag=True, help="Replace KEPT.hdf5 if it exists.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@verbosity_options
+@handle_errors
+def validate_command(twin, source, replay, kept, report_path, render, baseline, success_at, min_success_rate,
+                     workers, limit, overwrite, as_json, verbose, quiet):
+    """Check that TWIN (written by `mirrorgen mirror`) is a valid mirrored twin.
+
+    \b
+    Static (no simulator): lengths, finite values, unit quaternions, provenance, forward
+    kinematics of the states vs the eef observations; with --source every relation to the
+    source. Exit 1 on any failure.
+    \b
+    --replay: execute each demo open loop in robosuite, write the successful ones to -o.
+    \b
+    Example:
+      mirrorgen validate twin.hdf5 --source demo.hdf5 --report check.json
+      mirrorgen validate --replay twin.hdf5 -o kept.hdf5 --report replay.json --baseline demo.hdf5
+    """
+    setup_logging(verbose, quiet)
+    if not replay:
+        for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
+                            ("--min-success-rate", min_success_rate)):
+            if value:
+                raise UsageError(f"{flag} needs --replay")
+        from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
+
+        report = validate_file(twin, source, progress=not quiet)
+        if report_path:
+            _write_report(report_path, report)
+        if as_json:
+            emit_json(report)
+        elif not quiet and (report["ok"] or verbose):  # a failure is one line unless -v
+            click.echo("\n".join(summary_lines(report)), err=True)
+        if not report["ok"]:
+            raise ValidationFailed(first_failure_line(report), report, file=str(twin))
+        return
+    if source:
+        raise UsageError("--source is for the static check; with --replay use --baseline SOURCE")
+    if kept is None and not report_path:
+        raise UsageError("--replay needs -o KEPT.hdf5 and/or --report REPORT.json")
+    try:
+        from mirrorgen.validators.replay import replay_file, summary_lines
+        from mirrorgen.validators.envs import import_robosuite
+
+        import_robosuite()
+    except ImportError as exc:
+        raise MirrorgenError(f"--replay needs robosuite ({exc})",
+                             hint="install the simulator extra: pip install 'mirrorgen[sim]'") from None
+    demos = None
+    if limit is not None:
+        from mirrorgen import dataset
+
+        with dataset.open_dataset(twin) as f:
+            demos = dataset.demo_names(f)[:limit]
+    report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
+                         success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
+                         demos=demos)
+    if min_success_rate is not None:
+        report["settings"]["min_success_rate"] = min_success_rate
+        if report_path:
+            _write_report(report_path, report)
+    if as_json:
+        emit_json(report)
+    elif not quiet:
+        click.echo("\n".join(summary_lines(report)), err=True)
+    if min_success_rate is not None and report["success_rate"] < min_success_rate:
+        from mirrorgen.validation import BelowSuccessRate
+
+        raise BelowSuccessRate(f"mirrored open-loop success rate {report['success_rate']:.1%} is below "
+                               f"--min-success-rate {min_success_rate:.1%}", file=str(twin))

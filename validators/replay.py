@@ -1,0 +1,490 @@
+"""`mirrorgen validate --replay`: execute a twin's demos in robosuite and keep the ones that work.
+
+Per demo (one environment per worker, built once from ``env_args``): load the demo's
+``model_file`` (:func:`~mirrorgen.validators.record.load_model_xml`), set ``states[0]``, step
+``actions`` open loop; success is ``env._check_success()`` at any step (``success_at="any"``) or
+at the last step (``"end"``). Successful demos are written to KEPT as a standard robomimic file
+whose states, low-dim observations, rewards and dones come from the replay itself
+(``states[t]`` before ``actions[t]``, ``obs[t]`` at ``states[t]``, ``next_obs[t]`` at the state
+after it; :func:`~mirrorgen.validators.record._extract`).
+
+Some environments keep task state outside the sim (computed in Python at construction);
+:func:`environment_notes` finds the array attributes the success check reads and reports them,
+because a mirrored ``model_file`` does not move them.
+"""
+from __future__ import annotations
+
+import inspect
+import json
+import logging
+import re
+import time
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import h5py
+import numpy as np
+
+from mirrorgen import __version__, dataset
+from mirrorgen.errors import MirrorgenError, UsageError
+
+log = logging.getLogger("mirrorgen")
+
+GRIP_SITE = "gripper0_grip_site"
+SUCCESS_AT = ("any", "end")
+
+#: what is known about environments' Python-side state, by env-name prefix
+KNOWN_NOTES = {
+    "PickPlace": "not mirrored: success check uses bin2_pos constant (Python-side, computed at construction)",
+    "NutAssembly": "fine: peg positions are read from the sim",
+    "Stack": "fine: success is read from the sim",
+    "Lift": "fine: success is read from the sim",
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# environments
+# ---------------------------------------------------------------------------------------------
+
+def build_env(env_args: dict, *, render: bool):
+    """The replay env for ``env_args``; envs robosuite does not know are looked up in mimicgen."""
+    from mirrorgen.validators.envs import import_robosuite, make_env
+
+    robosuite = import_robosuite()
+    name = env_args.get("env_name")
+    if name not in robosuite.ALL_ENVIRONMENTS:
+        try:
+            import mimicgen  # noqa: F401  (registers MimicGen's environments with robosuite)
+        except ImportError:
+            raise MirrorgenError(f"environment {name!r} is not a robosuite environment and the mimicgen package "
+                                 "is not importable", key="env_args",
+                                 hint="pip install mimicgen (MimicGen datasets need its environments)") from None
+        if name not in robosuite.ALL_ENVIRONMENTS:
+            raise MirrorgenError(f"environment {name!r} is known to neither robosuite nor mimicgen", key="env_args")
+    return make_env(env_args, render_cameras=render, hard_reset=False)
+
+
+def version_note(env_args: dict) -> str | None:
+    from mirrorgen.validators.envs import import_robosuite
+
+    have = import_robosuite().__version__
+    want = env_args.get("env_version")
+    if want and str(want) != str(have):
+        return f"dataset recorded with robosuite {want}, replaying with {have}: results may differ"
+    return None
+
+
+def _python_constants(env) -> list[str]:
+    """Array attributes of ``env`` read (directly or one call deep) by ``_check_success``."""
+    cls = type(env)
+    seen, names, written = set(), set(), set()
+    todo = ["_check_success"]
+    depth = 0
+    while todo and depth < 3:
+        nxt = []
+        for meth in todo:
+            if meth in seen:
+                continue
+            seen.add(meth)
+            fn = getattr(cls, meth, None)
+            if fn is None:
+                continue
+            try:
+                src = inspect.getsource(fn)
+            except (OSError, TypeError):
+                continue
+            written |= set(re.findall(r"self\.(\w+)\s*(?:\[[^\]]*\])?\s*=[^=]", src))
+            for attr, call in re.findall(r"self\.(\w+)\s*(\()?", src):
+                if call:
+                    nxt.append(attr)
+                else:
+                    names.add(attr)
+        todo, depth = nxt, depth + 1
+    out = []
+    for attr in sorted(names):
+        if attr in ("sim", "robots", "model", "objects") or attr in written:  # state the check itself updates
+            continue
+        try:
+            v = getattr(env, attr)
+        except Exception:
+            continue
+        if isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.size >= 2:
+            out.append(attr)
+    return out
+
+
+def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, Any]:
+    """What the success check reads besides the sim, and whether the mirror moves it.
+
+    Python-side 3-vectors are treated as world points: on the mirror plane they are
+    invariant (e.g. Stack's ``table_offset``, y = 0), off it they stay where the original
+    scene had them (PickPlace's ``bin2_pos``) and the mirrored task is judged against them."""
+    name = env_args.get("env_name", "")
+    notes: dict[str, Any] = {"env_name": name}
+    if plane is None and scene is not None:
+        plane = scene.plane
+    consts = []
+    for attr in _python_constants(env):
+        v = np.asarray(getattr(env, attr), dtype=np.float64)
+        inv = None
+        if plane is not None and v.shape == (3,):
+            inv = bool(np.linalg.norm(plane.reflect_points(v[None])[0] - v) < 1e-6)
+        consts.append({"name": attr, "value": np.round(v, 6).tolist(), "mirror_invariant": inv})
+    notes["python_side_state"] = consts
+    moved = [c["name"] for c in consts if c["mirror_invariant"] is not True]
+    known = next((v for k, v in KNOWN_NOTES.items() if name.startswith(k)), None)
+    if known and known.startswith("not mirrored"):
+        notes["success_check"] = known
+    elif moved:
+        notes["success_check"] = (f"not mirrored: success check uses {', '.join(moved)} "
+                                  "(Python-side constants off the mirror plane)")
+    elif consts:
+        notes["success_check"] = (f"fine: Python-side {', '.join(c['name'] for c in consts)} "
+                                  "lie on the mirror plane")
+    else:
+        notes["success_check"] = known or "fine: the success check reads only the sim"
+    v = version_note(env_args)
+    if v:
+        notes["version"] = v
+    if scene is not None:
+        notes["chiral_objects"] = list(scene.chiral_objects)
+        notes["chiral_fixed_bodies"] = list(scene.chiral_fixed_bodies)
+    return notes
+
+
+# ---------------------------------------------------------------------------------------------
+# one demo
+# ---------------------------------------------------------------------------------------------
+
+def _decode(x):
+    return x.decode("utf-8", "replace") if isinstance(x, bytes) else x
+
+
+def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", keep: bool = True,
+                cameras: Sequence[str] = (), scene_cache: dict | None = None) -> dict[str, Any]:
+    """Replay one demo group. Returns the per-demo report row, plus ``arrays`` (for KEPT)
+    when ``keep`` and it succeeded. Simulator exceptions mark the demo failed."""
+    from mirrorgen.validators.record import _extract, _set_cameras_enabled, load_model_xml, reset_to_state
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"name": name, "success": False, "steps": 0, "first_success_step": None,
+                           "max_eef_deviation_mm": None, "reason": None, "joint_limit_slack_min": None}
+    try:
+        xml = _decode(grp.attrs.get("model_file"))
+        if not xml:
+            raise MirrorgenError("model_file attribute missing", demo=name, key="model_file")
+        actions = grp["actions"][()]
+        states = grp["states"][()]
+        row["joint_limit_slack_min"] = _slack(xml, states, scene_cache)
+        ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
+        load_model_xml(env, xml)
+        reset_to_state(env, states[0])
+        sid = env.sim.model.site_name2id(GRIP_SITE)
+        rec = [env.sim.get_state().flatten()]
+        succ_steps = []
+        dev = 0.0
+        for t, a in enumerate(actions):
+            env.step(a)
+            env.sim.forward()
+            rec.append(env.sim.get_state().flatten())
+            s = bool(env._check_success())
+            if s:
+                succ_steps.append(t)
+            if ref is not None:
+                dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
+        row["steps"] = int(len(actions))
+        row["first_success_step"] = succ_steps[0] if succ_steps else None
+        row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
+        final = bool(succ_steps) and succ_steps[-1] == len(actions) - 1
+        row["success"] = final if success_at == "end" else bool(succ_steps)
+        if not row["success"]:
+            row["reason"] = ("not successful at the last step" if success_at == "end" and succ_steps
+                             else "task never succeeded")
+        elif keep:
+            cam_obs = [f"{c}_image" for c in cameras]
+            if cam_obs:
+                _set_cameras_enabled(env, cam_obs, True)
+            try:
+                obs, next_obs, rewards, dones = _extract(env, np.array(rec), cameras)
+            finally:
+                if cam_obs:
+                    _set_cameras_enabled(env, cam_obs, False)
+            row["arrays"] = {"states": np.array(rec[:-1]), "actions": actions, "obs": obs, "next_obs": next_obs,
+                             "rewards": rewards, "dones": dones, "model_file": xml}
+    except MirrorgenError as exc:
+        row["success"], row["reason"] = False, exc.one_line()
+    except Exception as exc:  # a simulator error in this demo: it fails, the run goes on
+        first = str(exc).splitlines()[0][:200] if str(exc) else ""
+        row["success"], row["reason"] = False, f"simulator error: {type(exc).__name__}: {first}"
+    row["seconds"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
+    from mirrorgen.scene import SceneModel
+    from mirrorgen.states import mirror_limit_slack
+
+    cache = {} if cache is None else cache
+    key = hash(xml)
+    if key not in cache:
+        cache.clear()
+        cache[key] = SceneModel.from_xml(xml)
+    s = mirror_limit_slack(states, cache[key])
+    v = float(np.min(s)) if s.size else float("inf")
+    return None if not np.isfinite(v) else round(v, 6)
+
+
+# ---------------------------------------------------------------------------------------------
+# workers
+# ---------------------------------------------------------------------------------------------
+_W: dict[str, Any] = {}
+
+
+def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str) -> None:
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    env = build_env(env_args, render=render)
+    cam_obs = [f"{c}_image" for c in cameras]
+    if cam_obs:
+        from mirrorgen.validators.record import _set_cameras_enabled
+
+        _set_cameras_enabled(env, cam_obs, False)  # render only when extracting kept demos
+    _W.clear()
+    _W.update(env=env, files={}, cameras=tuple(cameras), success_at=success_at, scenes={})
+
+
+def _task(path: str, name: str, keep: bool) -> dict[str, Any]:
+    files = _W["files"]
+    if path not in files:
+        files[path] = h5py.File(path, "r")
+    return replay_demo(_W["env"], files[path]["data"][name], name, success_at=_W["success_at"], keep=keep,
+                       cameras=_W["cameras"] if keep else (), scene_cache=_W["scenes"])
+
+
+def _close_worker() -> None:
+    for f in _W.get("files", {}).values():
+        f.close()
+    env = _W.get("env")
+    if env is not None:
+        env.close()
+    _W.clear()
+
+
+def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int) -> Iterator[dict[str, Any]]:
+    """Results in task order."""
+    if workers <= 1:
+        _init(*init_args)
+        try:
+            for t in tasks:
+                yield _task(*t)
+        finally:
+            _close_worker()
+        return
+    import multiprocessing as mp
+    from collections import deque
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
+                             initargs=init_args) as pool:
+        pending: deque = deque()
+        it = iter(tasks)
+        for t in it:
+            pending.append(pool.submit(_task, *t))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            yield pending.popleft().result()
+            nxt = next(it, None)
+            if nxt is not None:
+                pending.append(pool.submit(_task, *nxt))
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole file
+# ---------------------------------------------------------------------------------------------
+
+def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
+                render: bool = False, baseline: str | Path | None = None, success_at: str = "any",
+                workers: int = 1, progress: bool = True, overwrite: bool = False,
+                demos: Sequence[str] | None = None) -> dict[str, Any]:
+    """Replay every demo of ``twin``; write the successful ones to ``kept``; return the report
+    (also written to ``report_path`` as JSON)."""
+    from mirrorgen.progress import progress_bar
+    from mirrorgen.robomimic_writer import RobomimicWriter, is_image_array
+    from mirrorgen.scene import SceneModel
+    from mirrorgen.validation import read_provenance
+    from mirrorgen.validators.envs import import_robosuite
+
+    t0 = time.perf_counter()
+    if success_at not in SUCCESS_AT:
+        raise UsageError(f"--success-at must be one of {', '.join(SUCCESS_AT)}, got {success_at!r}")
+    twin = Path(twin)
+    for target in (kept, report_path):
+        if target is not None and Path(target).resolve() in (twin.resolve(),
+                                                             Path(baseline).resolve() if baseline else None):
+            raise MirrorgenError("output is an input: mirrorgen never writes to its input", file=str(target))
+    robosuite = import_robosuite()
+    with dataset.open_dataset(twin) as f:
+        names = list(demos) if demos is not None else dataset.demo_names(f)
+        if not names:
+            raise MirrorgenError("no demo_<i> groups under data/", file=str(twin))
+        env_args = dataset.env_args(f, str(twin))
+        prov = read_provenance(f)
+        if prov is None:
+            log.warning("warning: %s has no mirrorgen provenance: replaying it as a plain dataset", twin)
+        xml0 = _decode(f["data"][names[0]].attrs.get("model_file")) or ""
+        mask = {k: [_decode(n) for n in f["mask"][k][()]] for k in f["mask"]} if "mask" in f else {}
+        data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("total", "env_args", "mirrorgen")}
+    cams = env_args.get("env_kwargs", {}).get("camera_names") or []
+    cams = [cams] if isinstance(cams, str) else list(cams)
+    use_cams = bool(env_args.get("env_kwargs", {}).get("use_camera_obs", False)) and bool(cams)
+    if render and not use_cams:
+        raise UsageError("--render: the dataset's env_args have no camera observations to re-render")
+    cameras = tuple(cams) if render else ()
+    base_names: list[str] = []
+    if baseline is not None:
+        with dataset.open_dataset(baseline) as b:
+            b_args = dataset.env_args(b, str(baseline))
+            if b_args.get("env_name") != env_args.get("env_name"):
+                raise MirrorgenError(f"--baseline is a {b_args.get('env_name')} dataset, the twin is "
+                                     f"{env_args.get('env_name')}", file=str(baseline))
+            have = set(dataset.demo_names(b))
+            base_names = [n for n in names if n in have]
+
+    # environment notes from a probe env in this process (cheap without cameras)
+    probe = build_env(env_args, render=False)
+    try:
+        scene = None
+        try:
+            scene = SceneModel.from_xml(xml0) if xml0 else None
+        except MirrorgenError:
+            pass
+        plane = None
+        if prov and isinstance(prov.get("plane"), dict):
+            from mirrorgen.reflection import Plane
+
+            plane = Plane.from_normal_point(prov["plane"]["normal"], prov["plane"]["point"])
+        notes = environment_notes(probe, env_args, scene, plane)
+    finally:
+        probe.close()
+    if notes.get("version"):
+        log.warning("warning: %s", notes["version"])
+
+    tasks = [(str(twin), n, kept is not None) for n in names]
+    tasks += [(str(baseline), n, False) for n in base_names]
+    rows: list[dict] = []
+    base_rows: list[dict] = []
+    n_ok = 0
+    bar = progress_bar(desc="replay", total=len(tasks), enabled=progress)
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        writer = None
+        if kept is not None:
+            validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
+                          "cameras": list(cameras), "robosuite_version": robosuite.__version__,
+                          "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
+            provenance = dict(prov or {})
+            provenance["validation"] = validation
+            attrs = dict(data_attrs)
+            attrs["mirrorgen"] = json.dumps(provenance)
+            writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
+            tf = stack.enter_context(h5py.File(twin, "r"))
+        try:
+            for i, row in enumerate(_run(tasks, (env_args, render, cameras, success_at), workers)):
+                arrays = row.pop("arrays", None)
+                if i < len(names):
+                    rows.append(row)
+                    n_ok += bool(row["success"])
+                    if writer is not None and arrays is not None:
+                        _write_kept(writer, tf["data"][row["name"]], row["name"], arrays, render, is_image_array)
+                else:
+                    base_rows.append(row)
+                bar.update(1)
+                bar.set_postfix(success=f"{n_ok / max(1, len(rows)):.0%}")
+        finally:
+            bar.close()
+        kept_names = [r["name"] for r in rows if r["success"]] if writer is not None else []
+        if writer is not None:
+            for key, members in mask.items():
+                writer.write_mask(key, [n for n in members if n in kept_names])
+
+    total = len(rows)
+    report: dict[str, Any] = {
+        "file": str(twin), "kept_file": str(kept) if kept is not None else None,
+        "total": total, "kept": len(kept_names) if kept is not None else sum(r["success"] for r in rows),
+        "success_rate": n_ok / total if total else 0.0,
+        "settings": {"success_at": success_at, "render": bool(render), "workers": int(workers),
+                     "baseline": str(baseline) if baseline else None, "cameras": list(cameras)},
+        "environment": notes,
+        "demos": rows,
+    }
+    if baseline is not None:
+        b_ok = sum(r["success"] for r in base_rows)
+        by_name = {r["name"]: r for r in base_rows}
+        report["baseline"] = {
+            "file": str(baseline), "total": len(base_rows),
+            "success_rate": b_ok / len(base_rows) if base_rows else 0.0,
+            "demos": base_rows,
+        }
+        for r in rows:
+            b = by_name.get(r["name"])
+            r["original_success"] = None if b is None else bool(b["success"])
+    secs = [r["seconds"] for r in rows]
+    report["seconds"] = round(time.perf_counter() - t0, 3)
+    report["seconds_per_demo"] = round(float(np.mean(secs)), 3) if secs else None
+    if report_path is not None:
+        from mirrorgen.atomic import atomic_output
+
+        with atomic_output(report_path, overwrite=True) as tmp:
+            Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+    return report
+
+
+def _write_kept(writer, tgrp: h5py.Group, name: str, arrays: dict, render: bool, is_image_array) -> None:
+    obs, next_obs = dict(arrays["obs"]), dict(arrays["next_obs"])
+    for group, target in (("obs", obs), ("next_obs", next_obs)):
+        if group not in tgrp:
+            continue
+        for key, ds in tgrp[group].items():
+            if not isinstance(ds, h5py.Dataset):
+                continue
+            if key in target and (not key.endswith("_image") or render):
+                continue  # from the replay
+            if key not in target:
+                target[key] = ds[()]  # camera images without --render, and keys robosuite does not give
+    for group, target in (("obs", obs), ("next_obs", next_obs)):
+        if group in tgrp:
+            for key in list(target):
+                if key not in tgrp[group]:
+                    del target[key]  # same keys as the twin
+    attrs = {k: v for k, v in tgrp.attrs.items() if k not in ("num_samples", "model_file")}
+    writer.write_demo(name, actions=arrays["actions"], states=arrays["states"], obs=obs, next_obs=next_obs,
+                      rewards=arrays["rewards"], dones=arrays["dones"], model_file=arrays["model_file"],
+                      attrs=attrs)
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    base = report.get("baseline")
+    head = f"{'demo':10s} {'mirrored':>8s} " + (f"{'original':>8s} " if base else "") + \
+        f"{'steps':>5s} {'first':>5s} {'dev_mm':>7s} {'slack':>7s}  reason"
+    lines = [head]
+    for r in report["demos"]:
+        orig = "" if not base else f"{('-' if r.get('original_success') is None else ('yes' if r['original_success'] else 'NO')):>8s} "
+        dev = "-" if r["max_eef_deviation_mm"] is None else f"{r['max_eef_deviation_mm']:.2f}"
+        slack = "-" if r["joint_limit_slack_min"] is None else f"{r['joint_limit_slack_min']:.3f}"
+        first = "-" if r["first_success_step"] is None else str(r["first_success_step"])
+        lines.append(f"{r['name']:10s} {('yes' if r['success'] else 'NO'):>8s} {orig}{r['steps']:5d} {first:>5s} "
+                     f"{dev:>7s} {slack:>7s}  {r['reason'] or ''}")
+    line = f"mirrored open-loop success {report['success_rate']:.1%} ({report['kept']}/{report['total']})"
+    if base:
+        line += f", original {base['success_rate']:.1%} ({sum(r['success'] for r in base['demos'])}/{base['total']})"
+    lines.append(line)
+    env = report["environment"]
+    lines.append(f"environment {env.get('env_name')}: {env.get('success_check')}")
+    if env.get("chiral_objects"):
+        lines.append(f"objects without a mirror symmetry: {', '.join(env['chiral_objects'])}")
+    if env.get("version"):
+        lines.append(env["version"])
+    return lines
