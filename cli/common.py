@@ -5,6 +5,7 @@ Exit codes (documented in the README): 0 success, 1 error in the data or the run
 """
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import logging
@@ -52,15 +53,44 @@ def handle_errors(func: Callable) -> Callable:
             sys.exit(130)
         except (click.exceptions.Exit, click.ClickException, SystemExit):
             raise
+        except OSError as exc:
+            if verbose > 1 or os.environ.get("MIRRORGEN_TRACEBACK"):
+                raise
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                where = f"{exc.filename}: " if exc.filename else ""
+                click.echo(f"error: {where}no space left on device (free some space or write somewhere else)",
+                           err=True)
+                sys.exit(1)
+            _unexpected(exc, kwargs)
         except Exception as exc:  # a bug or an unforeseen input: still one line
             if verbose > 1 or os.environ.get("MIRRORGEN_TRACEBACK"):
                 raise
-            first = str(exc).splitlines()[0][:200] if str(exc) else ""
-            click.echo(f"error: unexpected {type(exc).__name__}: {first} "
-                       "(re-run with -vv for a traceback and report it)", err=True)
-            sys.exit(1)
+            _unexpected(exc, kwargs)
 
     return wrapper
+
+
+def _raised_in_h5py(exc: BaseException) -> bool:
+    tb = exc.__traceback__
+    last = None
+    while tb is not None:
+        last = tb.tb_frame.f_code.co_filename
+        tb = tb.tb_next
+    return last is not None and ("/h5py/" in last or last.startswith("h5py/"))
+
+
+def _unexpected(exc: BaseException, kwargs: dict | None = None) -> None:
+    first = str(exc).splitlines()[0][:200] if str(exc) else ""
+    kwargs = kwargs or {}
+    source = None if "twin" in kwargs else kwargs.get("source") or kwargs.get("path")  # merge: two inputs
+    if source and _raised_in_h5py(exc) and isinstance(exc, (OSError, RuntimeError, KeyError, ValueError)):
+        # the HDF5 library failed inside a file that opened: corrupt metadata or data
+        click.echo(f"error: {source}: cannot read the HDF5 file, it is corrupt ({type(exc).__name__}: {first})",
+                   err=True)
+        sys.exit(1)
+    click.echo(f"error: unexpected {type(exc).__name__}: {first} "
+               "(re-run with -vv for a traceback and report it)", err=True)
+    sys.exit(1)
 
 
 def emit_json(data: Any) -> None:

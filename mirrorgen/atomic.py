@@ -6,9 +6,11 @@ with ``.<name>.mirrorgen-tmp-`` so they are hidden, recognisable and cleaned on 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 from typing import Iterator
 
@@ -52,11 +54,14 @@ def _pid_alive(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directory: bool = False) -> Iterator[Path]:
+def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directory: bool = False,
+                  need_bytes: int | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it to ``target``.
 
     On any exception (including KeyboardInterrupt) the temporary is removed and the target
     is untouched. ``directory=True`` makes the temporary a directory (zarr stores).
+    ``need_bytes`` (an estimate of the output's size) is checked against the free space first:
+    HDF5 does not survive a full disk gracefully (the process can crash in h5py's cleanup).
     """
     target = Path(target)
     parent = target.parent if str(target.parent) else Path(".")
@@ -65,6 +70,12 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
     if target.exists() and not overwrite:
         raise MirrorgenError("output already exists", file=str(target), hint="pass --overwrite to replace it")
     clean_stale_temporaries(target)
+    if need_bytes:
+        free = _free_bytes(parent)
+        if free is not None and free < need_bytes:
+            raise MirrorgenError(f"no space left on device: {free / 1e6:.1f} MB free in {parent}, the output needs "
+                                 f"about {need_bytes / 1e6:.1f} MB", file=str(target),
+                                 hint="free some space or write somewhere else")
     prefix = f".{target.name}{TMP_MARK}{os.getpid()}-"
     if directory:
         tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
@@ -73,18 +84,89 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
         os.close(fd)
         tmp = Path(name)
     try:
-        yield tmp
-        if target.exists() and not overwrite:
-            raise MirrorgenError("output appeared while this run was writing it (another run?)",
-                                 file=str(target), hint="pass --overwrite to replace it")
+        try:
+            yield tmp
+        except OSError as exc:
+            if _no_space(exc) and (_about(exc, tmp) or _full(parent)):  # not another output's full disk
+                raise MirrorgenError("no space left on device while writing the output", file=str(target),
+                                     hint="free some space or write somewhere else") from None
+            raise
+        if not directory:
+            os.chmod(tmp, 0o666 & ~_umask())
+        _publish(tmp, target, overwrite=overwrite, directory=directory)
+    except BaseException:
+        if directory:
+            _remove_settled(tmp)
+        else:
+            _remove(tmp)
+        raise
+
+
+def _remove_settled(path: Path, tries: int = 20, pause: float = 0.05) -> None:
+    """Remove a temporary directory that late writes may re-create (zarr's I/O threads can still
+    be finishing chunk writes when an error unwinds): remove until it stays gone."""
+    for _ in range(tries):
+        _remove(path)
+        time.sleep(pause)
+        if not path.exists():
+            return
+
+
+def _free_bytes(parent: Path) -> int | None:
+    try:
+        return shutil.disk_usage(parent).free
+    except OSError:
+        return None
+
+
+def _no_space(exc: OSError) -> bool:
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(exc)
+
+
+def _full(parent: Path) -> bool:
+    free = _free_bytes(parent)
+    return free is not None and free < (1 << 20)
+
+
+def _about(exc: OSError, tmp: Path) -> bool:
+    return str(tmp) in str(exc) or str(exc.filename or "").startswith(str(tmp))
+
+
+def _appeared(target: Path) -> MirrorgenError:
+    return MirrorgenError("output appeared while this run was writing it (another run?)",
+                          file=str(target), hint="pass --overwrite to replace it")
+
+
+def _publish(tmp: Path, target: Path, *, overwrite: bool, directory: bool) -> None:
+    """Move the finished temporary to ``target``. Without ``overwrite`` this never replaces an
+    output another run published meanwhile: exactly one of two concurrent runs succeeds."""
+    if overwrite:
         if directory and target.exists():
             _remove(target)
         os.replace(tmp, target)
-        if not directory:
-            os.chmod(target, 0o666 & ~_umask())
-    except BaseException:
-        _remove(tmp)
-        raise
+        return
+    if target.exists() or target.is_symlink():
+        raise _appeared(target)
+    if directory:
+        try:  # rename(2) refuses a non-empty directory; a race with an empty one is harmless
+            os.rename(tmp, target)
+        except OSError as exc:
+            if exc.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
+                raise _appeared(target) from None
+            raise
+        return
+    try:
+        os.link(tmp, target)  # atomic and exclusive: fails if target exists
+    except FileExistsError:
+        raise _appeared(target) from None
+    except OSError as exc:  # no hard links on this filesystem
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK, errno.ENOSYS):
+            raise
+        if target.exists():
+            raise _appeared(target) from None
+        os.replace(tmp, target)
+        return
+    _remove(tmp)
 
 
 def _umask() -> int:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import h5py
+import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 
@@ -58,10 +59,17 @@ def _short(exc: BaseException) -> str:
 def demo_names(f: h5py.File) -> list[str]:
     """Demo names sorted by their integer index (demo_2 before demo_10), as robomimic does."""
     names = []
+    seen: dict[int, str] = {}
     for name in f["data"].keys():
         m = DEMO_RE.match(name)
         if m:
-            names.append((int(m.group(1)), name))
+            index = int(m.group(1))
+            if index in seen:  # demo_1 and demo_01: robomimic's order and masks are ambiguous
+                first, second = sorted((seen[index], name))
+                raise MirrorgenError(f"demos {first} and {second} have the same index {index}",
+                                     file=f.filename, demo=second, hint="rename one of them")
+            seen[index] = name
+            names.append((index, name))
     return [n for _, n in sorted(names)]
 
 
@@ -100,9 +108,15 @@ SUPPORTED_CONTROLLERS = {"OSC_POSE": 6, "OSC_POSITION": 3}
 
 def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
     kwargs = args.get("env_kwargs", {})
+    if not isinstance(kwargs, dict):
+        raise MirrorgenError(f"env_args['env_kwargs'] is a {type(kwargs).__name__}, expected an object",
+                             file=file, key="env_args")
     robots = kwargs.get("robots", ["Panda"])
     if isinstance(robots, str):
         robots = [robots]
+    if not isinstance(robots, (list, tuple)) or not all(isinstance(r, str) for r in robots):
+        raise MirrorgenError(f"env_args['env_kwargs']['robots'] is {robots!r}, expected a list of robot names",
+                             file=file, key="env_args")
     if len(robots) != 1 or kwargs.get("env_configuration") in ("bimanual", "single-arm-parallel", "single-arm-opposed"):
         raise MirrorgenError(f"multi-arm datasets are not supported (robots={robots})", file=file, key="env_args",
                              hint="mirrorgen handles single-arm robosuite tasks")
@@ -112,7 +126,11 @@ def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
         raise MirrorgenError(f"controller {ctype!r} is not supported", file=file, key="env_args",
                              hint=f"supported: {', '.join(SUPPORTED_CONTROLLERS)}")
     out_max = cfg.get("output_max", ())
-    out_max = tuple(float(x) for x in (out_max if isinstance(out_max, (list, tuple)) else [out_max]))
+    try:
+        out_max = tuple(float(x) for x in (out_max if isinstance(out_max, (list, tuple)) else [out_max]))
+    except (TypeError, ValueError):
+        raise MirrorgenError(f"controller output_max is {out_max!r}, expected numbers", file=file,
+                             key="env_args") from None
     return ActionSpace(ctype, bool(cfg.get("control_delta", True)), SUPPORTED_CONTROLLERS[ctype], out_max)
 
 
@@ -133,13 +151,37 @@ def describe_demo(f: h5py.File, name: str) -> list[KeyInfo]:
             out.append(KeyInfo(rel, tuple(obj.shape), str(obj.dtype)))
 
     grp.visititems(visit)
+    if not out:
+        raise MirrorgenError("demo holds no datasets", file=f.filename, demo=name, key="actions")
     return out
+
+
+def int_attr(grp: h5py.Group, attr: str, *, file: str | None = None, demo: str | None = None) -> int:
+    """An integer attribute (e.g. ``num_samples``), or a one-line error naming it."""
+    raw = grp.attrs[attr]
+    try:
+        arr = np.asarray(raw)
+        if arr.size != 1 or arr.dtype.kind not in "iu":
+            raise TypeError
+        return int(arr.reshape(()))
+    except (TypeError, ValueError, OverflowError):
+        raise MirrorgenError(f"attribute {attr} is {raw!r:.60}, expected an integer", file=file, demo=demo,
+                             key=attr) from None
+
+
+def actions_rows(grp: h5py.Group, *, file: str | None = None, demo: str | None = None) -> int:
+    """Rows of the demo's ``actions`` (its length T), or a one-line error."""
+    if "actions" not in grp:
+        raise MirrorgenError("demo has no actions", file=file, demo=demo, key="actions")
+    ds = grp["actions"]
+    if not isinstance(ds, h5py.Dataset) or ds.ndim == 0:
+        what = "a group" if isinstance(ds, h5py.Group) else f"shape {getattr(ds, 'shape', ())}"
+        raise MirrorgenError(f"actions must be a (T, A) dataset, got {what}", file=file, demo=demo, key="actions")
+    return int(ds.shape[0])
 
 
 def num_samples(f: h5py.File, name: str, file: str | None = None) -> int:
     grp = f["data"][name]
     if "num_samples" in grp.attrs:
-        return int(grp.attrs["num_samples"])
-    if "actions" in grp:
-        return int(grp["actions"].shape[0])
-    raise MirrorgenError("demo has no actions", file=file, demo=name, key="actions")
+        return int_attr(grp, "num_samples", file=file, demo=name)
+    return actions_rows(grp, file=file, demo=name)

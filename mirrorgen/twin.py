@@ -18,6 +18,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -420,6 +421,37 @@ def _copy_attrs(src, dst, skip: tuple[str, ...] = ()) -> None:
             dst.attrs[k] = v
 
 
+def _check_links(grp: h5py.Group, file: str, demo: str, prefix: str = "") -> None:
+    """Refuse external links (they read other files) and dangling soft links inside a demo."""
+    for key in grp.keys():
+        path = prefix + key
+        link = grp.get(key, getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            raise MirrorgenError(f"is an external link to {link.filename}:{link.path}; mirrorgen does not follow "
+                                 "links out of the input file", file=file, demo=demo, key=path)
+        if isinstance(link, h5py.SoftLink) and grp.get(key) is None:
+            raise MirrorgenError(f"is a broken soft link to {link.path}", file=file, demo=demo, key=path)
+        obj = grp.get(key)
+        if isinstance(obj, h5py.Group):
+            _check_links(obj, file, demo, path + "/")
+
+
+def _memory_bytes() -> int:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return 1 << 36
+
+
+def _check_loadable(ds: h5py.Dataset, file: str, demo: str, key: str) -> None:
+    """A key is loaded whole: refuse declared sizes no machine can hold (hostile or corrupt files)."""
+    nbytes = int(ds.size) * ds.dtype.itemsize
+    if nbytes > _memory_bytes() // 2:
+        raise MirrorgenError(f"declares {ds.shape} {ds.dtype} = {nbytes / 2**30:.1f} GiB, more than half this "
+                             "machine's memory", file=file, demo=demo, key=key,
+                             hint="the file is corrupt or hostile")
+
+
 class TwinBuilder:
     """Mirror one file demo by demo. ``plan()`` checks everything it can before any writing."""
 
@@ -451,8 +483,13 @@ class TwinBuilder:
         roles: dict[str, str] = {}
         for name in names:
             grp = f["data"][name]
-            if "actions" not in grp:
-                raise MirrorgenError("demo has no actions", file=file, demo=name, key="actions")
+            if not isinstance(grp, h5py.Group):
+                raise MirrorgenError("demo is not a group", file=file, demo=name)
+            _check_links(grp, file, name)
+            dataset.actions_rows(grp, file=file, demo=name)
+            if not isinstance(grp.get("obs"), h5py.Group):
+                raise MirrorgenError("demo has no obs group", file=file, demo=name, key="obs",
+                                     hint="robomimic demos keep their observations in obs/")
             if "model_file" not in grp.attrs and "states" in grp:
                 raise MirrorgenError("demo has states but no model_file attribute", file=file, demo=name,
                                      key="model_file", hint="re-record it, or --drop states")
@@ -550,9 +587,9 @@ class TwinBuilder:
     def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Mirrored arrays by path, and the demo's mirrored attrs."""
         file = str(self.src)
-        T = int(grp["actions"].shape[0])
-        if "num_samples" in grp.attrs and int(grp.attrs["num_samples"]) != T:
-            raise MirrorgenError(f"num_samples = {int(grp.attrs['num_samples'])} but actions has {T} rows",
+        T = dataset.actions_rows(grp, file=file, demo=name)
+        if "num_samples" in grp.attrs and (n := dataset.int_attr(grp, "num_samples", file=file, demo=name)) != T:
+            raise MirrorgenError(f"num_samples = {n} but actions has {T} rows",
                                  file=file, demo=name, key="num_samples")
         xml = grp.attrs.get("model_file")
         if isinstance(xml, bytes):
@@ -573,7 +610,12 @@ class TwinBuilder:
                 if ds.ndim == 0 or ds.shape[0] != T:
                     raise MirrorgenError(f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {T}",
                                          file=file, demo=name, key=path, hint="lengths of a demo's keys must agree")
-                x = ds[()]
+                _check_loadable(ds, file, name, path)
+                try:
+                    x = ds[()]
+                except MemoryError:
+                    raise MirrorgenError(f"too large to load ({ds.size * ds.dtype.itemsize / 2**30:.1f} GiB)",
+                                         file=file, demo=name, key=path) from None
                 if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
                     step = int(np.argwhere(~np.isfinite(x))[0][0])
                     raise MirrorgenError(f"non-finite value (NaN/Inf) at step {step}", file=file, demo=name, key=path)
@@ -581,7 +623,10 @@ class TwinBuilder:
             return cache[path]
 
         states = read("states") if "states" in grp else None
-        normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
+        try:
+            normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
+        except MirrorgenError as exc:
+            raise MirrorgenError(exc.message, file=file, demo=name, key="states", hint=exc.hint) from None
         ctx = DemoContext(file, name, frames, self.space, states, normals, read, self._layout)
         if self.options.centre:
             ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
@@ -591,6 +636,9 @@ class TwinBuilder:
             if role == "drop":
                 continue
             x = read(path)
+            if x.dtype.kind == "b" and role != "unchanged":
+                raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=file, demo=name,
+                                     key=path, hint=f"--rule {path}=unchanged if they really are flags")
             y = RULES[role](x, ctx, path)
             out[path] = np.asarray(y).astype(ds.dtype, copy=False)
         if self.reference is not None:
@@ -730,11 +778,13 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
                                                           image_codec=image_codec, attrs=provenance))
         centred_data = None
         if centred_source is not None:
-            ctmp = stack.enter_context(atomic_output(centred_source, overwrite=options.overwrite))
+            ctmp = stack.enter_context(atomic_output(centred_source, overwrite=options.overwrite,
+                                                     need_bytes=src.stat().st_size))
             cout = stack.enter_context(h5py.File(ctmp, "w", track_order=True))
             _copy_attrs(f, cout)
             centred_data = cout.create_group("data", track_order=True)
-        tmp = stack.enter_context(atomic_output(dst, overwrite=options.overwrite))
+        # the twin has the input's schema and compression: about the input's size
+        tmp = stack.enter_context(atomic_output(dst, overwrite=options.overwrite, need_bytes=src.stat().st_size))
         out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
