@@ -31,6 +31,17 @@ def verbosity_options(func: Callable) -> Callable:
     return func
 
 
+def zarr_options(func: Callable) -> Callable:
+    """``--zarr`` and ``--image-codec``: the merged store that `mirror` and `merge` can write."""
+    func = click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc",
+                        show_default=True,
+                        help="Image compression in the zarr store (jpeg2k needs imagecodecs, lossy).")(func)
+    func = click.option("--zarr", "zarr_path", type=click.Path(), metavar="MERGED.zarr",
+                        help="Also write originals + twins as one zarr store (diffusion policy layout); "
+                             ".zarr.zip for a zip.")(func)
+    return func
+
+
 def handle_errors(func: Callable) -> Callable:
     """Turn every failure into one line on stderr and a documented exit code."""
 

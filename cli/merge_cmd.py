@@ -3,17 +3,14 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options, zarr_options
 
 
 @click.command("merge")
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("twin", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
-@click.option("--zarr", "zarr_path", type=click.Path(), metavar="MERGED.zarr",
-              help="Also write the merged demos as one zarr store (diffusion policy layout); .zarr.zip for a zip.")
-@click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc", show_default=True,
-              help="Image compression in the zarr store (jpeg2k needs imagecodecs, lossy).")
+@zarr_options
 @click.option("--filter-key", "filter_keys", multiple=True, metavar="NAME=N,K",
               help="Also write mask/NAME with the first N originals and the first K twins (repeatable).")
 @click.option("--no-check", is_flag=True,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options, zarr_options
 from mirrorgen.errors import UsageError
 
 
@@ -22,10 +22,7 @@ def parse_vector(text: str | None, what: str):
 @click.command("mirror")
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
-@click.option("--zarr", "zarr_path", type=click.Path(), metavar="MERGED.zarr",
-              help="Also write originals + twins as one zarr store (diffusion policy layout); .zarr.zip for a zip.")
-@click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc", show_default=True,
-              help="Image compression in the zarr store (jpeg2k needs imagecodecs, lossy).")
+@zarr_options
 @click.option("--normal", help="Mirror plane normal x,y,z (default: the robot base's lateral axis).")
 @click.option("--point", help="A point x,y,z on the mirror plane (default: the robot base).")
 @click.option("--camera", default="agentview", show_default=True,
