@@ -586,6 +586,20 @@ class TwinBuilder:
     # -- one demo ----------------------------------------------------------------------------
     def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Mirrored arrays by path, and the demo's mirrored attrs."""
+        out, attrs, _, _ = self._mirror(grp, name)
+        return out, attrs
+
+    def mirror_demo_with_original(self, grp: h5py.Group, name: str):
+        """Like :meth:`mirror_demo`, plus the source demo's arrays with the same keys (centred
+        and re-centred as the twin's) for the zarr store and ``--centred-source``. The source
+        arrays are the ones already read and checked for the mirror, not read again."""
+        out, attrs, ctx, read = self._mirror(grp, name)
+        original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
+        if self.reference is not None:
+            original.update(self.recentred(original, ctx.frames))
+        return out, attrs, original
+
+    def _mirror(self, grp: h5py.Group, name: str):
         file = str(self.src)
         T = dataset.actions_rows(grp, file=file, demo=name)
         if "num_samples" in grp.attrs and (n := dataset.int_attr(grp, "num_samples", file=file, demo=name)) != T:
@@ -647,8 +661,7 @@ class TwinBuilder:
         attrs["model_file"] = self._mirror_xml(xml, frames, name)
         if self.options.centre:
             attrs["mirrorgen_centre_shift"] = int(ctx.centre_shift)
-        self._last_ctx = ctx
-        return out, attrs
+        return out, attrs, ctx, read
 
     def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:
         """Column roll for ``--centre CAMERA`` in this demo (from its first TCP position)."""
@@ -669,18 +682,6 @@ class TwinBuilder:
     def recentred(self, arrays: dict[str, np.ndarray], frames: SceneFrames) -> dict[str, np.ndarray]:
         cfg = self.env_args.get("env_kwargs", {}).get("controller_configs", {})
         return recentred_arrays(arrays, frames, self.reference, self.space, cfg)
-
-    def original_episode(self, grp: h5py.Group, twin_arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The source demo's arrays for the zarr store (same keys as the twin's)."""
-        arrays = {p: grp[p][()] for p in twin_arrays if p in grp and p not in RECENTRED_KEYS}
-        ctx = getattr(self, "_last_ctx", None)
-        if self.options.centre and ctx is not None and ctx.demo == grp.name.rsplit("/", 1)[-1]:
-            arrays = {p: centred(v, ctx, p) for p, v in arrays.items()}
-        if self.reference is not None:
-            xml = grp.attrs.get("model_file")
-            frames = self.frames_for(xml.decode() if isinstance(xml, bytes) else xml, grp.name)
-            arrays.update(self.recentred(arrays, frames))
-        return arrays
 
     def _mirror_xml(self, xml: str, frames: SceneFrames, demo: str) -> str:
         try:
@@ -715,9 +716,9 @@ def _worker_mirror(name: str):
 
 
 def _mirror_one(builder: "TwinBuilder", grp: h5py.Group, name: str, want_original: bool):
-    arrays, attrs = builder.mirror_demo(grp, name)
-    original = builder.original_episode(grp, arrays) if want_original else None
-    return arrays, attrs, original
+    if want_original:
+        return builder.mirror_demo_with_original(grp, name)
+    return (*builder.mirror_demo(grp, name), None)
 
 
 def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool) -> Iterator:
