@@ -699,53 +699,39 @@ def episode_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-# -- parallel workers: each opens the input itself and mirrors whole demos -----------------------
-_WORKER: dict[str, Any] = {}
-
-
-def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool) -> None:
+# -- workers: each opens the input itself and mirrors whole demos (see mirrorgen.executor) --------
+def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool) -> dict[str, Any]:
     builder = TwinBuilder(src, options)
     f = dataset.open_dataset(src)
     builder.plan(f, reference=reference)
-    _WORKER.update(builder=builder, file=f, want_original=want_original)
+    return {"builder": builder, "file": f, "want_original": want_original}
 
 
-def _worker_mirror(name: str):
-    builder, f = _WORKER["builder"], _WORKER["file"]
-    return _mirror_one(builder, f["data"][name], name, _WORKER["want_original"])
+def _worker_close(state: dict[str, Any]) -> None:
+    state["file"].close()
 
 
-def _mirror_one(builder: "TwinBuilder", grp: h5py.Group, name: str, want_original: bool):
-    if want_original:
-        return builder.mirror_demo_with_original(grp, name)
-    return (*builder.mirror_demo(grp, name), None)
+def _worker_mirror(state: dict[str, Any], name: str):
+    """(name, arrays, attrs, original or None) for one demo."""
+    builder, grp = state["builder"], state["file"]["data"][name]
+    if state["want_original"]:
+        return (name, *builder.mirror_demo_with_original(grp, name))
+    return (name, *builder.mirror_demo(grp, name), None)
 
 
-def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool) -> Iterator:
+def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool,
+                    executor: str = "local") -> Iterator:
     """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight."""
-    if workers <= 1:
-        for name in builder.names:
-            yield (name, *_mirror_one(builder, f["data"][name], name, want_original))
-        return
-    import multiprocessing as mp
-    from collections import deque
-    from concurrent.futures import ProcessPoolExecutor
+    from mirrorgen.executor import ordered_map
 
-    ctx = mp.get_context("spawn")  # no inherited HDF5 handles
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(str(builder.src), builder.options, builder.reference, want_original)) as pool:
-        pending: deque = deque()
-        names = iter(builder.names)
-        for name in names:
-            pending.append((name, pool.submit(_worker_mirror, name)))
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            name, fut = pending.popleft()
-            yield (name, *fut.result())
-            nxt = next(names, None)
-            if nxt is not None:
-                pending.append((nxt, pool.submit(_worker_mirror, nxt)))
+    if workers <= 1 and executor == "local":  # reuse the parent's open file and plan
+        state = {"builder": builder, "file": f, "want_original": want_original}
+        for name in builder.names:
+            yield _worker_mirror(state, name)
+        return
+    yield from ordered_map(_worker_init, (str(builder.src), builder.options, builder.reference, want_original),
+                           _worker_mirror, builder.names, workers=workers, close=_worker_close,
+                           executor=executor)
 
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,

@@ -237,10 +237,8 @@ def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
 # ---------------------------------------------------------------------------------------------
 # workers
 # ---------------------------------------------------------------------------------------------
-_W: dict[str, Any] = {}
-
-
-def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str) -> None:
+def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str) -> dict[str, Any]:
+    """Once per worker: the environment is built here, never per demo."""
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -250,54 +248,30 @@ def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str)
         from mirrorgen.validators.record import _set_cameras_enabled
 
         _set_cameras_enabled(env, cam_obs, False)  # render only when extracting kept demos
-    _W.clear()
-    _W.update(env=env, files={}, cameras=tuple(cameras), success_at=success_at, scenes={})
+    return {"env": env, "files": {}, "cameras": tuple(cameras), "success_at": success_at, "scenes": {}}
 
 
-def _task(path: str, name: str, keep: bool) -> dict[str, Any]:
-    files = _W["files"]
+def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
+    path, name, keep = item
+    files = state["files"]
     if path not in files:
         files[path] = h5py.File(path, "r")
-    return replay_demo(_W["env"], files[path]["data"][name], name, success_at=_W["success_at"], keep=keep,
-                       cameras=_W["cameras"] if keep else (), scene_cache=_W["scenes"])
+    return replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
+                       cameras=state["cameras"] if keep else (), scene_cache=state["scenes"])
 
 
-def _close_worker() -> None:
-    for f in _W.get("files", {}).values():
+def _close_worker(state: dict[str, Any]) -> None:
+    for f in state["files"].values():
         f.close()
-    env = _W.get("env")
-    if env is not None:
-        env.close()
-    _W.clear()
+    state["env"].close()
 
 
-def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int) -> Iterator[dict[str, Any]]:
+def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
+         executor: str = "local") -> Iterator[dict[str, Any]]:
     """Results in task order."""
-    if workers <= 1:
-        _init(*init_args)
-        try:
-            for t in tasks:
-                yield _task(*t)
-        finally:
-            _close_worker()
-        return
-    import multiprocessing as mp
-    from collections import deque
-    from concurrent.futures import ProcessPoolExecutor
+    from mirrorgen.executor import ordered_map
 
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
-                             initargs=init_args) as pool:
-        pending: deque = deque()
-        it = iter(tasks)
-        for t in it:
-            pending.append(pool.submit(_task, *t))
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            yield pending.popleft().result()
-            nxt = next(it, None)
-            if nxt is not None:
-                pending.append(pool.submit(_task, *nxt))
+    return ordered_map(_init, init_args, _task, tasks, workers=workers, close=_close_worker, executor=executor)
 
 
 # ---------------------------------------------------------------------------------------------
