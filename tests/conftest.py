@@ -9,11 +9,18 @@ requested, every recording fixture the *collected* tests need is started in a sm
 worker processes (``MIRRORGEN_TEST_JOBS``, default ``min(2, cpu_count)``; set it to 1 to
 record in-process, one fixture at a time, when it is first requested). Recording times are
 printed in the terminal summary ("mirrorgen recordings").
+
+Developers running parts of the suite repeatedly may set ``MIRRORGEN_FIXTURE_CACHE=DIR``:
+recordings are then kept in DIR, keyed by the spec and the recorder's and policies' source,
+and reused. CI never sets it, so every CI run records afresh.
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
+import hashlib
 import importlib.util
+import json
+import shutil
 import multiprocessing
 import os
 import time
@@ -64,6 +71,8 @@ class _Recorder:
         jobs = int(os.environ.get("MIRRORGEN_TEST_JOBS", min(2, os.cpu_count() or 1)))
         self.pool = None
         needed = {n for item in session.items for n in _wanted(item)}
+        self.cache = os.environ.get("MIRRORGEN_FIXTURE_CACHE")
+        needed = {n for n in needed if self._cached(n) is None}
         if jobs > 1 and len(needed) > 1:
             self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
             for name in _SUBMIT_ORDER:
@@ -82,7 +91,24 @@ class _Recorder:
         self.futures[name] = self.pool.submit(record_dataset, self._path(name), spec.pop("task"),
                                               spec.pop("n_demos"), progress=False, **spec)
 
+    def _cache_file(self, name: str) -> Path | None:
+        if not self.cache:
+            return None
+        root = Path(__file__).resolve().parent.parent / "validators"
+        h = hashlib.sha256(json.dumps(FIXTURE_SPECS[name], sort_keys=True).encode())
+        for src in ("record.py", "policies.py", "envs.py"):
+            h.update((root / src).read_bytes())
+        return Path(self.cache) / f"{name}-{h.hexdigest()[:16]}.hdf5"
+
+    def _cached(self, name: str) -> Path | None:
+        f = self._cache_file(name)
+        return f if f is not None and f.exists() and f.with_suffix(".json").exists() else None
+
     def get(self, name: str) -> Path:
+        if name not in RECORDINGS and self._cached(name) is not None:
+            hit = self._cached(name)
+            shutil.copyfile(hit, self._path(name))
+            RECORDINGS[name] = json.loads(hit.with_suffix(".json").read_text())
         if name not in RECORDINGS:
             if self.pool is not None:
                 if name not in self.futures:
@@ -96,6 +122,13 @@ class _Recorder:
                                                   progress=False, **spec)
             if all(n in RECORDINGS for n in self.futures):
                 self.wall = time.perf_counter() - self.t0
+            target = self._cache_file(name)
+            if target is not None:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                tmp = target.with_name(f".{target.name}.{os.getpid()}")
+                shutil.copyfile(self.paths[name], tmp)
+                target.with_suffix(".json").write_text(json.dumps(RECORDINGS[name], default=str))
+                os.replace(tmp, target)
         return self.paths[name]
 
     def close(self) -> None:
