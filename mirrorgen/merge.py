@@ -13,6 +13,12 @@ robomimic trains on one HDF5 file, so ``merge`` writes SOURCE and its TWIN (made
     mask/original          the originals;  mask/mirrored  the twins
     mask/<name>            optional: the first N originals and the first K twins
 
+A twin made with ``--recentre`` has keys SOURCE lacks (``*_recentred*``). Every demo of a
+robomimic file needs the same keys, so the originals get them too: in the re-centred frame
+the mirror is the sign flip ``RHO`` (its own inverse), so an original's re-centred vectors are
+``RHO`` times its twin's, with the twin's dtype and compression (equal to computing them from
+the original's poses to 1e-15).
+
 Before writing, TWIN is checked to be the twin of SOURCE: its ``data.attrs["mirrorgen"]``
 ``source_digest`` equals SOURCE's BLAKE2b digest (skippable), it has the same demos with the
 same lengths, the same keys (shape, dtype) in every demo, and the same ``env_args``.
@@ -42,7 +48,8 @@ from mirrorgen import __version__, dataset
 from mirrorgen.atomic import atomic_output
 from mirrorgen.errors import MirrorgenError, UsageError
 from mirrorgen.progress import progress_bar
-from mirrorgen.twin import _copy_attrs, _datasets, _json_attr, episode_arrays, file_digest
+from mirrorgen.twin import (RECENTRED_KEYS, _copy_attrs, _creation_kwargs, _datasets, _json_attr, episode_arrays,
+                            file_digest)
 
 log = logging.getLogger("mirrorgen")
 
@@ -130,9 +137,25 @@ def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
     return None if a == b else (path or "(whole value)")
 
 
-def _demo_layout(grp: h5py.Group) -> dict[str, tuple[tuple[int, ...], str]]:
+def _demo_layout(grp: h5py.Group, skip_recentred: bool = False) -> dict[str, tuple[tuple[int, ...], str]]:
     """Every dataset of a demo group: path -> (shape, dtype), metadata only."""
-    return {path: (tuple(ds.shape), ds.dtype.str) for path, ds in _datasets(grp)}
+    return {path: (tuple(ds.shape), ds.dtype.str) for path, ds in _datasets(grp)
+            if not (skip_recentred and is_recentred_key(path))}
+
+
+def is_recentred_key(path: str) -> bool:
+    """A key ``mirror --recentre`` adds (``obs/`` and ``next_obs/`` poses, both action forms)."""
+    return path.rsplit("/", 1)[-1] in {k.rsplit("/", 1)[-1] for k in RECENTRED_KEYS}
+
+
+def _recentred_original(twin_ds: h5py.Dataset) -> np.ndarray:
+    """An original's re-centred vectors from its twin's: ``RHO`` on the 9 pose entries."""
+    from mirrorgen.recentre import RHO
+
+    x = twin_ds[()]
+    out = x.copy()
+    out[:, :9] = x[:, :9] * RHO.astype(x.dtype)
+    return out
 
 
 def _check_data_entries(f: h5py.File, names: list[str], file: str) -> None:
@@ -163,7 +186,7 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
                 else f"make the twin with: mirrorgen mirror {source.name} TWIN.hdf5")
         raise MirrorgenError("is not a mirrorgen twin: no data.attrs['mirrorgen'] with a source_digest",
                              file=t_file, key="mirrorgen", hint=hint)
-    result = {"provenance": prov, "source_digest": None}
+    result = {"provenance": prov, "source_digest": None, "recentred": bool(prov.get("recentre"))}
     if check_digest:
         digest = file_digest(source)
         result["source_digest"] = digest
@@ -189,14 +212,15 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
         if n_s != n_t:
             raise MirrorgenError(f"has {n_t} samples but {source.name} has {n_s}", file=t_file, demo=name,
                                  key="num_samples")
-        a, b = _demo_layout(fs["data"][name]), _demo_layout(ft["data"][name])
+        a = _demo_layout(fs["data"][name])
+        b = _demo_layout(ft["data"][name], skip_recentred=result["recentred"])
         if a != b:
             key = next((k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)))
             what = ("missing in the twin" if key not in b else f"not in {source.name}" if key not in a
                     else f"shape/dtype {b[key][0]} {b[key][1]} vs {a[key][0]} {a[key][1]} in {source.name}")
             raise MirrorgenError(f"keys differ from {source.name}'s: {what}", file=t_file, demo=name, key=key,
                                  hint="every demo of a robomimic file needs the same keys; mirror without "
-                                      "--drop/--recentre to merge")
+                                      "--drop to merge")
     e_s, e_t = dataset.env_args(fs, s_file), dataset.env_args(ft, t_file)
     if e_s != e_t:
         raise MirrorgenError(f"env_args differ from {source.name}'s at {_first_difference(e_s, e_t)}",
@@ -325,6 +349,10 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
         for f, old, new, origin in progress_bar(jobs, desc="merge", enabled=progress):
             f.copy(f["data"][old], data, name=new)
             grp = data[new]
+            if origin == ORIGINAL and checked["recentred"]:
+                for path, ds in _datasets(ft["data"][old]):
+                    if is_recentred_key(path):
+                        grp.create_dataset(path, data=_recentred_original(ds), **_creation_kwargs(ds))
             grp.attrs[ORIGIN_ATTR] = origin
             grp.attrs[SOURCE_DEMO_ATTR] = old
             if "num_samples" not in grp.attrs:

@@ -361,3 +361,40 @@ def test_cli_help_documents_subsets():
     assert r.returncode == 0
     for word in ("original", "mirrored", "--filter-key", "N originals + K twins", "hdf5_filter_key"):
         assert word in r.stdout
+
+
+@sim
+def test_recentred_twin_merges_with_the_originals_recentred_keys(stack_lowdim, tmp_path):
+    """A ``--recentre`` twin merges: the originals get the re-centred keys, equal to what ``mirror --zarr`` computes from the originals' own poses, so every merged demo
+    has the same keys, as robomimic requires. (The store holds float32: compared to 1e-6.)"""
+    from mirrorgen.twin import MirrorOptions
+    from mirrorgen.zarr_store import read_episode
+
+    twin, store, merged = tmp_path / "twin.hdf5", tmp_path / "m.zarr", tmp_path / "merged.hdf5"
+    mirror_file(stack_lowdim, twin, MirrorOptions(recentre=True), zarr_path=store, progress=False)
+    merge_files(stack_lowdim, twin, merged, progress=False)
+    with h5py.File(merged, "r") as f, h5py.File(stack_lowdim, "r") as fs, h5py.File(twin, "r") as ft:
+        names = _names(fs)
+        n = len(names)
+        layouts = {tuple(sorted(p for p, _ in _walk(f["data"][d]))) for d in f["data"]}
+        assert len(layouts) == 1  # one key set for every demo
+        worst = 0.0
+        for i, name in enumerate(names[:5]):
+            ep = read_episode(store, 2 * i)  # originals are the even episodes
+            g = f["data"][f"demo_{i}"]
+            for path, zkey in (("obs/robot0_eef_pose_recentred", "robot0_eef_pose_recentred"),
+                               ("actions_recentred_delta", "action_recentred_delta"),
+                               ("actions_recentred_relative", "action_recentred_relative")):
+                worst = max(worst, float(np.abs(g[path][()] - ep[zkey]).max()))
+            t = f["data"][f"demo_{n + i}"]
+            np.testing.assert_array_equal(t["actions_recentred_delta"][()],
+                                          ft["data"][name]["actions_recentred_delta"][()])
+        assert worst < 1e-6, worst
+
+
+def _walk(grp, prefix=""):
+    for k, v in grp.items():
+        if isinstance(v, h5py.Group):
+            yield from _walk(v, prefix + k + "/")
+        else:
+            yield prefix + k, v
