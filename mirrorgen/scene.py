@@ -155,51 +155,45 @@ class GripperJoints:
     k: int
 
 
-@dataclass(frozen=True, eq=False)
-class FreeObject:
-    """A free-joint body. ``geoms`` are in its body frame (welded child bodies included).
+@dataclass(frozen=True, eq=False, kw_only=True)
+class MovedBody:
+    """A body the mirror moves: its geoms and the reflections that map them onto themselves.
 
-    ``symmetry_axes`` are the local unit normals ``m`` (among the body's x, y, z axes) whose
-    reflection ``C = I - 2 m m^T`` maps the geom set onto itself; ``preferred_axes`` is the
-    subset that also fixes the origins of the object's sites and child bodies (what task code
-    reads), or all of them when no axis does. Empty means chiral.
+    ``geoms`` are in the body frame (welded child bodies included). ``symmetry_axes`` are the
+    local unit normals ``m`` (among the body's x, y, z axes) whose reflection
+    ``C = I - 2 m m^T`` maps the geom set onto itself; ``preferred_axes`` is the subset that
+    also fixes the origins of the body's sites and child bodies (what task code reads), or all
+    of them when no axis does. Empty means chiral.
     """
 
     body: str
-    joint: str
     body_id: int
+    geoms: tuple[Geom, ...]
+    symmetry_axes: tuple[np.ndarray, ...]
+    preferred_axes: tuple[np.ndarray, ...]
+    chiral_reason: str | None = None
+
+    @property
+    def chiral(self) -> bool:
+        return not self.symmetry_axes
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class FreeObject(MovedBody):
+    """A free-joint body (an object the robot moves)."""
+
+    joint: str
     qpos_adr: int        # 7 values: position (3), quaternion wxyz (4)
     qvel_adr: int        # 6 values: linear velocity (world frame), angular velocity (body frame)
-    geoms: tuple[Geom, ...]
-    symmetry_axes: tuple[np.ndarray, ...]
-    preferred_axes: tuple[np.ndarray, ...]
-    chiral_reason: str | None = None
-
-    @property
-    def chiral(self) -> bool:
-        return not self.symmetry_axes
 
 
-@dataclass(frozen=True, eq=False)
-class FixedBody:
-    """A top-level body without joints that the mirror moves (not symmetric in place).
+@dataclass(frozen=True, eq=False, kw_only=True)
+class FixedBody(MovedBody):
+    """A top-level body without joints that the mirror moves (not symmetric in place);
+    ``pos`` and ``quat_wxyz`` are its pose in the world (its parent)."""
 
-    ``pos`` and ``quat_wxyz`` are its pose in the world (its parent), ``geoms`` its subtree's
-    geoms in its own frame. ``symmetry_axes`` / ``preferred_axes`` as for :class:`FreeObject`.
-    """
-
-    body: str
-    body_id: int
     pos: np.ndarray
     quat_wxyz: np.ndarray
-    geoms: tuple[Geom, ...]
-    symmetry_axes: tuple[np.ndarray, ...]
-    preferred_axes: tuple[np.ndarray, ...]
-    chiral_reason: str | None = None
-
-    @property
-    def chiral(self) -> bool:
-        return not self.symmetry_axes
 
 
 @dataclass(frozen=True, eq=False)
@@ -698,9 +692,10 @@ class SceneModel:
             b = int(model.jnt_bodyid[j])
             geoms = geoms_of(b)
             axes, pref, why = axes_for(b, geoms)
-            free_objects.append(FreeObject(_name(model, B, b) or f"<body {b}>", _name(model, J, j) or "",
-                                           b, int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]),
-                                           tuple(geoms), axes, pref, why))
+            free_objects.append(FreeObject(body=_name(model, B, b) or f"<body {b}>", joint=_name(model, J, j) or "",
+                                           body_id=b, qpos_adr=int(model.jnt_qposadr[j]),
+                                           qvel_adr=int(model.jnt_dofadr[j]), geoms=tuple(geoms),
+                                           symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
 
         jointed_tops = {top_of(int(model.jnt_bodyid[j])) for j in range(model.njnt)}
         S, d = plane.linear, plane.offset
@@ -723,8 +718,9 @@ class SceneModel:
                 warnings.append(f"unnamed top-level body {b} is not mirror-symmetric in place and cannot "
                                 "be located in the XML to be reflected")
             axes, pref, why = axes_for(b, local)
-            fixed.append(FixedBody(name or f"<body {b}>", b, _ro(model.body_pos[b]), _ro(model.body_quat[b]),
-                                   tuple(local), axes, pref, why))
+            fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(model.body_pos[b]),
+                                   quat_wxyz=_ro(model.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
+                                   preferred_axes=pref, chiral_reason=why))
 
         world = geoms_of(0)
         if not geom_sets_match([g.transformed(S, d) for g in world], world, sym_atol):
