@@ -7,6 +7,7 @@ from mirrorgen import __version__
 from mirrorgen.cli.inspect_cmd import inspect_command
 from mirrorgen.cli.merge_cmd import merge_command
 from mirrorgen.cli.mirror_cmd import mirror_command
+from mirrorgen.cli.preview_cmd import preview_command
 from mirrorgen.cli.record_cmd import record_command
 from mirrorgen.cli.validate_cmd import validate_command
 
@@ -24,5 +25,6 @@ def main() -> None:
 main.add_command(inspect_command)
 main.add_command(merge_command)
 main.add_command(mirror_command)
+main.add_command(preview_command)
 main.add_command(record_command)
 main.add_command(validate_command)
