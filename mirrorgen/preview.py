@@ -195,7 +195,7 @@ def _check_provenance(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, ch
         return None
 
 
-def _model_file(grp: h5py.Group, file: Path, demo: str) -> str | None:
+def _model_file(grp: h5py.Group) -> str | None:
     xml = grp.attrs.get("model_file")
     if isinstance(xml, bytes):
         xml = xml.decode("utf-8", "replace")
@@ -241,7 +241,8 @@ def _open_pair(source: Path, twin: Path, options: PreviewOptions) -> Iterator[_P
         for f, path in ((fs, source), (ft, twin)):
             grp = f["data"].get(demo)
             if not isinstance(grp, h5py.Group):
-                names = sorted(n for n in f["data"] if dataset.DEMO_RE.match(n))
+                names = sorted((n for n in f["data"] if dataset.DEMO_RE.match(n)),
+                               key=lambda n: int(dataset.DEMO_RE.match(n).group(1)))
                 raise MirrorgenError("no such demo", file=str(path), demo=demo,
                                      hint=f"demos: {', '.join(names[:3])}{', ...' if len(names) > 3 else ''}"
                                      if names else "the file has no demos")
@@ -283,7 +284,7 @@ def _open_pair(source: Path, twin: Path, options: PreviewOptions) -> Iterator[_P
             _warn(notes, f"{source.name}: demo {demo} has no camera images (obs/*_image): the preview is the "
                          "end-effector plot only")
         cameras = []
-        xml_s, xml_t = _model_file(src, source, demo), _model_file(tw, twin, demo)
+        xml_s, xml_t = _model_file(src), _model_file(tw)
         for key in s_imgs:
             _, h, w, _ = s_imgs[key].shape
             cam = _Camera(key[len("obs/"):-len("_image")], key, h, w, max(1, round(options.panel_size / h)))
@@ -388,7 +389,7 @@ def _decimals(ticks: np.ndarray) -> int:
     if len(ticks) < 2:
         return 2
     step = float(np.min(np.diff(ticks)))
-    return max(0, min(4, -math.floor(math.log10(step) + 1e-9)))
+    return next((d for d in range(5) if abs(step * 10 ** d - round(step * 10 ** d)) < 1e-6), 4)
 
 
 def _dashed(img, pts: np.ndarray, colour, thick: int, dash: float = 7.0, gap: float = 5.0) -> None:

@@ -4,7 +4,8 @@
 #  2. mirror it: the twin (same schema) + the merged zarr store, then with re-centred poses/actions;
 #  3. merge originals and twins into one robomimic file with `original` / `mirrored` filter keys;
 #  4. record 2 fresh one-sided NutAssemblySquare demos with the scripted policy and mirror them
-#     (the pegs are fixed scene bodies: the twin's model_file has them reflected).
+#     (the pegs are fixed scene bodies: the twin's model_file has them reflected);
+#  5. preview the sample's first demo beside its twin: docs/preview.png (shown in the README).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -28,5 +29,10 @@ echo
 echo "== 4. record 2 one-sided NutAssemblySquare demos (scripted policy, robosuite 1.4.1) and mirror them"
 $MG record "$OUT/square.hdf5" --task NutAssemblySquare --demos 2 --side left --seed 1 --overwrite
 $MG mirror "$OUT/square.hdf5" "$OUT/square_twin.hdf5" --overwrite --json
+echo
+echo "== 5. preview: the sample's demo_0 beside its twin (frames, projected eef path, eef plot)"
+$MG preview "$SAMPLE" "$OUT/stack_twin.hdf5" --demo demo_0 -o docs/preview.png --overwrite
+$MG preview "$SAMPLE" "$OUT/stack_twin.hdf5" --demo demo_0 -o "$OUT/preview.mp4" --overwrite
+echo "preview: docs/preview.png (video: $OUT/preview.mp4)"
 echo
 echo "demo outputs are in $OUT/"
