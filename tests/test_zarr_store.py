@@ -2,20 +2,17 @@
 
 The zarr-2 reader tests run diffusion policy's read path in a separate venv with zarr 2.12 (the
 version diffusion policy, EquiDiff and MirrorDuo pin). That venv is built once and cached in
-``$MIRRORGEN_TEST_ENV_CACHE`` (default ``~/.cache/mirrorgen-test-envs``); they skip only if pip
-cannot install zarr 2 at all (no network). The JPEG 2000 path needs ``imagecodecs``: if the main
-venv lacks it, the writer runs in a second cached venv that layers imagecodecs over the main
-venv's packages (the main venv itself is never modified).
+``$MIRRORGEN_TEST_ENV_CACHE`` (default ``~/.cache/mirrorgen-test-envs``; ``tests/venvs.py``);
+they skip only if pip cannot install zarr 2 at all (no network). The JPEG 2000 path needs
+``imagecodecs``: if the main venv lacks it, the writer runs in a second cached venv that layers
+imagecodecs over the main venv's packages (the main venv itself is never modified).
 """
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 import math
-import os
-import subprocess
 import sys
 import sysconfig
 import textwrap
@@ -32,6 +29,9 @@ from mirrorgen import zarr_store
 from mirrorgen.atomic import TMP_MARK
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
+
+sys.path.insert(0, str(Path(__file__).parent))
+from venvs import Unavailable, cached_env, env_python, pip, run  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LOWDIM = {"action": (7,), "robot0_eef_pos": (3,), "robot0_eef_quat": (4,), "robot0_gripper_qpos": (2,)}
@@ -387,58 +387,6 @@ ZARR2_CANDIDATES = [
     ["zarr==2.18.*", "numcodecs==0.12.*", "numpy<2"],
 ]
 ZARR2_IMAGECODECS = ["imagecodecs", "numpy<2"]
-ENV_CACHE = Path(os.environ.get("MIRRORGEN_TEST_ENV_CACHE", Path.home() / ".cache" / "mirrorgen-test-envs"))
-
-
-def _clean_env() -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    env["PYTHONNOUSERSITE"] = "1"
-    return env
-
-
-def _run(cmd, *, timeout=600, check=True, **kwargs):
-    proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout,
-                          env=_clean_env(), **kwargs)
-    if check and proc.returncode:
-        raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({proc.returncode}):\n"
-                           f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def _env_python(env_dir: Path) -> Path:
-    return env_dir / "bin" / "python"
-
-
-def _pip(env_dir: Path, *args, check=True):
-    return _run([_env_python(env_dir), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                 "--no-input", *args], check=check)
-
-
-def _cached_env(name: str, key: object, build, tmp_path_factory) -> dict:
-    """Build a venv once (under a lock) and remember what it holds in ``mirrorgen-env.json``."""
-    digest = hashlib.sha256(json.dumps([key, sys.version, sys.base_prefix, sys.prefix]).encode()).hexdigest()[:12]
-    cache = ENV_CACHE
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        cache = tmp_path_factory.getbasetemp() / "envs"
-        cache.mkdir(exist_ok=True)
-    env_dir = cache / f"{name}-{digest}"
-    marker = env_dir / "mirrorgen-env.json"
-    with open(cache / f"{name}-{digest}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if marker.exists() and _env_python(env_dir).exists():
-            return json.loads(marker.read_text())
-        if env_dir.exists():
-            _run(["rm", "-rf", env_dir])
-        start = time.monotonic()
-        _run([sys.executable, "-m", "venv", env_dir])
-        info = build(env_dir)
-        info.update(python=str(_env_python(env_dir)), install_seconds=round(time.monotonic() - start, 1))
-        marker.write_text(json.dumps(info))
-        return info
-
-
 _VERSIONS = ("import json, importlib; out = {}\n"
              "for m in ('zarr', 'numcodecs', 'numpy', 'imagecodecs'):\n"
              "    try: out[m] = importlib.import_module(m).__version__\n"
@@ -452,17 +400,17 @@ def zarr2_env(tmp_path_factory):
     def build(env_dir):
         errors = []
         for reqs in ZARR2_CANDIDATES:
-            proc = _pip(env_dir, "--only-binary=numcodecs,numpy", *reqs, check=False)
+            proc = pip(env_dir, "--only-binary=numcodecs,numpy", *reqs, check=False)
             if proc.returncode == 0:
                 break
             errors.append(f"{' '.join(reqs)}: {proc.stderr.strip()[-800:]}")
         else:
-            raise _Unavailable("\n".join(errors))
-        _pip(env_dir, "--only-binary=:all:", *ZARR2_IMAGECODECS, check=False)   # optional
-        return json.loads(_run([_env_python(env_dir), "-c", _VERSIONS]).stdout)
+            raise Unavailable("\n".join(errors))
+        pip(env_dir, "--only-binary=:all:", *ZARR2_IMAGECODECS, check=False)   # optional
+        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
     try:
-        info = _cached_env("zarr2", [ZARR2_CANDIDATES, ZARR2_IMAGECODECS], build, tmp_path_factory)
-    except _Unavailable as exc:
+        info = cached_env("zarr2", [ZARR2_CANDIDATES, ZARR2_IMAGECODECS], build, tmp_path_factory)
+    except Unavailable as exc:
         pytest.skip(f"pip cannot install zarr 2 for the reader-compatibility tests (no network?): {exc}")
     assert info["zarr"].startswith("2."), info
     return info
@@ -481,18 +429,14 @@ def jpeg2k_writer(tmp_path_factory):
     main_site = sysconfig.get_paths()["purelib"]
 
     def build(env_dir):
-        site_dir = Path(_run([_env_python(env_dir), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
+        site_dir = Path(run([env_python(env_dir), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
         (site_dir / "zz_mirrorgen_main_venv.pth").write_text(f"import site; site.addsitedir({main_site!r})\n")
-        _pip(env_dir, "--no-deps", "--only-binary=:all:", "imagecodecs", check=False)
-        return json.loads(_run([_env_python(env_dir), "-c", _VERSIONS]).stdout)
-    info = _cached_env("zarr3-imagecodecs", [main_site, "imagecodecs"], build, tmp_path_factory)
+        pip(env_dir, "--no-deps", "--only-binary=:all:", "imagecodecs", check=False)
+        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
+    info = cached_env("zarr3-imagecodecs", [main_site, "imagecodecs"], build, tmp_path_factory)
     if not info.get("imagecodecs") or not (info.get("zarr") or "").startswith("3."):
         pytest.skip(f"imagecodecs did not install next to zarr 3 ({info}); JPEG 2000 path untested")
     return info
-
-
-class _Unavailable(Exception):
-    pass
 
 
 READER = textwrap.dedent('''
@@ -575,7 +519,7 @@ READER = textwrap.dedent('''
 def run_reader(env, tmp_path, stores, **args):
     script = tmp_path / "zarr2_reader.py"
     script.write_text(READER)
-    proc = _run([env["python"], script, json.dumps({"stores": [str(s) for s in stores], **args})],
+    proc = run([env["python"], script, json.dumps({"stores": [str(s) for s in stores], **args})],
                 timeout=300, cwd=tmp_path)
     return json.loads(proc.stdout)
 
@@ -639,7 +583,7 @@ def test_zarr2_reads_jpeg2k_images(zarr2_env, jpeg2k_writer, tmp_path):
             }}
         print(json.dumps(report))
     '''))
-    written = json.loads(_run([jpeg2k_writer["python"], writer_script], timeout=300, cwd=tmp_path).stdout)
+    written = json.loads(run([jpeg2k_writer["python"], writer_script], timeout=300, cwd=tmp_path).stdout)
     a, b, za, zb = targets
     for target in targets:
         rep = written[str(target)]
@@ -700,3 +644,32 @@ def test_zarr2_reads_the_store_mirror_writes(zarr2_env, stack_images, tmp_path):
                 x = x if x.dtype == np.uint8 else x.astype(np.float32)
                 assert arr["sha256"][e] == sha(x), (key, e)
         assert got["attrs"]["mirrorgen"]["source_file"] == stack_images.name
+
+
+@pytest.mark.sim
+def test_zarr2_reads_the_store_merge_writes(zarr2_env, stack_images, tmp_path):
+    """`mirrorgen merge --zarr` (the command line, a directory store) read by zarr 2.x as
+    ReplayBuffer reads it: one episode per demo of the merged HDF5 file, in its order, equal."""
+    import h5py
+
+    from mirrorgen.twin import mirror_file
+
+    twin, merged, store = tmp_path / "twin.hdf5", tmp_path / "merged.hdf5", tmp_path / "merged.zarr"
+    mirror_file(stack_images, twin, progress=False)
+    run([sys.executable, "-m", "mirrorgen", "merge", stack_images, twin, merged, "--zarr", store, "-q"])
+    got = run_reader(zarr2_env, tmp_path, [store])["stores"][str(store)]
+    with h5py.File(merged, "r") as fm:
+        names = sorted(fm["data"], key=lambda n: int(n[5:]))
+        demos = [fm["data"][n] for n in names]
+        n = len(names) // 2
+        assert got["mirrored"] == [False] * n + [True] * n
+        assert got["sources"] == [g.attrs["mirrorgen_source_demo"] for g in demos]
+        assert got["episode_ends"] == np.cumsum([g.attrs["num_samples"] for g in demos]).tolist()
+        assert sorted(got["arrays"]) == sorted(["action", *demos[0]["obs"]])
+        for key, arr in got["arrays"].items():
+            path = "actions" if key == "action" else f"obs/{key}"
+            for e, g in enumerate(demos):
+                x = g[path][()]
+                assert arr["sha256"][e] == sha(x if x.dtype == np.uint8 else x.astype(np.float32)), (key, e)
+        assert got["memory_copy_equal"]
+        assert got["attrs"]["mirrorgen"] == json.loads(fm["data"].attrs["mirrorgen"])
