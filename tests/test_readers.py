@@ -25,7 +25,6 @@ import sys
 from pathlib import Path
 
 import h5py
-import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-ENV_CACHE = Path(os.environ.get("MIRRORGEN_TEST_ENV_CACHE", Path.home() / ".cache" / "mirrorgen-test-envs"))
+DEFAULT_CACHE = Path.home() / ".cache" / "mirrorgen-test-envs"
 MARKER = "mirrorgen-env.json"
 
 
@@ -51,7 +51,7 @@ def pip(env_dir: Path, *args, check=True) -> subprocess.CompletedProcess:
                 "--no-input", *args], check=check)
 
 
-def cached_env(name: str, key: object, build, tmp_path_factory=None) -> dict:
+def cached_env(name: str, key: object, build, tmp_path_factory=None, venv_args=()) -> dict:
     """The venv ``name`` for ``key``, built by ``build(env_dir) -> dict`` the first time.
 
     Returns the dict ``build`` returned plus ``python``, ``install_seconds`` (of the build that
@@ -60,7 +60,7 @@ def cached_env(name: str, key: object, build, tmp_path_factory=None) -> dict:
     Python's version and base installation are added here.
     """
     digest = hashlib.sha256(json.dumps([key, sys.version, sys.base_prefix]).encode()).hexdigest()[:12]
-    cache = ENV_CACHE
+    cache = Path(os.environ.get("MIRRORGEN_TEST_ENV_CACHE", DEFAULT_CACHE))
     try:
         cache.mkdir(parents=True, exist_ok=True)
     except OSError:
@@ -77,7 +77,7 @@ def cached_env(name: str, key: object, build, tmp_path_factory=None) -> dict:
         if env_dir.exists():   # a build that was killed or failed
             run(["rm", "-rf", env_dir])
         start = time.monotonic()
-        run([sys.executable, "-m", "venv", env_dir])
+        run([sys.executable, "-m", "venv", *venv_args, env_dir])
         info = build(env_dir)
         info.update(python=str(env_python(env_dir)), install_seconds=round(time.monotonic() - start, 1))
         tmp = marker.with_name(f".{MARKER}.{os.getpid()}")
