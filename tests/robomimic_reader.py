@@ -43,6 +43,7 @@ with warnings.catch_warnings(record=True) as _import_warnings:
     import robomimic.utils.obs_utils as ObsUtils
 
 ROBOMIMIC_DIR = os.path.dirname(robomimic.__file__)
+torch.set_num_threads(1)   # small batches on a shared CI machine: threads only contend
 
 
 def file_utils_functions(*names):
