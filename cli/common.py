@@ -20,9 +20,32 @@ from mirrorgen.errors import MirrorgenError
 log = logging.getLogger("mirrorgen")
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Always the current ``sys.stderr`` (click's test runner swaps it per invocation)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
 def setup_logging(verbose: int, quiet: bool) -> None:
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
-    logging.basicConfig(level=level, stream=sys.stderr, format="%(message)s", force=True)
+    """mirrorgen's messages go to stderr only: ``-q`` warnings and errors, default info,
+    ``-v`` detail (the settings used and where each came from), ``-vv`` debug and tracebacks.
+    Only the ``mirrorgen`` logger is configured, so ``-v`` does not turn on other libraries' logs."""
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 1 else logging.INFO)
+    logger = logging.getLogger("mirrorgen")
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    logger.handlers = [handler]
+    logger.setLevel(level)
+    logger.propagate = False
+    if verbose >= 1 and not quiet:
+        for line in settings_lines():
+            log.debug(line)
 
 
 def verbosity_options(func: Callable) -> Callable:
@@ -106,3 +129,49 @@ def _unexpected(exc: BaseException, kwargs: dict | None = None) -> None:
 
 def emit_json(data: Any) -> None:
     click.echo(json.dumps(data, indent=2, sort_keys=False, default=str))
+
+
+# ---------------------------------------------------------------------------------------------
+# mirrorgen.toml (see mirrorgen.config)
+# ---------------------------------------------------------------------------------------------
+CONFIG_META = "mirrorgen.config"
+
+
+def apply_config(ctx: click.Context, config_file: str | None, no_config: bool) -> None:
+    """Group callback: read the config file into ``ctx.default_map`` (bad config: one line, exit 2)."""
+    from mirrorgen.config import load_config
+
+    try:
+        config = load_config(ctx.command, config_file, no_config=no_config)
+    except MirrorgenError as exc:
+        click.echo(f"error: {exc.one_line()}", err=True)
+        ctx.exit(exc.exit_code)
+    ctx.meta[CONFIG_META] = config
+    if config.default_map:
+        ctx.default_map = {**(ctx.default_map or {}), **config.default_map}
+
+
+def settings_lines() -> list[str]:
+    """For ``-v``: the config file, then every option's value and where it came from."""
+    from click.core import ParameterSource
+
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return []
+    config = ctx.find_root().meta.get(CONFIG_META)
+    lines = [config.describe()] if config is not None else []
+    origin = {ParameterSource.COMMANDLINE: "command line", ParameterSource.ENVIRONMENT: "environment",
+              ParameterSource.DEFAULT_MAP: "config", ParameterSource.DEFAULT: "default"}
+    parts = []
+    for p in ctx.command.params:
+        if not isinstance(p, click.Option) or p.name in ("verbose", "quiet", "help"):
+            continue
+        src = ctx.get_parameter_source(p.name)
+        value = ctx.params.get(p.name)
+        if src == ParameterSource.DEFAULT and value in (None, False, ()):
+            continue
+        parts.append(f"{p.name}={value!r} ({origin.get(src, 'default')})")
+    if parts:
+        lines.append(f"{ctx.info_name} settings: " + ", ".join(parts))
+    return lines
+

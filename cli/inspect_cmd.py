@@ -1,49 +1,192 @@
-"""`mirrorgen inspect`: what is in a dataset."""
+"""`mirrorgen inspect`: what is in a dataset, and what `mirror` would do with it."""
 from __future__ import annotations
 
 import click
+import numpy as np
 
 from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.errors import MirrorgenError
 
 
 @click.command("inspect")
 @click.argument("path", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option("--normal", help="Mirror plane normal x,y,z, as for mirror (default: the robot base's lateral axis).")
+@click.option("--point", help="A point x,y,z on the mirror plane, as for mirror (default: the robot base).")
+@click.option("--camera", default="agentview", show_default=True,
+              help="Third-person camera whose image flip is checked against the plane, as for mirror.")
+@click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE, as for mirror (repeatable).")
+@click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out, as for mirror (repeatable).")
+@click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
+              help="JSON layout of obs/object, as for mirror.")
+@click.option("--centre", metavar="CAMERA", help="Dry-run with mirror's --centre CAMERA.")
+@click.option("--recentre", is_flag=True, help="Dry-run with mirror's --recentre (its reference is shown anyway).")
+@click.option("--check-all", is_flag=True, help="Dry-run the mirror on every demo, not only the first.")
+@click.option("--strict", is_flag=True, help="Exit 1 if mirror would fail (any problem of severity error).")
+@click.option("--json", "as_json", is_flag=True, help="Print everything as JSON on stdout.")
 @verbosity_options
 @handle_errors
-def inspect_command(path: str, as_json: bool, verbose: int, quiet: bool) -> None:
-    """Show demos, keys, controller and versions of a robomimic/MimicGen HDF5 file.
+def inspect_command(path, normal, point, camera, rules, drop, object_layout, centre, recentre, check_all, strict,
+                    as_json, verbose, quiet):
+    """Show what is in PATH (robomimic/MimicGen HDF5) and what `mirror` would do with it.
+
+    Demos and lengths, every key with its shape, dtype and mirror rule, controller and action
+    space, robosuite version recorded vs installed, the plane and camera check, Q and the
+    --recentre reference pose, and the problems mirror would hit (a dry run of the mirror on
+    the first demo, every demo with --check-all; nothing is written). Takes mirror's
+    --rule/--drop/--camera/--normal/--point, and mirrorgen.toml's [mirror] settings.
 
     \b
     Example:
       mirrorgen inspect demo.hdf5
-      mirrorgen inspect demo.hdf5 --json | jq .demos
+      mirrorgen inspect demo.hdf5 --rule obs/my_key=world_point --check-all
+      mirrorgen inspect demo.hdf5 --json | jq .problems
     """
+    from mirrorgen.cli.mirror_cmd import parse_vector
     from mirrorgen.inspection import inspect_dataset
+    from mirrorgen.twin import MirrorOptions
 
     setup_logging(verbose, quiet)
-    info = inspect_dataset(path)
+    options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
+                            camera=camera, rules=tuple(rules), drop=tuple(drop), object_layout=object_layout,
+                            recentre=recentre, centre=centre)
+    info = inspect_dataset(path, options, check_all=check_all, progress=not quiet)
     if as_json:
         emit_json(info)
-        return
-    rows = [
-        ("file", f"{info['file']} ({info['size_bytes'] / 1e6:.1f} MB)"),
-        ("environment", info["env_name"]),
-        ("robosuite", f"recorded {info['robosuite_recorded']}, installed {info['robosuite_installed'] or 'none'}"),
-        ("action space", info["action_space"] or "unsupported"),
-        ("demos", f"{info['demos']} ({info['samples']} samples; length {info['length_min']}"
-                  f"..{info['length_max']}, mean {info['length_mean']:.1f})"),
-        ("cameras", ", ".join(info["cameras"]) or "none"),
+    else:
+        click.echo("\n".join(render(info, verbose)))
+    if strict and not info["would_mirror"]:
+        first = next(p for p in info["problems"] if p["severity"] == "error")
+        n = sum(p["severity"] == "error" for p in info["problems"])
+        raise MirrorgenError(f"mirror would fail: {first['message']}" + (f" (+{n - 1} more)" if n > 1 else ""))
+
+
+# ---------------------------------------------------------------------------------------------
+# the table
+# ---------------------------------------------------------------------------------------------
+def _num(x: float, digits: int = 4) -> str:
+    s = f"{x:.{digits}f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _vec(v, digits: int = 4) -> str:
+    return "(" + ", ".join(_num(float(x), digits) for x in v) + ")"
+
+
+def _range(lo, hi) -> str:
+    if lo is None and hi is None:
+        return "-"
+    lo_a, hi_a = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+    if lo_a.shape == hi_a.shape and np.allclose(lo_a, -hi_a):
+        return "+-" + (_num(hi_a[0]) if np.allclose(hi_a, hi_a[0]) else _vec(hi_a))
+    return f"{_vec(lo_a) if lo_a.size > 1 else _num(lo_a[0])} .. {_vec(hi_a) if hi_a.size > 1 else _num(hi_a[0])}"
+
+
+def _section(title: str, rows: list[tuple[str, str]]) -> list[str]:
+    width = max(len(k) for k, _ in rows)
+    return ["", title] + [f"  {k:<{width}}  {v}" for k, v in rows]
+
+
+def _matrix_rows(name: str, m) -> list[tuple[str, str]]:
+    return [(name if i == 0 else "", "[" + "  ".join(f"{float(x):+.4f}" for x in row) + "]")
+            for i, row in enumerate(m)]
+
+
+def render(info: dict, verbose: int = 0) -> list[str]:
+    """Readable sections with aligned columns (``verbose``: each rule's meaning too)."""
+    lines = [f"{info['file']} ({info['size_bytes'] / 1e6:.1f} MB)"]
+    lengths = (f"{info['demos']} ({info['samples']} samples; length {info['length_min']}..{info['length_max']}, "
+               f"mean {info['length_mean']:.1f})")
+    lines += _section("dataset", [
+        ("environment", str(info["env_name"])),
+        ("demos", lengths),
         ("masks", ", ".join(f"{k} ({v})" for k, v in info["masks"].items()) or "none"),
-    ]
-    width = max(len(r[0]) for r in rows)
-    for k, v in rows:
-        click.echo(f"{k:<{width}}  {v}")
-    click.echo("\nkeys (first demo) and the mirror rule each gets:")
-    kw = max(len(k["path"]) for k in info["keys"])
-    for k in info["keys"]:
-        click.echo(f"  {k['path']:<{kw}}  {str(tuple(k['shape'])):<18} {k['dtype']:<8} {k['role'] or 'NO RULE'}")
-    if info["problems"]:
-        click.echo("\nproblems:")
-        for p in info["problems"]:
-            click.echo(f"  - {p}")
+        ("cameras", ", ".join(info["cameras"]) or "none"),
+        ("robosuite", f"recorded {info['robosuite_recorded'] or 'unknown'}"
+                      + (f" ({info['robosuite_recorded_from']})" if info["robosuite_recorded_from"] else "")
+                      + f", installed {info['robosuite_installed'] or 'not installed'}"),
+    ])
+    c, space = info["controller"], info["action_space"]
+    rows = [("controller", f"{c.get('type', 'OSC_POSE (default)')}, "
+                           f"{'delta' if c.get('control_delta', True) else 'absolute'}")]
+    if "input_min" in c or "input_max" in c:
+        rows.append(("input range", _range(c.get("input_min"), c.get("input_max"))))
+    if "output_min" in c or "output_max" in c:
+        rows.append(("output range", _range(c.get("output_min"), c.get("output_max"))))
+    if "kp" in c:
+        rows.append(("gains", f"kp {c['kp']}, damping ratio {c.get('damping_ratio', '-')}, "
+                              f"impedance {c.get('impedance_mode', '-')}"))
+    if space:
+        rows.append(("action space", f"{space['name']}: {space['width']}-D {space['layout']}"))
+        rows.append(("mirrored as", space["mirror"]))
+    else:
+        rows.append(("action space", "not supported (see problems)"))
+    lines += _section("controller and actions", rows)
+
+    scene = info["scene"]
+    if scene is not None:
+        cam = scene["camera"]
+        if cam.get("status") in ("agrees", "disagrees"):
+            cam_text = (f"{cam['camera']}: {cam['status']} with the plane ({cam['angle_deg']:.2f} deg, "
+                        f"{cam['distance_mm']:.1f} mm at the gripper)")
+        else:
+            cam_text = f"{cam.get('camera')}: {cam.get('status')}"
+        robot = scene["robot"]
+        objs = ", ".join(f"{o['body']}{' (chiral)' if o['chiral'] else ''}" for o in scene["objects"]) or "none"
+        rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
+                ("plane from", scene["plane"]["from"]),
+                ("camera", cam_text),
+                ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, signs "
+                          f"{robot['joint_signs']}"),
+                ("q_ref", _vec(robot["q_ref"])),
+                ("objects", objs)]
+        if scene["fixed_bodies"]:
+            rows.append(("fixed bodies", ", ".join(scene["fixed_bodies"]) + " (reflected in model_file)"))
+        for i, w in enumerate(scene["warnings"]):  # facts of the robot, not of this file (see the dry run)
+            rows.append(("notes" if i == 0 else "", w))
+        lines += _section("mirror plane and camera (as mirror would use them)", rows)
+
+    ref = info["recentre_reference"]
+    if ref and "unavailable" not in ref:
+        q, o = ref["Q"], ref["orientation"]
+        rows = _matrix_rows("Q", q["matrix"])
+        rows += [("Q quat xyzw", _vec(q["quat_xyzw"])),
+                 ("Q axis-angle", f"{q['angle_deg']:.3f} deg about {_vec(q['axis'])}"),
+                 ("position", f"{_vec(ref['position_mm'], 2)} mm"),
+                 ("orientation", f"quat xyzw {_vec(o['quat_xyzw'])}, {o['angle_deg']:.3f} deg about "
+                                 f"{_vec(o['axis'])}")]
+        lines += _section("--recentre reference (grip site, aligned by Q)", rows)
+    elif ref:
+        lines += _section("--recentre reference", [("unavailable", ref["unavailable"])])
+
+    keys = info["keys"]
+    lines += ["", "keys (first demo) and the mirror rule each gets:"]
+    kw = max(len(k["path"]) for k in keys)
+    sw = max(len(str(tuple(k["shape"]))) for k in keys)
+    dw = max(len(k["dtype"]) for k in keys)
+    rw = max(len(k["role"] or "NO RULE") for k in keys)
+    for k in keys:
+        role = k["role"] or "NO RULE"
+        src = f" [{k['rule_source']}]" if k["rule_source"] in ("--rule", "--drop") else ""
+        rule = f"  {k['rule']}" if verbose and k["role"] else ""
+        lines.append(f"  {k['path']:<{kw}}  {str(tuple(k['shape'])):<{sw}}  {k['dtype']:<{dw}}  {role:<{rw}}"
+                     f"{src}{rule}".rstrip())
+
+    dry = info["dry_run"]
+    rows = [("dry run", "not run: mirror's plan of the file failed (see the errors below)")]
+    if dry["demos"]:
+        ok = len(dry["demos"]) - len(dry["failed"])
+        text = (f"{ok} of {len(dry['demos'])} demos mirrored in memory without error"
+                + ("" if len(dry["demos"]) == info["demos"] else
+                   f" (the first of {info['demos']}; --check-all for every demo)"))
+        rows = [("dry run", text)]
+        if dry["slack_min_rad"] is not None:
+            rows.append(("joint slack", f"min {dry['slack_min_rad']:.3f} rad inside the mirror-safe range "
+                                        f"({dry['slack_joint']}, demo {dry['slack_demo']})"))
+    lines += _section("mirror dry run", rows)
+    problems = info["problems"]
+    lines += ["", f"problems ({len(problems)}):" if problems else "problems: none"]
+    for p in problems:
+        lines.append(f"  {p['severity']:<7}  {p['message']}")
+    lines.append("")
+    lines.append("mirror would " + ("run" if info["would_mirror"] else "fail (see the errors above)"))
+    return lines

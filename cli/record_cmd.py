@@ -42,5 +42,5 @@ def record_command(output, task, n_demos, side, seed, cameras, image_size, overw
                              image_size=image_size, overwrite=overwrite, progress=not quiet)
     if as_json:
         emit_json(summary)
-    else:
+    elif not quiet:
         click.echo(f"recorded {summary.get('demos')} {task} demos to {output}", err=True)

@@ -58,9 +58,14 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     """
     setup_logging(verbose, quiet)
     if not replay:
-        for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
-                            ("--min-success-rate", min_success_rate)):
-            if value:
+        from click.core import ParameterSource
+
+        ctx = click.get_current_context()
+        for flag, name, value in (("-o", "kept", kept), ("--render", "render", render),
+                                  ("--baseline", "baseline", baseline),
+                                  ("--min-success-rate", "min_success_rate", min_success_rate)):
+            # a [validate] table in mirrorgen.toml holds replay settings: the static check ignores them
+            if value and ctx.get_parameter_source(name) != ParameterSource.DEFAULT_MAP:
                 raise UsageError(f"{flag} needs --replay")
         from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
 

@@ -1,70 +1,351 @@
-"""What is in a dataset, as plain data (for `mirrorgen inspect` tables and --json)."""
+"""What is in a dataset and what `mirrorgen mirror` would do with it, as plain data
+(for `mirrorgen inspect` tables and ``--json``).
+
+Everything mirror-specific comes from the mirror's own code (:class:`mirrorgen.twin.TwinBuilder`:
+its role registry, ``plan``, ``frames_for`` with the same plane and camera resolution, the
+``--recentre`` reference frame, and a dry run of ``mirror_demo``), so inspect shows exactly
+what mirror would do with the same ``--rule/--drop/--camera/--normal/--point`` settings. Where
+mirror would stop at the first error, inspect collects every problem it finds and goes on.
+Nothing is written.
+"""
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from mirrorgen import dataset
 from mirrorgen.errors import MirrorgenError
 
+ERROR, WARNING = "error", "warning"
+
+#: controller_configs entries worth showing (the rest stay in --json's "controller.config")
+_CONTROLLER_FIELDS = ("type", "control_delta", "input_min", "input_max", "output_min", "output_max", "kp",
+                      "damping_ratio", "impedance_mode", "uncouple_pos_ori", "interpolation", "ramp_ratio")
+
+#: how each action space's arm part mirrors (S: the plane's linear reflection, P: the point reflection)
+_ACTION_RULES = {
+    ("OSC_POSE", True): ("[dpos (3) | axis-angle drot (3) | gripper]", "(S dpos, -S drot, gripper)"),
+    ("OSC_POSE", False): ("[pos (3) | axis-angle rot (3) | gripper]", "(P pos, S R C, gripper)"),
+    ("OSC_POSITION", True): ("[dpos (3) | gripper]", "(S dpos, gripper)"),
+    ("OSC_POSITION", False): ("[pos (3) | gripper]", "(P pos, gripper)"),
+}
+
 
 def installed_version(dist: str) -> str | None:
+    """A distribution's installed version without importing it (robosuite is slow to import)."""
     try:
         return importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
         return None
 
 
-def inspect_dataset(path: str | Path) -> dict[str, Any]:
+class _Problems(list):
+    def add(self, severity: str, message: str) -> None:
+        if not any(p["message"] == message for p in self):
+            self.append({"severity": severity, "message": message})
+
+    def error(self, exc_or_text) -> None:
+        self.add(ERROR, exc_or_text.one_line() if isinstance(exc_or_text, MirrorgenError) else str(exc_or_text))
+
+
+def _unexpected(exc: BaseException, where: str) -> str:
+    first = str(exc).splitlines()[0][:200] if str(exc) else ""
+    return f"{where}: unexpected {type(exc).__name__}: {first}"
+
+
+def _recorded_version(f: h5py.File, args: dict[str, Any]) -> tuple[str | None, str | None]:
+    for where, value in (("env_args['env_version']", args.get("env_version")),
+                         ("data.attrs['robosuite_version']", f["data"].attrs.get("robosuite_version")),
+                         ("data.attrs['env_version']", f["data"].attrs.get("env_version"))):
+        if isinstance(value, bytes):
+            value = value.decode("utf-8", "replace")
+        if value is not None and str(value).strip():
+            return str(value), where
+    return None, None
+
+
+def _controller(args: dict[str, Any], first: h5py.Group, problems: _Problems, file: str) -> tuple[dict, dict | None]:
+    kwargs = args.get("env_kwargs") if isinstance(args.get("env_kwargs"), dict) else {}
+    cfg = kwargs.get("controller_configs") if isinstance(kwargs.get("controller_configs"), dict) else {}
+    controller = {k: cfg[k] for k in _CONTROLLER_FIELDS if k in cfg}
+    controller["config"] = cfg
+    try:
+        space = dataset.action_space(args, file)
+    except MirrorgenError as exc:
+        problems.error(exc)
+        return controller, None
+    width = None
+    if isinstance(first.get("actions"), h5py.Dataset) and first["actions"].ndim == 2:
+        width = int(first["actions"].shape[1])
+    layout, rule = _ACTION_RULES.get((space.controller, space.delta), ("", ""))
+    info = {"name": space.name, "controller": space.controller, "delta": space.delta, "arm_dims": space.arm_dims,
+            "width": width, "gripper_dims": None if width is None else width - space.arm_dims,
+            "layout": layout, "mirror": rule}
+    if width is not None and width <= space.arm_dims:
+        problems.add(ERROR, f"{file}: key actions: {width} columns, but {space.name} needs {space.arm_dims} "
+                            "arm dimensions and a gripper")
+    return controller, info
+
+
+def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, file: str) -> list[dict]:
+    """The first demo's keys with their roles; keys only other demos have are added (and
+    checked for rules) too, each with the first demo that holds it."""
+    from mirrorgen.roles import ROLES, RoleRegistry
+
+    user = RoleRegistry(rules=registry.rules, drop=(), defaults=())
+    dropped = RoleRegistry(rules=(), drop=registry.drop, defaults=())
+    rows: dict[str, dict] = {}
+    first_paths: set[str] = set()
+    differ: list[str] = []
+    for i, name in enumerate(names):
+        if i == 0:  # the table is the first demo's: without it there is nothing to show
+            keys = dataset.describe_demo(f, name)
+            first_paths = {k.path for k in keys}
+        else:
+            try:
+                keys = dataset.describe_demo(f, name)
+            except MirrorgenError as exc:
+                problems.error(exc)
+                continue
+            paths = {k.path for k in keys}
+            if paths != first_paths:
+                missing, extra = sorted(first_paths - paths), sorted(paths - first_paths)
+                differ.append(f"{name} " + "; ".join(s for s in (missing and f"lacks {', '.join(missing[:3])}",
+                                                                 extra and f"has {', '.join(extra[:3])}") if s))
+        for k in keys:
+            if k.path in rows:
+                continue
+            role = registry.role_of(k.path)
+            if user.role_of(k.path) is not None:
+                source = "--rule"
+            elif role == "drop" and dropped.role_of(k.path) == "drop":
+                source = "--drop"
+            else:
+                source = "default" if role is not None else None
+            if role is None:
+                rule = "NO RULE"
+                problems.add(ERROR, f"{file}: demo {name}: key {k.path}: no mirror rule, mirror refuses to copy it "
+                                    f"unmirrored (--rule {k.path}=ROLE or --drop {k.path})")
+            elif role == "drop":
+                rule = "left out of the twin"
+            else:
+                rule = ROLES.get(role, "")
+            rows[k.path] = {"path": k.path, "shape": list(k.shape), "dtype": k.dtype, "role": role,
+                            "rule_source": source, "rule": rule, "demo": name}
+    if differ:
+        problems.add(WARNING, f"{file}: {len(differ)} demo(s) have other keys than demo {names[0]} "
+                              f"(e.g. demo {differ[0]})")
+    return list(rows.values())
+
+
+def _matrix_info(rot: np.ndarray) -> dict[str, Any]:
+    from mirrorgen.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
+
+    rv = matrix_to_rotvec(rot)
+    angle = float(np.linalg.norm(rv))
+    axis = (rv / angle).tolist() if angle > 1e-12 else [0.0, 0.0, 1.0]
+    return {"matrix": np.round(rot, 9).tolist(),
+            "quat_xyzw": np.round(matrix_to_quat_xyzw(rot, canonical=True), 9).tolist(),
+            "axis": np.round(axis, 9).tolist(), "angle_deg": round(float(np.degrees(angle)), 6)}
+
+
+def _scene_info(frames, options) -> dict[str, Any]:
+    import mujoco
+
+    scene = frames.scene
+    m = scene.model
+    cams = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
+    return {
+        "plane": {"normal": np.round(frames.plane.normal, 9).tolist(),
+                  "point": np.round(frames.plane.point, 9).tolist(),
+                  "from": ("--normal/--point" if options.normal is not None or options.point is not None
+                           else f"the robot's sagittal plane ({scene.robot_root}: normal along its lateral axis)")},
+        "camera": dict(frames.camera_check),
+        "cameras_in_model": [c for c in cams if c],
+        "robot": {"name": scene.robot_name, "arm_joints": list(scene.arm_joint_names),
+                  "joint_signs": scene.joint_signs.tolist(), "q_ref": np.round(scene.q_ref, 9).tolist(),
+                  "asymmetric_limits": list(scene.asymmetric_limits),
+                  "gripper": list(scene.gripper.names) if scene.gripper else None},
+        "tool_normals": {"grip_site": np.round(frames.site_normal, 9).tolist(),
+                         "hand": np.round(frames.hand_normal, 9).tolist()},
+        "objects": [{"body": o.body, "chiral": o.chiral,
+                     "symmetry_axes": [np.round(a, 6).tolist() for a in o.symmetry_axes]}
+                    for o in scene.free_objects],
+        "fixed_bodies": [b.body for b in scene.fixed_bodies],
+        "uncovered": [n for n, _ in scene.uncovered],
+        "warnings": list(scene.warnings),
+    }
+
+
+def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
+                    progress: bool = False) -> dict[str, Any]:
+    """Describe ``path`` and what ``mirror`` would do with it under ``options``
+    (:class:`mirrorgen.twin.MirrorOptions`). The mirror is dry-run on the first demo (every
+    demo with ``check_all``); problems are collected in ``"problems"`` (``severity`` error:
+    mirror would fail; warning: it would run, but look). Only an unreadable file, one without
+    demos or without readable ``env_args`` raises."""
+    from mirrorgen.twin import MirrorOptions, TwinBuilder
+
     path = Path(path)
-    problems: list[str] = []
+    file = str(path)
+    options = options or MirrorOptions()
+    problems = _Problems()
+    builder = TwinBuilder(path, options)  # a bad --rule is the user's to fix: raises
     with dataset.open_dataset(path) as f:
         names = dataset.demo_names(f)
         if not names:
-            raise MirrorgenError("no demo_<i> groups under data/", file=str(path))
-        args = dataset.env_args(f, str(path))
-        try:
-            space = dataset.action_space(args, str(path)).name
-        except MirrorgenError as exc:
-            space = None
-            problems.append(exc.message)
-        lengths = np.array([dataset.num_samples(f, n, str(path)) for n in names])
-        total = f["data"].attrs.get("total")
-        if total is not None and int(total) != int(lengths.sum()):
-            problems.append(f"data.attrs['total'] = {int(total)} but the demos hold {int(lengths.sum())} samples")
-        from mirrorgen.roles import RoleRegistry
+            raise MirrorgenError("no demo_<i> groups under data/", file=file)
+        args = dataset.env_args(f, file)
+        first = f["data"][names[0]]
+        if not isinstance(first, h5py.Group):
+            raise MirrorgenError("demo is not a group", file=file, demo=names[0])
 
-        registry = RoleRegistry()
-        keys = []
-        for k in dataset.describe_demo(f, names[0]):
-            row = dict(k.__dict__)
-            row["role"] = registry.role_of(k.path)
-            if row["role"] is None:
-                problems.append(f"{k.path}: no mirror rule (mirror needs --rule {k.path}=ROLE or --drop {k.path})")
-            keys.append(row)
-        masks = {k: int(len(v)) for k, v in f["mask"].items()} if "mask" in f else {}
+        lengths = np.array([dataset.num_samples(f, n, file) for n in names])
+        total = f["data"].attrs.get("total")
+        if total is not None and np.asarray(total).size == 1 and int(np.asarray(total)) != int(lengths.sum()):
+            problems.add(WARNING, f"{file}: data.attrs['total'] = {int(np.asarray(total))} but the demos hold "
+                                  f"{int(lengths.sum())} samples")
+        controller, space = _controller(args, first, problems, file)
+        keys = _key_rows(f, names, builder.registry, problems, file)
+        masks = {}
+        if isinstance(f.get("mask"), h5py.Group):
+            masks = {k: int(len(v)) for k, v in f["mask"].items() if isinstance(v, h5py.Dataset) and v.ndim == 1}
         cameras = sorted({k["path"].split("/")[-1][: -len("_image")] for k in keys if k["path"].endswith("_image")})
-        recorded = args.get("env_version")
+        recorded, recorded_from = _recorded_version(f, args)
         installed = installed_version("robosuite")
         if recorded and installed and recorded != installed:
-            problems.append(f"recorded with robosuite {recorded}, installed {installed}")
-        return {
-            "file": str(path),
-            "size_bytes": path.stat().st_size,
-            "env_name": args.get("env_name"),
-            "robosuite_recorded": recorded,
-            "robosuite_installed": installed,
-            "action_space": space,
-            "demos": len(names),
-            "samples": int(lengths.sum()),
-            "length_min": int(lengths.min()),
-            "length_mean": float(lengths.mean()),
-            "length_max": int(lengths.max()),
-            "cameras": cameras,
-            "masks": masks,
-            "keys": keys,
-            "problems": problems,
-        }
+            problems.add(WARNING, f"{file}: recorded with robosuite {recorded}, installed {installed} "
+                                  "(validate --replay runs in the installed one)")
+
+        # the mirror's own plan, with keys that have no rule left out so it can check the rest
+        unknown = tuple(k["path"] for k in keys if k["role"] is None)
+        planner = TwinBuilder(path, dataclasses.replace(options, drop=tuple(options.drop) + unknown))
+        planned = False
+        try:
+            planner.plan(f)
+            planned = True
+        except MirrorgenError as exc:
+            problems.error(exc)
+        except Exception as exc:  # noqa: BLE001 - inspect reports, it does not crash
+            problems.error(_unexpected(exc, f"{file}: plan"))
+
+        scene_info, frames = None, None
+        xml = first.attrs.get("model_file")
+        if isinstance(xml, bytes):
+            xml = xml.decode("utf-8", "replace")
+        if not isinstance(xml, str) or not xml.strip():
+            problems.add(ERROR, f"{file}: demo {names[0]}: key model_file: attribute missing or empty (mirror needs "
+                                "the scene to mirror states and to find the plane)")
+        else:
+            try:
+                frames = planner.frames_for(xml, names[0])
+                scene_info = _scene_info(frames, options)
+            except MirrorgenError as exc:
+                problems.error(exc)
+            except Exception as exc:  # noqa: BLE001
+                problems.error(_unexpected(exc, f"{file}: demo {names[0]}: key model_file"))
+        if scene_info is not None:
+            check = scene_info["camera"]
+            if check.get("status") == "disagrees":
+                problems.add(WARNING, f"{file}: the {check['camera']} image flip reflects about a plane "
+                                      f"{check['angle_deg']:.2f} deg / {check['distance_mm']:.1f} mm from the mirror "
+                                      "plane: flipped images would not be the mirror of the scene (see --centre)")
+            elif check.get("status") not in ("agrees", None):
+                problems.add(WARNING, f"{file}: --camera {check['camera']}: not in model_file, the image flip cannot "
+                                      "be checked against the plane (cameras: "
+                                      f"{', '.join(scene_info['cameras_in_model']) or 'none'})")
+            for o in scene_info["objects"]:
+                if o["chiral"]:
+                    problems.add(WARNING, f"{file}: object {o['body']} has no mirror symmetry (chiral): its twin is "
+                                          "its reflection's closest proper pose")
+
+        reference = None
+        if planned:
+            try:
+                ref = planner.reference if planner.reference is not None else planner._reference_frame(f)
+                reference = {"F": np.round(ref.F, 9).tolist(), "Q": _matrix_info(ref.Q),
+                             "C": np.round(ref.C, 9).tolist(),
+                             "position_mm": np.round(ref.F[:3, 3] * 1000, 3).tolist(),
+                             "orientation": _matrix_info(ref.F[:3, :3]),
+                             "frame": "grip site (OSC control frame), aligned by Q; mean initial pose of all demos "
+                                      "and their twins, position on the mirror plane"}
+            except MirrorgenError as exc:
+                if options.recentre:
+                    problems.error(exc)
+                reference = {"unavailable": exc.one_line()}
+            except Exception as exc:  # noqa: BLE001
+                problems.error(_unexpected(exc, f"{file}: --recentre reference"))
+
+        dry = {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None}
+        if planned:
+            from mirrorgen.progress import progress_bar
+            from mirrorgen.states import mirror_limit_slack
+
+            todo = names if check_all else names[:1]
+            for name in progress_bar(todo, desc="inspect", enabled=progress and len(todo) > 1):
+                grp = f["data"][name]
+                dry["demos"].append(name)
+                try:
+                    planner.mirror_demo(grp, name)
+                except MirrorgenError as exc:
+                    dry["failed"].append(name)
+                    problems.error(exc)
+                    continue
+                except Exception as exc:  # noqa: BLE001
+                    dry["failed"].append(name)
+                    problems.error(_unexpected(exc, f"{file}: demo {name}"))
+                    continue
+                if "states" in grp:
+                    xml_d = grp.attrs.get("model_file")
+                    scene = planner.frames_for(xml_d.decode() if isinstance(xml_d, bytes) else xml_d, name).scene
+                    try:
+                        s = mirror_limit_slack(grp["states"][()], scene)
+                    except MirrorgenError as exc:
+                        problems.error(exc)
+                        continue
+                    if s.size and np.isfinite(s).any():
+                        t, j = np.unravel_index(int(np.argmin(s)), s.shape)
+                        v = float(s[t, j])
+                        if dry["slack_min_rad"] is None or v < dry["slack_min_rad"]:
+                            dry.update(slack_min_rad=round(v, 6), slack_joint=scene.arm_joints[j].name,
+                                       slack_demo=name, slack_step=int(t))
+            if dry["slack_min_rad"] is not None and dry["slack_min_rad"] <= 0:
+                problems.add(WARNING, f"{file}: demo {dry['slack_demo']}: joint {dry['slack_joint']} leaves its "
+                                      f"mirror-safe range at step {dry['slack_step']} "
+                                      f"({dry['slack_min_rad']:.3f} rad): the twin cannot follow it exactly there")
+
+        size = path.stat().st_size
+    settings = {"camera": options.camera, "normal": options.normal, "point": options.point,
+                "rules": list(options.rules), "drop": list(options.drop), "recentre": options.recentre,
+                "centre": options.centre, "object_layout": options.object_layout}
+    errors = [p for p in problems if p["severity"] == ERROR]
+    return {
+        "file": file,
+        "size_bytes": size,
+        "env_name": args.get("env_name"),
+        "robosuite_recorded": recorded,
+        "robosuite_recorded_from": recorded_from,
+        "robosuite_installed": installed,
+        "controller": controller,
+        "action_space": space,
+        "demos": len(names),
+        "demo_lengths": {n: int(t) for n, t in zip(names, lengths)},
+        "samples": int(lengths.sum()),
+        "length_min": int(lengths.min()),
+        "length_mean": float(lengths.mean()),
+        "length_max": int(lengths.max()),
+        "cameras": cameras,
+        "masks": masks,
+        "keys": keys,
+        "settings": settings,
+        "scene": scene_info,
+        "recentre_reference": reference,
+        "dry_run": dry,
+        "would_mirror": not errors,
+        "problems": list(problems),
+    }

@@ -304,7 +304,9 @@ def validate_file(twin_path: str | Path, source: str | Path | None = None, *,
         args = dataset.env_args(f, str(twin_path))
         quat_slices = _object_quat_slices(args["env_name"])
         kin = _Kinematics()
-        for name in names:
+        from mirrorgen.progress import progress_bar
+
+        for name in progress_bar(names, desc="check", enabled=progress):
             _check_demo(f["data"][name], name, findings, kin, quat_slices)
         if source is not None:
             _compare_with_source(f, Path(source), prov, names, findings, progress)
