@@ -75,7 +75,10 @@ def _vec(v, digits: int = 4) -> str:
 def _range(lo, hi) -> str:
     if lo is None and hi is None:
         return "-"
-    lo_a, hi_a = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+    try:
+        lo_a, hi_a = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+    except (TypeError, ValueError):  # not numbers: show what the file says
+        return f"{lo!r} .. {hi!r}"
     if lo_a.shape == hi_a.shape and np.allclose(lo_a, -hi_a):
         return "+-" + (_num(hi_a[0]) if np.allclose(hi_a, hi_a[0]) else _vec(hi_a))
     return f"{_vec(lo_a) if lo_a.size > 1 else _num(lo_a[0])} .. {_vec(hi_a) if hi_a.size > 1 else _num(hi_a[0])}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -167,3 +168,15 @@ def test_missing_config_file_is_a_usage_error(tmp_path):
     assert r.exit_code == 2 and "nope.toml: no such config file" in r.stderr
     r = run("inspect", sample_path(), cwd=tmp_path, env={"MIRRORGEN_CONFIG": str(tmp_path / "gone.toml")})
     assert r.exit_code == 2 and "gone.toml: no such config file" in r.stderr
+
+
+def test_the_readme_example_is_a_valid_config(tmp_path):
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    block = readme.split("```toml\n# mirrorgen.toml\n", 1)[1].split("```", 1)[0]
+    cfg = write(tmp_path / "mirrorgen.toml", block)
+    from mirrorgen.config import load_config
+
+    dm = load_config(main, str(cfg)).default_map
+    assert dm["mirror"]["workers"] == 2 and dm["validate"]["min_success_rate"] == 0.9
+    assert "obs/my_velocity=world_vector" in dm["mirror"]["rules"]
+    assert dm["inspect"]["drop"] == dm["mirror"]["drop"]
