@@ -104,6 +104,9 @@ def render(info: dict, verbose: int = 0) -> list[str]:
         ("demos", lengths),
         ("masks", ", ".join(f"{k} ({v})" for k, v in info["masks"].items()) or "none"),
         ("cameras", ", ".join(info["cameras"]) or "none"),
+        *([("written by", f"mirrorgen {m.get('mirrorgen_version') or '?'}: {m['kind']}"
+                          + (f" of {m['source_file']}" if m.get("source_file") else "")
+                          + (f", {m['created']}" if m.get("created") else ""))] if (m := info["mirrorgen"]) else []),
         ("robosuite", f"recorded {info['robosuite_recorded'] or 'unknown'}"
                       + (f" ({info['robosuite_recorded_from']})" if info["robosuite_recorded_from"] else "")
                       + f", installed {info['robosuite_installed'] or 'not installed'}"),

@@ -69,6 +69,27 @@ def _recorded_version(f: h5py.File, args: dict[str, Any]) -> tuple[str | None, s
     return None, None
 
 
+def _mirrorgen_provenance(f: h5py.File) -> dict[str, Any] | None:
+    """What mirrorgen wrote this file as (twin, merge, kept replay, centred source), if it did."""
+    import json
+
+    raw = f["data"].attrs.get("mirrorgen")
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", "replace")
+    try:
+        prov = json.loads(raw) if isinstance(raw, str) else None
+    except ValueError:
+        return {"kind": "unreadable provenance"}
+    if not isinstance(prov, dict):
+        return None
+    kind = prov.get("kind") or ("replayed twin (validate --replay)" if "validation" in prov else "twin")
+    source, inputs = prov.get("source_file"), prov.get("inputs")
+    if source is None and isinstance(inputs, dict) and isinstance(inputs.get("source"), dict):
+        source = inputs["source"].get("file")  # a merge
+    return {"kind": kind, "source_file": source, "mirrorgen_version": prov.get("mirrorgen_version"),
+            "created": prov.get("created")}
+
+
 def _controller(args: dict[str, Any], first: h5py.Group, problems: _Problems, file: str) -> tuple[dict, dict | None]:
     kwargs = args.get("env_kwargs") if isinstance(args.get("env_kwargs"), dict) else {}
     cfg = kwargs.get("controller_configs") if isinstance(kwargs.get("controller_configs"), dict) else {}
@@ -216,6 +237,7 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
         if isinstance(f.get("mask"), h5py.Group):
             masks = {k: int(len(v)) for k, v in f["mask"].items() if isinstance(v, h5py.Dataset) and v.ndim == 1}
         cameras = sorted({k["path"].split("/")[-1][: -len("_image")] for k in keys if k["path"].endswith("_image")})
+        made_by = _mirrorgen_provenance(f)
         recorded, recorded_from = _recorded_version(f, args)
         installed = installed_version("robosuite")
         if recorded and installed and recorded != installed:
@@ -341,6 +363,7 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
         "length_max": int(lengths.max()),
         "cameras": cameras,
         "masks": masks,
+        "mirrorgen": made_by,
         "keys": keys,
         "settings": settings,
         "scene": scene_info,

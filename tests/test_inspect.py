@@ -207,3 +207,12 @@ def test_square_check_all(square_lowdim):
     assert info["dry_run"]["slack_min_rad"] == pytest.approx(worst, abs=1e-6)
     # the default dry run is the first demo only
     assert inspect_dataset(square_lowdim)["dry_run"]["demos"] == ["demo_0"]
+
+
+def test_says_what_mirrorgen_wrote_the_file_as(sample_twin):
+    twin, prov = sample_twin
+    assert inspect_json(sample_path())["mirrorgen"] is None
+    made = inspect_json(twin)["mirrorgen"]
+    assert made == {"kind": "twin", "source_file": "sample_stack.hdf5", "mirrorgen_version": prov["mirrorgen_version"],
+                    "created": prov["created"]}
+    assert "written by   mirrorgen" in cli("inspect", twin).stdout
