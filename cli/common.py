@@ -35,14 +35,14 @@ class _StderrHandler(logging.StreamHandler):
 def setup_logging(verbose: int, quiet: bool) -> None:
     """mirrorgen's messages go to stderr only: ``-q`` warnings and errors, default info,
     ``-v`` detail (the settings used and where each came from), ``-vv`` debug and tracebacks.
-    Only the ``mirrorgen`` logger is configured, so ``-v`` does not turn on other libraries' logs."""
+    Only the ``mirrorgen`` logger is configured, so ``-v`` does not turn on other libraries' logs
+    (it still propagates: pytest's caplog sees it; nothing else puts a handler on the root)."""
     level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 1 else logging.INFO)
     logger = logging.getLogger("mirrorgen")
     handler = _StderrHandler()
     handler.setFormatter(logging.Formatter("%(message)s"))
     logger.handlers = [handler]
     logger.setLevel(level)
-    logger.propagate = False
     if verbose >= 1 and not quiet:
         for line in settings_lines():
             log.debug(line)

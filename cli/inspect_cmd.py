@@ -122,7 +122,7 @@ def render(info: dict, verbose: int = 0) -> list[str]:
         rows.append(("gains", f"kp {c['kp']}, damping ratio {c.get('damping_ratio', '-')}, "
                               f"impedance {c.get('impedance_mode', '-')}"))
     if space:
-        rows.append(("action space", f"{space['name']}: {space['width']}-D {space['layout']}"))
+        rows.append(("action space", f"{space['name']}: {space['width'] or '?'}-D {space['layout']}"))
         rows.append(("mirrored as", space["mirror"]))
     else:
         rows.append(("action space", "not supported (see problems)"))

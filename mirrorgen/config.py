@@ -23,7 +23,6 @@ Relative paths in the file are relative to the file's directory.
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,14 @@ from typing import Any
 import click
 
 from mirrorgen.errors import UsageError
+
+try:  # the standard library's TOML reader (Python 3.11+); tomli is the same code for 3.10
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10
+    try:
+        import tomli as tomllib
+    except ImportError:
+        tomllib = None
 
 CONFIG_NAME = "mirrorgen.toml"
 ENV_VAR = "MIRRORGEN_CONFIG"
@@ -80,6 +87,9 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise UsageError("no such config file", file=str(path))
     if path.is_dir():
         raise UsageError("is a directory, expected a TOML config file", file=str(path))
+    if tomllib is None:
+        raise UsageError("reading a config file needs Python 3.11+ (tomllib) or the tomli package",
+                         file=str(path), hint="pip install tomli, or run with --no-config")
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
