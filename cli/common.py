@@ -42,6 +42,28 @@ def zarr_options(func: Callable) -> Callable:
     return func
 
 
+def executor_options(func: Callable) -> Callable:
+    """``--executor`` and ``--ray-address``: where `mirror` and `validate --replay` run their demos."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        if kwargs.get("executor") != "ray" and kwargs.get("ray_address"):
+            source = click.get_current_context().get_parameter_source("ray_address")
+            if source == click.core.ParameterSource.COMMANDLINE:
+                raise click.UsageError("--ray-address needs --executor ray")
+            kwargs["ray_address"] = None  # RAY_ADDRESS set on a cluster node does not make a local run use Ray
+        return func(*args, **kwargs)
+
+    wrapper = click.option("--ray-address", metavar="ADDR", envvar="RAY_ADDRESS", show_envvar=True,
+                           help="With --executor ray: the cluster to use (auto, HEAD:6379 or ray://HEAD:10001); "
+                                "default: a local Ray instance with --workers CPUs.")(wrapper)
+    wrapper = click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+                           help="Run demos in this machine's processes, or as Ray tasks (pip install "
+                                "'mirrorgen[ray]'; --workers N: N CPUs of a local instance, or N tasks at "
+                                "once on a cluster). Same output either way.")(wrapper)
+    return wrapper
+
+
 def handle_errors(func: Callable) -> Callable:
     """Turn every failure into one line on stderr and a documented exit code."""
 

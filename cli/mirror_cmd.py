@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options, zarr_options
+from mirrorgen.cli.common import (emit_json, executor_options, handle_errors, setup_logging, verbosity_options,
+                                  zarr_options)
 from mirrorgen.errors import UsageError
 
 
@@ -39,12 +40,14 @@ def parse_vector(text: str | None, what: str):
               help="Add MirrorDuo's re-centred 9-D pose and 10-D delta/relative actions (twin and zarr).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes mirroring demos in parallel (output order unchanged).")
+@executor_options
 @click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @verbosity_options
 @handle_errors
 def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout,
-                   centre, centred_source, recentre, workers, overwrite, as_json, verbose, quiet):
+                   centre, centred_source, recentre, workers, executor, ray_address, overwrite, as_json, verbose,
+                   quiet):
     """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
 
     \b
@@ -60,7 +63,8 @@ def mirror_command(source, output, zarr_path, image_codec, normal, point, camera
                             camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
                             object_layout=object_layout, recentre=recentre, centre=centre)
     summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
-                          progress=not quiet, workers=workers, centred_source=centred_source)
+                          progress=not quiet, workers=workers, centred_source=centred_source,
+                          executor=executor, ray_address=ray_address)
     check = summary["camera_check"]
     if check.get("status") == "disagrees":
         click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, executor_options, handle_errors, setup_logging, verbosity_options
 from mirrorgen.errors import MirrorgenError, UsageError
 
 
@@ -35,6 +35,7 @@ def _write_report(path, report) -> None:
               help="With --replay: exit 3 if the mirrored success rate is below R (0..1).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --replay: simulator processes (each builds its env once).")
+@executor_options
 @click.option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --replay: only the first N demos (quick checks).")
 @click.option("--overwrite", is_flag=True, help="Replace KEPT.hdf5 if it exists.")
@@ -42,7 +43,7 @@ def _write_report(path, report) -> None:
 @verbosity_options
 @handle_errors
 def validate_command(twin, source, replay, kept, report_path, render, baseline, success_at, min_success_rate,
-                     workers, limit, overwrite, as_json, verbose, quiet):
+                     workers, executor, ray_address, limit, overwrite, as_json, verbose, quiet):
     """Check that TWIN (written by `mirrorgen mirror`) is a valid mirrored twin.
 
     \b
@@ -59,7 +60,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     setup_logging(verbose, quiet)
     if not replay:
         for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
-                            ("--min-success-rate", min_success_rate)):
+                            ("--min-success-rate", min_success_rate), ("--executor ray", executor == "ray")):
             if value:
                 raise UsageError(f"{flag} needs --replay")
         from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
@@ -94,7 +95,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
             demos = dataset.demo_names(f)[:limit]
     report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
                          success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
-                         demos=demos)
+                         demos=demos, executor=executor, ray_address=ray_address)
     if min_success_rate is not None:
         report["settings"]["min_success_rate"] = min_success_rate
         if report_path:

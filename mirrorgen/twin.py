@@ -720,7 +720,7 @@ def _worker_mirror(state: dict[str, Any], name: str):
 
 
 def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool,
-                    executor: str = "local") -> Iterator:
+                    executor: str = "local", ray_address: str | None = None) -> Iterator:
     """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight."""
     from mirrorgen.executor import ordered_map
 
@@ -731,13 +731,14 @@ def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_ori
         return
     yield from ordered_map(_worker_init, (str(builder.src), builder.options, builder.reference, want_original),
                            _worker_mirror, builder.names, workers=workers, close=_worker_close,
-                           executor=executor)
+                           executor=executor, ray_address=ray_address)
 
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
                 progress: bool = True, workers: int = 1,
-                centred_source: str | Path | None = None) -> dict[str, Any]:
+                centred_source: str | Path | None = None,
+                executor: str = "local", ray_address: str | None = None) -> dict[str, Any]:
     """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
 
     With ``zarr_path``, also write the merged store: for every demo its original and then its
@@ -776,7 +777,8 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
         want_original = store is not None or centred_data is not None
-        demos = _mirrored_demos(builder, f, workers, want_original=want_original)
+        demos = _mirrored_demos(builder, f, workers, want_original=want_original, executor=executor,
+                                ray_address=ray_address)
         for name, arrays, attrs, original in progress_bar(demos, desc="mirror", total=len(builder.names),
                                                           enabled=progress):
             src_grp = f["data"][name]

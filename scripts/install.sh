@@ -12,7 +12,7 @@ PYTHON=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 PIP=".venv/bin/python -m pip"
 $PIP install -q --upgrade pip setuptools wheel 2>&1 | grep -v '^WARNING: Location' || true
-$PIP install -q -e '.[sim,dev]' 2>&1 | grep -v '^WARNING: Location' || true
+$PIP install -q -e '.[sim,dev,ray]' 2>&1 | grep -v '^WARNING: Location' || true
 headless=$(.venv/bin/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))")
 $PIP uninstall -q -y opencv-python opencv-python-headless 2>&1 | grep -v '^WARNING' || true
 $PIP install -q --no-deps "opencv-python-headless==${headless}" 2>&1 | grep -v '^WARNING: Location' || true

@@ -267,11 +267,12 @@ def _close_worker(state: dict[str, Any]) -> None:
 
 
 def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
-         executor: str = "local") -> Iterator[dict[str, Any]]:
+         executor: str = "local", ray_address: str | None = None) -> Iterator[dict[str, Any]]:
     """Results in task order."""
     from mirrorgen.executor import ordered_map
 
-    return ordered_map(_init, init_args, _task, tasks, workers=workers, close=_close_worker, executor=executor)
+    return ordered_map(_init, init_args, _task, tasks, workers=workers, close=_close_worker, executor=executor,
+                       ray_address=ray_address)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,7 +282,8 @@ def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
 def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
                 render: bool = False, baseline: str | Path | None = None, success_at: str = "any",
                 workers: int = 1, progress: bool = True, overwrite: bool = False,
-                demos: Sequence[str] | None = None) -> dict[str, Any]:
+                demos: Sequence[str] | None = None, executor: str = "local",
+                ray_address: str | None = None) -> dict[str, Any]:
     """Replay every demo of ``twin``; write the successful ones to ``kept``; return the report
     (also written to ``report_path`` as JSON)."""
     from mirrorgen.progress import progress_bar
@@ -366,7 +368,8 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
             writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
             tf = stack.enter_context(h5py.File(twin, "r"))
         try:
-            for i, row in enumerate(_run(tasks, (env_args, render, cameras, success_at), workers)):
+            for i, row in enumerate(_run(tasks, (env_args, render, cameras, success_at), workers, executor,
+                                         ray_address)):
                 arrays = row.pop("arrays", None)
                 if i < len(names):
                     rows.append(row)
@@ -389,7 +392,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
         "file": str(twin), "kept_file": str(kept) if kept is not None else None,
         "total": total, "kept": len(kept_names) if kept is not None else sum(r["success"] for r in rows),
         "success_rate": n_ok / total if total else 0.0,
-        "settings": {"success_at": success_at, "render": bool(render), "workers": int(workers),
+        "settings": {"success_at": success_at, "render": bool(render), "workers": int(workers), "executor": executor,
                      "baseline": str(baseline) if baseline else None, "cameras": list(cameras)},
         "environment": notes,
         "demos": rows,
