@@ -17,6 +17,13 @@ def _write_report(path, report) -> None:
         Path(tmp).write_text(json.dumps(report, indent=2, default=str))
 
 
+def _given(ctx: click.Context, name: str) -> bool:
+    """Set by the user for this run (not a default from a configuration file)."""
+    from click.core import ParameterSource
+
+    return ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP)
+
+
 @click.command("validate")
 @click.argument("twin", type=click.Path(dir_okay=False))
 @click.option("--source", type=click.Path(dir_okay=False), metavar="IN.hdf5",
@@ -58,9 +65,11 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
       mirrorgen validate --replay twin.hdf5 -o kept.hdf5 --report replay.json --baseline demo.hdf5
     """
     setup_logging(verbose, quiet)
+    if not replay and executor == "ray" and _given(ctx := click.get_current_context(), "executor"):
+        raise UsageError("--executor ray needs --replay")
     if not replay:
         for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
-                            ("--min-success-rate", min_success_rate), ("--executor ray", executor == "ray")):
+                            ("--min-success-rate", min_success_rate)):
             if value:
                 raise UsageError(f"{flag} needs --replay")
         from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
