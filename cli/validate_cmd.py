@@ -65,7 +65,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
       mirrorgen validate --replay twin.hdf5 -o kept.hdf5 --report replay.json --baseline demo.hdf5
     """
     setup_logging(verbose, quiet)
-    if not replay and executor == "ray" and _given(ctx := click.get_current_context(), "executor"):
+    if not replay and executor == "ray" and _given(click.get_current_context(), "executor"):
         raise UsageError("--executor ray needs --replay")
     if not replay:
         for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
