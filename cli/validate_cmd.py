@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, executor_options, handle_errors, setup_logging, verbosity_options
 from mirrorgen.errors import MirrorgenError, UsageError
 
 
@@ -15,6 +15,13 @@ def _write_report(path, report) -> None:
 
     with atomic_output(path, overwrite=True) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+
+
+def _given(ctx: click.Context, name: str) -> bool:
+    """Set by the user for this run (not a default from a configuration file)."""
+    from click.core import ParameterSource
+
+    return ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP)
 
 
 @click.command("validate")
@@ -35,6 +42,7 @@ def _write_report(path, report) -> None:
               help="With --replay: exit 3 if the mirrored success rate is below R (0..1).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --replay: simulator processes (each builds its env once).")
+@executor_options
 @click.option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --replay: only the first N demos (quick checks).")
 @click.option("--overwrite", is_flag=True, help="Replace KEPT.hdf5 if it exists.")
@@ -42,7 +50,7 @@ def _write_report(path, report) -> None:
 @verbosity_options
 @handle_errors
 def validate_command(twin, source, replay, kept, report_path, render, baseline, success_at, min_success_rate,
-                     workers, limit, overwrite, as_json, verbose, quiet):
+                     workers, executor, ray_address, limit, overwrite, as_json, verbose, quiet):
     """Check that TWIN (written by `mirrorgen mirror`) is a valid mirrored twin.
 
     \b
@@ -57,6 +65,8 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
       mirrorgen validate --replay twin.hdf5 -o kept.hdf5 --report replay.json --baseline demo.hdf5
     """
     setup_logging(verbose, quiet)
+    if not replay and executor == "ray" and _given(click.get_current_context(), "executor"):
+        raise UsageError("--executor ray needs --replay")
     if not replay:
         from click.core import ParameterSource
 
@@ -99,7 +109,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
             demos = dataset.demo_names(f)[:limit]
     report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
                          success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
-                         demos=demos)
+                         demos=demos, executor=executor, ray_address=ray_address)
     if min_success_rate is not None:
         report["settings"]["min_success_rate"] = min_success_rate
         if report_path:
