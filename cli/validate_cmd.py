@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import click
@@ -38,11 +39,16 @@ def _write_report(path, report) -> None:
 @click.option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --replay: only the first N demos (quick checks).")
 @click.option("--overwrite", is_flag=True, help="Replace KEPT.hdf5 if it exists.")
+@click.option("--resume", is_flag=True,
+              help="With --replay: continue an interrupted run from its checkpoint (.KEPT.mirrorgen-checkpoint/ "
+                   "beside -o, else beside --report): only unfinished demos are replayed, the outputs are "
+                   "the same as an uninterrupted run's. Refused if the inputs or settings changed. Without "
+                   "--resume a run discards an earlier checkpoint.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @verbosity_options
 @handle_errors
 def validate_command(twin, source, replay, kept, report_path, render, baseline, success_at, min_success_rate,
-                     workers, limit, overwrite, as_json, verbose, quiet):
+                     workers, limit, overwrite, resume, as_json, verbose, quiet):
     """Check that TWIN (written by `mirrorgen mirror`) is a valid mirrored twin.
 
     \b
@@ -51,6 +57,9 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     source. Exit 1 on any failure.
     \b
     --replay: execute each demo open loop in robosuite, write the successful ones to -o.
+    A demo whose simulation breaks (MuJoCo instability, an exception) fails with its error in
+    the report; the run goes on. Finished demos are checkpointed: after a crash or kill, the
+    same command with --resume continues where it stopped.
     \b
     Example:
       mirrorgen validate twin.hdf5 --source demo.hdf5 --report check.json
@@ -59,7 +68,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     setup_logging(verbose, quiet)
     if not replay:
         for flag, value in (("-o", kept), ("--render", render), ("--baseline", baseline),
-                            ("--min-success-rate", min_success_rate)):
+                            ("--min-success-rate", min_success_rate), ("--resume", resume)):
             if value:
                 raise UsageError(f"{flag} needs --replay")
         from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
@@ -92,13 +101,14 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
 
         with dataset.open_dataset(twin) as f:
             demos = dataset.demo_names(f)[:limit]
-    report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
-                         success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
-                         demos=demos)
-    if min_success_rate is not None:
-        report["settings"]["min_success_rate"] = min_success_rate
-        if report_path:
-            _write_report(report_path, report)
+    try:
+        report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
+                             success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
+                             demos=demos, resume=resume, min_success_rate=min_success_rate)
+    except KeyboardInterrupt:
+        click.echo("interrupted: the same command with --resume continues the run",
+                   err=True)
+        sys.exit(130)
     if as_json:
         emit_json(report)
     elif not quiet:

@@ -11,9 +11,16 @@ after it; :func:`~mirrorgen.validators.record._extract`).
 Some environments keep task state outside the sim (computed in Python at construction);
 :func:`environment_notes` finds the array attributes the success check reads and reports them,
 because a mirrored ``model_file`` does not move them.
+
+A demo whose simulation breaks (MuJoCo flags it unstable: ``mjWARN_BADQACC`` and friends, after
+which MuJoCo silently resets the state; a non-finite state; any exception from ``env.step``)
+fails with ``error`` in its row, and the run goes on with the next demo in a cleanly reloaded
+(after an exception: rebuilt) environment. Finished demos are checkpointed
+(:mod:`mirrorgen.checkpoint`) so that ``resume=True`` continues an interrupted run.
 """
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import logging
@@ -160,15 +167,67 @@ def _decode(x):
     return x.decode("utf-8", "replace") if isinstance(x, bytes) else x
 
 
+#: MuJoCo warnings after which it has reset the simulation (``mj_checkPos/Vel/Acc``)
+UNSTABLE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+
+
+class SimulationUnstable(Exception):
+    """MuJoCo flagged the simulation as unstable during a step (it then resets the state)."""
+
+
+def _warning_counts(env) -> list[tuple[str, int, int]]:
+    import mujoco
+
+    data = getattr(env.sim.data, "_data", env.sim.data)
+    out = []
+    for name in UNSTABLE_WARNINGS:
+        idx = int(getattr(mujoco.mjtWarning, name))
+        out.append((name, idx, int(data.warning[idx].number)))
+    return out
+
+
+def _check_stable(env, before: list[tuple[str, int, int]], step: int) -> None:
+    """Raise :class:`SimulationUnstable` if MuJoCo warned since ``before`` or the state is not finite."""
+    import mujoco
+
+    data = getattr(env.sim.data, "_data", env.sim.data)
+    for name, idx, n0 in before:
+        w = data.warning[idx]
+        if int(w.number) > n0:
+            what = name[len("mjWARN_BAD"):]
+            model = getattr(env.sim.model, "_model", env.sim.model)
+            where = f"DOF {int(w.lastinfo)}"
+            if what in ("QVEL", "QACC") and 0 <= w.lastinfo < model.nv:
+                joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(model.dof_jntid[w.lastinfo]))
+                where += f" ({joint})" if joint else ""
+            raise SimulationUnstable(f"simulation unstable at step {step}: MuJoCo {name}, NaN, Inf or huge "
+                                     f"value in {what} at {where}")
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        raise SimulationUnstable(f"simulation unstable at step {step}: non-finite qpos/qvel")
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's own warning text goes to the log (by default it prints to stdout, which would
+    corrupt ``--json``, and appends to MUJOCO_LOG.TXT in the working directory)."""
+    log.debug("MuJoCo warning: %s", message.strip())
+
+
 def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", keep: bool = True,
                 cameras: Sequence[str] = (), scene_cache: dict | None = None) -> dict[str, Any]:
     """Replay one demo group. Returns the per-demo report row, plus ``arrays`` (for KEPT)
-    when ``keep`` and it succeeded. Simulator exceptions mark the demo failed."""
+    when ``keep`` and it succeeded.
+
+    A broken replay fails the demo, never the run: ``error`` (also ``reason``) says why
+    (``simulation unstable at step t: ...``, ``simulator error at step t: Type: first line``, or
+    the demo's data error) and ``steps`` counts the steps completed. After an exception from the
+    simulator the row carries ``_env_suspect`` (popped by the worker, which rebuilds its env)."""
     from mirrorgen.validators.record import _extract, _set_cameras_enabled, load_model_xml, reset_to_state
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"name": name, "success": False, "steps": 0, "first_success_step": None,
-                           "max_eef_deviation_mm": None, "reason": None, "joint_limit_slack_min": None}
+                           "max_eef_deviation_mm": None, "reason": None, "joint_limit_slack_min": None,
+                           "error": None}
+    t = 0
     try:
         xml = _decode(grp.attrs.get("model_file"))
         if not xml:
@@ -179,12 +238,14 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
+        warned = _warning_counts(env)
         sid = env.sim.model.site_name2id(GRIP_SITE)
         rec = [env.sim.get_state().flatten()]
         succ_steps = []
         dev = 0.0
         for t, a in enumerate(actions):
             env.step(a)
+            _check_stable(env, warned, t)
             env.sim.forward()
             rec.append(env.sim.get_state().flatten())
             s = bool(env._check_success())
@@ -192,6 +253,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
                 succ_steps.append(t)
             if ref is not None:
                 dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
+        t = len(actions)
         row["steps"] = int(len(actions))
         row["first_success_step"] = succ_steps[0] if succ_steps else None
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
@@ -212,10 +274,17 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
             row["arrays"] = {"states": np.array(rec[:-1]), "actions": actions, "obs": obs, "next_obs": next_obs,
                              "rewards": rewards, "dones": dones, "model_file": xml}
     except MirrorgenError as exc:
-        row["success"], row["reason"] = False, exc.one_line()
+        row["error"] = exc.one_line()
+    except SimulationUnstable as exc:
+        row["error"], row["steps"] = str(exc), t
     except Exception as exc:  # a simulator error in this demo: it fails, the run goes on
-        first = str(exc).splitlines()[0][:200] if str(exc) else ""
-        row["success"], row["reason"] = False, f"simulator error: {type(exc).__name__}: {first}"
+        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        row["error"], row["steps"] = f"simulator error at step {t}: {type(exc).__name__}: {first}", t
+        row["_env_suspect"] = True
+    if row["error"] is not None:
+        row.pop("arrays", None)
+        row["success"], row["reason"] = False, row["error"]
+        row["first_success_step"] = row["max_eef_deviation_mm"] = None
     row["seconds"] = round(time.perf_counter() - t0, 3)
     return row
 
@@ -238,17 +307,28 @@ def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
 # workers
 # ---------------------------------------------------------------------------------------------
 def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str) -> dict[str, Any]:
-    """Once per worker: the environment is built here, never per demo."""
+    """Once per worker: the environment is built here, never per demo (only again after a
+    simulator exception, see :func:`_task`)."""
     import os
 
+    import mujoco
+
     os.environ.setdefault("MUJOCO_GL", "egl")
-    env = build_env(env_args, render=render)
-    cam_obs = [f"{c}_image" for c in cameras]
+    state = {"files": {}, "cameras": tuple(cameras), "success_at": success_at, "scenes": {},
+             "env_args": env_args, "render": render, "mj_warning": mujoco.get_mju_user_warning()}
+    mujoco.set_mju_user_warning(_mujoco_warning)
+    state["env"] = _new_env(state)
+    return state
+
+
+def _new_env(state: dict[str, Any]):
+    env = build_env(state["env_args"], render=state["render"])
+    cam_obs = [f"{c}_image" for c in state["cameras"]]
     if cam_obs:
         from mirrorgen.validators.record import _set_cameras_enabled
 
         _set_cameras_enabled(env, cam_obs, False)  # render only when extracting kept demos
-    return {"env": env, "files": {}, "cameras": tuple(cameras), "success_at": success_at, "scenes": {}}
+    return env
 
 
 def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
@@ -256,14 +336,24 @@ def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
     files = state["files"]
     if path not in files:
         files[path] = h5py.File(path, "r")
-    return replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
-                       cameras=state["cameras"] if keep else (), scene_cache=state["scenes"])
+    row = replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
+                      cameras=state["cameras"] if keep else (), scene_cache=state["scenes"])
+    if row.pop("_env_suspect", False):
+        # an exception inside robosuite/MuJoCo can leave Python-side env state half-updated:
+        # the next demo gets a new env (the same as every worker's, so results stay identical)
+        with contextlib.suppress(Exception):
+            state["env"].close()
+        state["env"] = _new_env(state)
+    return row
 
 
 def _close_worker(state: dict[str, Any]) -> None:
+    import mujoco
+
     for f in state["files"].values():
         f.close()
     state["env"].close()
+    mujoco.set_mju_user_warning(state["mj_warning"])
 
 
 def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
@@ -278,15 +368,32 @@ def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
 # the whole file
 # ---------------------------------------------------------------------------------------------
 
+#: report fields that say when and how fast a run went, not what it found: a resumed run's
+#: report equals an uninterrupted one's except these (top level), each demo row's ``seconds``
+#: (``demos`` and ``baseline.demos``) and ``settings.workers``
+TIMING_FIELDS = ("seconds", "seconds_per_demo")
+
+
 def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
                 render: bool = False, baseline: str | Path | None = None, success_at: str = "any",
                 workers: int = 1, progress: bool = True, overwrite: bool = False,
-                demos: Sequence[str] | None = None) -> dict[str, Any]:
+                demos: Sequence[str] | None = None, resume: bool = False,
+                min_success_rate: float | None = None) -> dict[str, Any]:
     """Replay every demo of ``twin``; write the successful ones to ``kept``; return the report
-    (also written to ``report_path`` as JSON)."""
+    (also written to ``report_path`` as JSON).
+
+    Every finished demo is checkpointed beside the primary output (``kept``, else
+    ``report_path``; :mod:`mirrorgen.checkpoint`). ``resume=True`` continues an interrupted run
+    from there, replaying only the demos it had not finished: KEPT then has the same arrays and
+    attributes, and the report the same content, as an uninterrupted run, except the timing
+    fields (:data:`TIMING_FIELDS`, each row's ``seconds``, ``settings.workers``: results do not
+    depend on the number of workers, so a resume may use another). It is refused if the inputs
+    or settings changed. A run without ``resume`` discards an earlier run's checkpoint; a
+    successful run removes its own.
+    """
+    from mirrorgen.checkpoint import Checkpoint
     from mirrorgen.progress import progress_bar
     from mirrorgen.robomimic_writer import RobomimicWriter, is_image_array
-    from mirrorgen.scene import SceneModel
     from mirrorgen.validation import read_provenance
     from mirrorgen.validators.envs import import_robosuite
 
@@ -298,6 +405,11 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
         if target is not None and Path(target).resolve() in (twin.resolve(),
                                                              Path(baseline).resolve() if baseline else None):
             raise MirrorgenError("output is an input: mirrorgen never writes to its input", file=str(target))
+    primary = Path(kept) if kept is not None else Path(report_path) if report_path is not None else None
+    if resume and primary is None:
+        raise UsageError("--resume needs -o KEPT.hdf5 or --report REPORT.json (the checkpoint is kept beside it)")
+    if kept is not None and Path(kept).exists() and not overwrite and not resume:
+        raise MirrorgenError("output already exists", file=str(kept), hint="pass --overwrite to replace it")
     robosuite = import_robosuite()
     with dataset.open_dataset(twin) as f:
         names = list(demos) if demos is not None else dataset.demo_names(f)
@@ -326,7 +438,93 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
             have = set(dataset.demo_names(b))
             base_names = [n for n in names if n in have]
 
-    # environment notes from a probe env in this process (cheap without cameras)
+    tasks = [(str(twin), n, kept is not None) for n in names]
+    tasks += [(str(baseline), n, False) for n in base_names]
+    validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
+                  "cameras": list(cameras), "robosuite_version": robosuite.__version__,
+                  "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
+    rows: list[dict] = []
+    base_rows: list[dict] = []
+    n_ok = 0
+    with contextlib.ExitStack() as outer:
+        ckpt = outer.enter_context(Checkpoint.acquire(primary)) if primary is not None else None
+        meta = _checkpoint_meta(twin, baseline, kept, tasks, validation) if ckpt is not None else None
+        resumed = bool(resume) and ckpt.resume(meta)
+        if resume and not resumed:
+            log.info("%s: no checkpoint to resume, starting from the first demo", primary)
+        kept_published = resumed and kept is not None and ckpt.published(kept)
+        with contextlib.ExitStack() as stack:
+            writer = None
+            if kept is not None and not kept_published:
+                provenance = dict(prov or {})
+                provenance["validation"] = validation
+                attrs = dict(data_attrs)
+                attrs["mirrorgen"] = json.dumps(provenance)
+                writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
+                tf = stack.enter_context(h5py.File(twin, "r"))
+            elif kept_published:  # the interrupted run got as far as publishing KEPT
+                from mirrorgen.atomic import clean_stale_temporaries
+
+                clean_stale_temporaries(Path(kept))
+            if ckpt is not None and not resumed:
+                if ckpt.has_results():
+                    log.warning("warning: discarding the checkpoint of an interrupted run of %s "
+                                "(pass --resume to continue it instead)", primary)
+                ckpt.start(meta)
+            # after the checks above, so that a refused resume or an existing output fail at once
+            notes = _probe_notes(env_args, xml0, prov)
+            done = ckpt.done if ckpt is not None else {}
+            if done:
+                log.info("resuming: %d of %d replays were done by the interrupted run", len(done), len(tasks))
+            todo = [t for i, t in enumerate(tasks) if i not in done]
+            fresh = _run(todo, (env_args, render, cameras, success_at), workers) if todo else iter(())
+            bar = progress_bar(desc="replay", total=len(tasks), enabled=progress)
+            try:
+                for i in range(len(tasks)):
+                    if i in done:
+                        row = dict(done[i]["row"])
+                        arrays = ckpt.arrays(i) if writer is not None and done[i].get("arrays") else None
+                    else:
+                        row = next(fresh)
+                        arrays = row.pop("arrays", None)
+                        if ckpt is not None:
+                            row = ckpt.add(i, row, arrays)
+                    if i < len(names):
+                        rows.append(row)
+                        n_ok += bool(row["success"])
+                        if writer is not None and arrays is not None:
+                            _write_kept(writer, tf["data"][row["name"]], row["name"], arrays, render, is_image_array)
+                    else:
+                        base_rows.append(row)
+                    bar.update(1)
+                    bar.set_postfix(success=f"{n_ok / max(1, len(rows)):.0%}")
+            finally:
+                bar.close()
+                if hasattr(fresh, "close"):
+                    fresh.close()  # stops the workers if the loop was left early
+            kept_names = [r["name"] for r in rows if r["success"]] if kept is not None else []
+            if writer is not None:
+                for key, members in mask.items():
+                    writer.write_mask(key, [n for n in members if n in kept_names])
+        # KEPT is published (renamed into place) here
+        if writer is not None and ckpt is not None:
+            ckpt.mark_published(kept)
+        report = _report(twin, kept, rows, base_rows, kept_names, notes, baseline=baseline, success_at=success_at,
+                         render=render, workers=workers, cameras=cameras, min_success_rate=min_success_rate, t0=t0)
+        if report_path is not None:
+            from mirrorgen.atomic import atomic_output
+
+            with atomic_output(report_path, overwrite=True) as tmp:
+                Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+        if ckpt is not None:
+            ckpt.remove()
+    return report
+
+
+def _probe_notes(env_args: dict, xml0: str, prov: dict | None) -> dict[str, Any]:
+    """Environment notes from a probe env in this process (cheap without cameras)."""
+    from mirrorgen.scene import SceneModel
+
     probe = build_env(env_args, render=False)
     try:
         scene = None
@@ -344,56 +542,40 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
         probe.close()
     if notes.get("version"):
         log.warning("warning: %s", notes["version"])
+    return notes
 
-    tasks = [(str(twin), n, kept is not None) for n in names]
-    tasks += [(str(baseline), n, False) for n in base_names]
-    rows: list[dict] = []
-    base_rows: list[dict] = []
-    n_ok = 0
-    bar = progress_bar(desc="replay", total=len(tasks), enabled=progress)
-    import contextlib
 
-    with contextlib.ExitStack() as stack:
-        writer = None
-        if kept is not None:
-            validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
-                          "cameras": list(cameras), "robosuite_version": robosuite.__version__,
-                          "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
-            provenance = dict(prov or {})
-            provenance["validation"] = validation
-            attrs = dict(data_attrs)
-            attrs["mirrorgen"] = json.dumps(provenance)
-            writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
-            tf = stack.enter_context(h5py.File(twin, "r"))
-        try:
-            for i, row in enumerate(_run(tasks, (env_args, render, cameras, success_at), workers)):
-                arrays = row.pop("arrays", None)
-                if i < len(names):
-                    rows.append(row)
-                    n_ok += bool(row["success"])
-                    if writer is not None and arrays is not None:
-                        _write_kept(writer, tf["data"][row["name"]], row["name"], arrays, render, is_image_array)
-                else:
-                    base_rows.append(row)
-                bar.update(1)
-                bar.set_postfix(success=f"{n_ok / max(1, len(rows)):.0%}")
-        finally:
-            bar.close()
-        kept_names = [r["name"] for r in rows if r["success"]] if writer is not None else []
-        if writer is not None:
-            for key, members in mask.items():
-                writer.write_mask(key, [n for n in members if n in kept_names])
+def _checkpoint_meta(twin: Path, baseline, kept, tasks: list[tuple[str, str, bool]],
+                     validation: dict[str, Any]) -> dict[str, Any]:
+    """What a run's results depend on; a resume is refused if any of it differs."""
+    from mirrorgen.twin import file_digest
 
+    return {
+        "twin": str(twin.resolve()), "twin_digest": file_digest(twin),
+        "baseline": str(Path(baseline).resolve()) if baseline else None,
+        "baseline_digest": file_digest(baseline) if baseline else None,
+        "kept": str(Path(kept).resolve()) if kept is not None else None,
+        **{k: validation[k] for k in ("success_at", "render", "cameras", "robosuite_version", "mirrorgen_version")},
+        "tasks": [["twin" if path == str(twin) else "baseline", name, bool(keep)] for path, name, keep in tasks],
+    }
+
+
+def _report(twin: Path, kept, rows: list[dict], base_rows: list[dict], kept_names: list[str], notes: dict, *,
+            baseline, success_at: str, render: bool, workers: int, cameras: Sequence[str],
+            min_success_rate: float | None, t0: float) -> dict[str, Any]:
     total = len(rows)
+    n_ok = sum(bool(r["success"]) for r in rows)
     report: dict[str, Any] = {
         "file": str(twin), "kept_file": str(kept) if kept is not None else None,
-        "total": total, "kept": len(kept_names) if kept is not None else sum(r["success"] for r in rows),
+        "total": total, "kept": len(kept_names) if kept is not None else n_ok,
         "success_rate": n_ok / total if total else 0.0,
         "settings": {"success_at": success_at, "render": bool(render), "workers": int(workers),
                      "baseline": str(baseline) if baseline else None, "cameras": list(cameras)},
         "environment": notes,
         "demos": rows,
     }
+    if min_success_rate is not None:
+        report["settings"]["min_success_rate"] = min_success_rate
     if baseline is not None:
         b_ok = sum(r["success"] for r in base_rows)
         by_name = {r["name"]: r for r in base_rows}
@@ -408,11 +590,6 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     secs = [r["seconds"] for r in rows]
     report["seconds"] = round(time.perf_counter() - t0, 3)
     report["seconds_per_demo"] = round(float(np.mean(secs)), 3) if secs else None
-    if report_path is not None:
-        from mirrorgen.atomic import atomic_output
-
-        with atomic_output(report_path, overwrite=True) as tmp:
-            Path(tmp).write_text(json.dumps(report, indent=2, default=str))
     return report
 
 
