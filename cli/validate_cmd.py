@@ -40,7 +40,7 @@ def _write_report(path, report) -> None:
               help="With --replay: only the first N demos (quick checks).")
 @click.option("--overwrite", is_flag=True, help="Replace KEPT.hdf5 if it exists.")
 @click.option("--resume", is_flag=True,
-              help="With --replay: continue an interrupted run from its checkpoint (.KEPT.mirrorgen-checkpoint/ "
+              help="With --replay: continue an interrupted run from its checkpoint (.KEPT.hdf5.mirrorgen-checkpoint/ "
                    "beside -o, else beside --report): only unfinished demos are replayed, the outputs are "
                    "the same as an uninterrupted run's. Refused if the inputs or settings changed. Without "
                    "--resume a run discards an earlier checkpoint.")

@@ -13,7 +13,8 @@ A record is appended only after its sidecar is durable (temporary, fsync, rename
 directory), so every record names complete arrays; a last line cut short by a kill (no newline)
 is dropped on resume. Kept demos are stored rather than re-replayed on resume because they are
 usually most of the demos and their replay (with ``--render`` also the rendering) is the whole
-cost of a run, while writing what KEPT receives anyway costs milliseconds per demo.
+cost of a run, while writing what KEPT receives anyway costs milliseconds per demo (the
+checkpoint holds about KEPT's size again until the run completes; images gzip level 1).
 
 Resuming is refused (:class:`~mirrorgen.errors.UsageError`) when anything in ``meta.json``
 differs: a changed input (BLAKE2b of its bytes), settings, demo selection or versions. The
@@ -75,7 +76,12 @@ def _write_tree(grp: h5py.Group, tree: Mapping[str, Any]) -> None:
         elif isinstance(value, Mapping):
             _write_tree(grp.create_group(key, track_order=True), value)
         else:
-            grp.create_dataset(key, data=np.asarray(value))
+            arr = np.asarray(value)
+            if arr.ndim == 4 and arr.dtype == np.uint8:  # images (--render): lossless, fast
+                grp.create_dataset(key, data=arr, chunks=(1,) + arr.shape[1:], compression="gzip",
+                                   compression_opts=1)
+            else:
+                grp.create_dataset(key, data=arr)
 
 
 def _read_tree(grp: h5py.Group) -> dict[str, Any]:

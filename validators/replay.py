@@ -196,7 +196,7 @@ def _check_stable(env, before: list[tuple[str, int, int]], step: int) -> None:
         if int(w.number) > n0:
             what = name[len("mjWARN_BAD"):]
             model = getattr(env.sim.model, "_model", env.sim.model)
-            where = f"DOF {int(w.lastinfo)}"
+            where = f"{'qpos index' if what == 'QPOS' else 'DOF'} {int(w.lastinfo)}"
             if what in ("QVEL", "QACC") and 0 <= w.lastinfo < model.nv:
                 joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(model.dof_jntid[w.lastinfo]))
                 where += f" ({joint})" if joint else ""
