@@ -215,7 +215,12 @@ class Checkpoint:
                 f.truncate(len(good))
         self.done = {}
         for line in good.splitlines():
-            rec = json.loads(line)
+            try:
+                rec = json.loads(line)
+            except ValueError:  # damaged on disk: that task is simply replayed again
+                continue
+            if not isinstance(rec, dict):
+                continue
             i = rec.get("i")
             if not isinstance(i, int) or self._tasks is None or not 0 <= i < len(self._tasks):
                 continue
