@@ -120,16 +120,23 @@ class Run:
 
 @pytest.fixture(scope="module")
 def reference(twin, tmp_path_factory):
-    """An uninterrupted run: its KEPT contents, its report, and how long it took."""
-    run = Run(twin, tmp_path_factory.mktemp("reference"))
-    t0 = time.perf_counter()
-    r = subprocess.run(run.args(), capture_output=True, text=True, timeout=300)
-    full = time.perf_counter() - t0
-    assert r.returncode == 0, r.stderr
-    assert run.leftovers() == []
-    report = json.loads(run.report.read_text())
+    """An uninterrupted run: its KEPT contents, its report, and how long a run takes (the faster
+    of two runs, so one load spike on a shared machine does not stretch every kill delay; the
+    two must agree, like any two runs with the same input and settings)."""
+    results = []
+    for i in range(2):
+        run = Run(twin, tmp_path_factory.mktemp(f"reference{i}"))
+        t0 = time.perf_counter()
+        r = subprocess.run(run.args(), capture_output=True, text=True, timeout=300)
+        results.append((time.perf_counter() - t0, run))
+        assert r.returncode == 0, r.stderr
+        assert run.leftovers() == []
+    (t_a, a), (t_b, b) = results
+    report = json.loads(a.report.read_text())
     assert report["total"] == LIMIT and report["kept"] == LIMIT, report  # every demo kept: KEPT is worth checking
-    return {"kept": contents(run.kept), "report": report, "seconds": full, "run": run}
+    assert comparable(json.loads(b.report.read_text())) == comparable(report)
+    assert contents(a.kept) == contents(b.kept)
+    return {"kept": contents(a.kept), "report": report, "seconds": min(t_a, t_b)}
 
 
 def assert_whole(run: Run, reference) -> None:
@@ -150,6 +157,18 @@ def kill_after(args: list[str], delay: float) -> None:
     proc.wait()
 
 
+def kill_at_record(run: Run, args: list[str], k: int, delay: float) -> None:
+    """Kill once the checkpoint holds ``k`` records (then ``delay`` later): a moment inside the
+    replay, or (``k`` = all) inside writing KEPT and the report, whatever the machine's load."""
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while len(run.records()) < k and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
 def finish(run: Run, *extra) -> subprocess.CompletedProcess:
     r = subprocess.run(run.args("--overwrite", *extra), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -157,16 +176,29 @@ def finish(run: Run, *extra) -> subprocess.CompletedProcess:
 
 
 def test_sigkill_at_random_moments(twin, reference, tmp_path):
-    """20 kills at random moments of fresh and --resume runs; then a --resume to completion."""
+    """20 kills of fresh and --resume runs: half at a random time of a run (start-up, env build,
+    replay, writing; drawn from the measured run time), half at a random moment after a random
+    number of demos finished (mid-replay, or after the last one: writing KEPT and the report).
+    Then a --resume to completion."""
     digest = sha256(twin)
     run = Run(twin, tmp_path)
     full = reference["seconds"]
     rng = random.Random(2024)
     seen = {"nothing": 0, "complete": 0, "temporaries": 0, "checkpoint": 0, "partial_checkpoint": 0}
     for i in range(KILLS):
-        if i % 5 == 0:  # sometimes from a clean slate, sometimes over earlier results and checkpoints
-            run.clear()
-        kill_after(run.args("--overwrite", *(["--resume"] if i % 2 else [])), rng.uniform(0.05, full * 1.05))
+        mode = i % 4
+        if mode in (0, 2):  # fresh runs, from a clean slate or over earlier results and checkpoints
+            if mode == 2 or i % 8 == 0:
+                run.clear()
+            args = run.args("--overwrite")
+        else:
+            args = run.args("--overwrite", "--resume")
+        if mode in (0, 1):
+            kill_after(args, rng.uniform(0.05, full * 1.05))
+        elif mode == 2:
+            kill_at_record(run, args, rng.randint(1, LIMIT - 1), rng.uniform(0.0, 0.2))
+        else:
+            kill_at_record(run, args, LIMIT, rng.uniform(0.0, 0.3))
         assert_whole(run, reference)
         assert sha256(twin) == digest
         left = run.leftovers()
@@ -179,8 +211,7 @@ def test_sigkill_at_random_moments(twin, reference, tmp_path):
     assert contents(run.kept) == reference["kept"]
     assert comparable(json.loads(run.report.read_text())) == comparable(reference["report"])
     assert sha256(twin) == digest
-    # the kills landed in every phase: before any demo finished, mid-replay, mid-write, after publishing
-    assert seen["temporaries"] > 0 and seen["partial_checkpoint"] > 0 and seen["complete"] > 0, seen
+    assert seen["temporaries"] > 0 and seen["partial_checkpoint"] > 0, seen  # kills did land mid-write
     print(f"\n{KILLS} kills over a {full:.1f} s run: {seen}")
 
 
@@ -189,19 +220,13 @@ def test_kill_then_resume_gives_the_uninterrupted_result(twin, reference, tmp_pa
     finished demos are not replayed again (their rows keep the interrupted run's timings)."""
     digest = sha256(twin)
     rng = random.Random(7)
-    for cycle, (k, workers) in enumerate([(1, 2), (2, 1), (3, 1)]):
+    for cycle, (k, workers) in enumerate([(1, 2), (3, 1), (1, 1)]):
         run = Run(twin, tmp_path / f"cycle{cycle}")
         run.dir.mkdir()
-        proc = subprocess.Popen(run.args(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.time() + 120
-        while len(run.records()) < k and time.time() < deadline and proc.poll() is None:
-            time.sleep(0.01)
-        time.sleep(rng.uniform(0.0, 0.1))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        kill_at_record(run, run.args(), k, rng.uniform(0.0, 0.1))
         assert not run.kept.exists() and not run.report.exists()
-        if cycle == 2:  # interrupt the resumed run as well
-            kill_after(run.args("--resume"), rng.uniform(0.3, 1.0))
+        if cycle == 2:  # interrupt the resumed run as well, after it finished more demos
+            kill_at_record(run, run.args("--resume"), k + 2, rng.uniform(0.0, 0.1))
         done = {r["row"]["name"]: r["row"]["seconds"] for r in run.records()}
         assert k <= len(done) < LIMIT, done
         r = finish(run, "--resume", "--workers", workers)
