@@ -12,7 +12,7 @@ from __future__ import annotations
 import fnmatch
 from dataclasses import dataclass, field
 
-from mirrorgen.errors import MirrorgenError
+from mirrorgen.errors import MirrorgenError, UsageError
 
 #: role -> what it does (shown by `mirrorgen inspect` and in error messages).
 ROLES: dict[str, str] = {
@@ -87,12 +87,12 @@ class RoleRegistry:
         for item in rules:
             if isinstance(item, str):
                 if "=" not in item:
-                    raise MirrorgenError(f"--rule {item!r} must be KEY=ROLE", hint=_roles_hint())
+                    raise UsageError(f"--rule {item!r} must be KEY=ROLE", hint=_roles_hint())
                 key, role = (s.strip() for s in item.split("=", 1))
             else:
                 key, role = item
             if role not in ROLES:
-                raise MirrorgenError(f"--rule {key}={role}: unknown role {role!r}", hint=_roles_hint())
+                raise UsageError(f"--rule {key}={role}: unknown role {role!r}", hint=_roles_hint())
             parsed.append((_normalise(key), role))
         return cls(tuple(parsed), tuple(_normalise(d) for d in drop))
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Build .venv/ with mirrorgen (editable) and its sim + dev extras.
+# Build .venv/ with mirrorgen (editable) and its sim, dev and ray extras.
 #
 # opencv: robosuite 1.4.1 declares `opencv-python` (GUI build) while mirrorgen uses
 # `opencv-python-headless`; both install the same `cv2` package, and whichever is removed

@@ -132,6 +132,9 @@ def test_exit_codes(tmp_path):
     assert r.exit_code == 2 and "--render needs --replay" in r.stderr
     r = cli("mirror", SAMPLE, tmp_path / "t.hdf5", "--normal", "0,1")
     assert r.exit_code == 2 and "--normal must be three" in r.stderr
+    for rule in ("foo", "obs/x=no_such_role"):
+        r = cli("mirror", SAMPLE, tmp_path / "t.hdf5", "--rule", rule)
+        assert r.exit_code == 2 and "--rule" in r.stderr and not (tmp_path / "t.hdf5").exists()
     bad = tmp_path / "bad.toml"
     bad.write_text("[mirror]\nworkers = 'many'\n")
     r = CliRunner().invoke(main, ["--config", str(bad), "inspect", str(SAMPLE)])
