@@ -177,7 +177,19 @@ def _arm(ctx: DemoContext):
 def rule_image(x, ctx, key):
     if x.ndim < 3:
         raise ctx.error(key, f"image role needs (T, H, W[, C]) arrays, got shape {x.shape}")
-    return np.ascontiguousarray(centred(x, ctx, key)[:, :, ::-1])
+    return flip_width(centred(x, ctx, key))
+
+
+def flip_width(x: np.ndarray) -> np.ndarray:
+    """``x[:, :, ::-1]`` as a new contiguous array. uint8 (T, H, W, C<=4) images go through
+    OpenCV's vectorised flip of the (T*H, W, C) rows, ~5x faster than numpy's strided copy of
+    3-byte pixels (the same bytes)."""
+    if x.dtype == np.uint8 and x.ndim == 4 and 1 <= x.shape[3] <= 4 and x.size and x.flags.c_contiguous:
+        import cv2
+
+        T, H, W, C = x.shape
+        return cv2.flip(x.reshape(T * H, W, C), 1).reshape(T, H, W, C)
+    return np.ascontiguousarray(x[:, :, ::-1])
 
 
 def centred(x, ctx, key):
@@ -615,9 +627,9 @@ class TwinBuilder:
 
         def read(path: str) -> np.ndarray:
             if path not in cache:
-                if path not in grp or not isinstance(grp[path], h5py.Dataset):
+                ds = grp.get(path)  # one lookup (h5py object lookups are a measurable per-key cost)
+                if not isinstance(ds, h5py.Dataset):
                     raise MirrorgenError("needed by its sibling key but missing", file=file, demo=name, key=path)
-                ds = grp[path]
                 if ds.dtype.kind not in "fiub":
                     raise MirrorgenError(f"unsupported dtype {ds.dtype} (expected numbers)", file=file, demo=name,
                                          key=path)
@@ -819,19 +831,22 @@ def _write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[s
     grp = data.create_group(name, track_order=True)
     for k, v in attrs.items():
         grp.attrs[k] = v
-
-    def make_groups(src: h5py.Group, dst: h5py.Group, prefix: str) -> None:
-        for key, obj in src.items():
-            path = prefix + key
-            if isinstance(obj, h5py.Group):
-                sub = dst.create_group(key, track_order=True)
-                _copy_attrs(obj, sub)
-                make_groups(obj, sub, path + "/")
-            elif path in arrays:
-                ds = dst.create_dataset(key, data=arrays[path], **_creation_kwargs(obj))
-                _copy_attrs(obj, ds)
-
-    make_groups(src_grp, grp, "")
+    _write_groups(src_grp, grp, "", arrays)
     for path, arr in arrays.items():  # keys the source does not have (--recentre)
         if path not in grp:
             grp.create_dataset(path, data=arr)
+
+
+def _write_groups(src: h5py.Group, dst: h5py.Group, prefix: str, arrays: dict[str, np.ndarray]) -> None:
+    """The source's groups, in its order, with ``arrays`` in place of its datasets. A module
+    function, not a recursive closure: that closure is a reference cycle holding the demo's
+    arrays until the garbage collector runs (memory then grows with the number of demos)."""
+    for key, obj in src.items():
+        path = prefix + key
+        if isinstance(obj, h5py.Group):
+            sub = dst.create_group(key, track_order=True)
+            _copy_attrs(obj, sub)
+            _write_groups(obj, sub, path + "/", arrays)
+        elif path in arrays:
+            ds = dst.create_dataset(key, data=arrays[path], **_creation_kwargs(obj))
+            _copy_attrs(obj, ds)

@@ -1,0 +1,72 @@
+"""Time and peak memory of one command, run in a fresh process.
+
+Peak memory is measured two ways: ``maxrss_mb``, the largest resident set of any single
+process of the run (``wait4``'s rusage covers the command and every descendant it reaped,
+e.g. ``--workers`` children), and ``tree_rss_mb``, the largest sum of the resident sets of the
+command and its live descendants, sampled every 20 ms from /proc (what the machine must hold).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _rss_kb(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def tree_rss_kb(pid: int) -> int:
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        total += _rss_kb(p)
+        todo += _children(p)
+    return total
+
+
+def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> dict:
+    """``{"seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout", "stderr"}``; raises on failure."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, stdout=out, stderr=err, env=env, cwd=cwd)
+        peak = [0]
+        done = threading.Event()
+
+        def sample():
+            while not done.wait(0.02):
+                peak[0] = max(peak[0], tree_rss_kb(p.pid))
+
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
+        _, status, usage = os.wait4(p.pid, 0)
+        seconds = time.perf_counter() - t0
+        done.set()
+        th.join()
+        p.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read().decode(errors="replace"), err.read().decode(errors="replace")
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited {p.returncode}:\n{stderr[-2000:]}")
+    return {"seconds": seconds, "maxrss_mb": usage.ru_maxrss / 1024, "tree_rss_mb": peak[0] / 1024,
+            "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
