@@ -1,14 +1,18 @@
 """Time and peak memory of one command, run in a fresh process.
 
 Peak memory is measured two ways: ``maxrss_mb``, the largest resident set of any single
-process of the run (``wait4``'s rusage covers the command and every descendant it reaped,
-e.g. ``--workers`` children), and ``tree_rss_mb``, the largest sum of the resident sets of the
+process of the run (the rusage of its reaped children, taken by a small launcher process,
+``python -m bench.measure``: it covers the command and every descendant it reaped, e.g.
+``--workers`` children; Linux carries a process's pre-exec peak over exec, so the command must
+not be forked straight from the large benchmark process), and ``tree_rss_mb``, the largest sum of the resident sets of the
 command and its live descendants, sampled every 20 ms from /proc (what the machine must hold).
 """
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -46,9 +50,11 @@ def tree_rss_kb(pid: int) -> int:
 
 def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> dict:
     """``{"seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout", "stderr"}``; raises on failure."""
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
+            tempfile.NamedTemporaryFile("r", suffix=".rusage") as ru:
         t0 = time.perf_counter()
-        p = subprocess.Popen(cmd, stdout=out, stderr=err, env=env, cwd=cwd)
+        p = subprocess.Popen([sys.executable, "-m", "bench.measure", ru.name, *cmd], stdout=out, stderr=err,
+                             env=env, cwd=cwd)
         peak = [0]
         done = threading.Event()
 
@@ -58,8 +64,9 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
 
         th = threading.Thread(target=sample, daemon=True)
         th.start()
-        _, status, usage = os.wait4(p.pid, 0)
+        _, status, _ = os.wait4(p.pid, 0)
         seconds = time.perf_counter() - t0
+        maxrss_kb = int(ru.read().strip() or 0)
         done.set()
         th.join()
         p.returncode = os.waitstatus_to_exitcode(status)
@@ -68,5 +75,16 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
         stdout, stderr = out.read().decode(errors="replace"), err.read().decode(errors="replace")
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {p.returncode}:\n{stderr[-2000:]}")
-    return {"seconds": seconds, "maxrss_mb": usage.ru_maxrss / 1024, "tree_rss_mb": peak[0] / 1024,
+    return {"seconds": seconds, "maxrss_mb": maxrss_kb / 1024, "tree_rss_mb": peak[0] / 1024,
             "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
+
+
+def _launch(argv: list[str]) -> int:
+    """``python -m bench.measure RUSAGE_FILE CMD...``: run CMD, write its peak RSS (KiB)."""
+    rc = subprocess.call(argv[1:])
+    Path(argv[0]).write_text(str(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss))
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(_launch(sys.argv[1:]))

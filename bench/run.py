@@ -106,11 +106,11 @@ def bench_memory(src: Path, work: Path, log) -> dict:
     return res
 
 
-def bench_replay(twin: Path, work: Path, n: int, log) -> dict:
+def bench_replay(twin: Path, work: Path, n: int, n_render: int, log) -> dict:
     res: dict = {}
     makes = work / "makes.log"
 
-    def tool(label, *extra, workers=1):
+    def tool(label, *extra, workers=1, n=n):
         _clean(makes, work / "kept.hdf5", work / "report.json")
         r = _timed(label, [PY, "-m", "mirrorgen", "validate", "--replay", str(twin), "--report",
                            str(work / "report.json"), "--limit", str(n), "--workers", str(workers), "-q", *extra],
@@ -123,7 +123,7 @@ def bench_replay(twin: Path, work: Path, n: int, log) -> dict:
                 "success_rate": report["success_rate"], "env_builds": len(pids),
                 "env_builds_per_process": sorted(per_proc.values())}
 
-    def bare(label, *extra):
+    def bare(label, *extra, n=n):
         r = _timed(label, [PY, "-m", "bench.replay", str(twin), str(n), *extra], log)
         d = json.loads(r["stdout"])
         return {**_summary([r]), "per_demo": [x["seconds"] for x in d["demos"]],
@@ -131,8 +131,9 @@ def bench_replay(twin: Path, work: Path, n: int, log) -> dict:
 
     res["bare"] = bare("bare loop")
     res["validate"] = tool("validate --replay")
-    res["bare_render"] = bare("bare loop, rendering", "--render")
-    res["validate_render"] = tool("validate --replay --render -o", "--render", "-o", str(work / "kept.hdf5"))
+    res["bare_render"] = bare("bare loop, rendering", "--render", n=n_render)
+    res["validate_render"] = tool("validate --replay --render -o", "--render", "-o", str(work / "kept.hdf5"),
+                                  n=n_render)
     res["validate_workers2"] = tool("validate --replay --workers 2", workers=2)
     _clean(makes, work / "kept.hdf5", work / "report.json")
     for r in res.values():
@@ -170,11 +171,12 @@ def main(argv=None) -> int:
     parser.add_argument("--large", type=int, default=200, help="demos of the large input (memory, rates)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the mirror cases (median)")
     parser.add_argument("--replay-demos", type=int, default=10)
+    parser.add_argument("--render-demos", type=int, default=3, help="demos of the --render cases (CPU rendering is slow)")
     parser.add_argument("--only", default="geometry,mirror,memory,replay",
                         help="comma-separated parts: geometry, mirror, memory, replay")
     args = parser.parse_args(argv)
     if args.quick:
-        args.demos, args.large, args.repeats, args.replay_demos = 8, 16, 1, 2
+        args.demos, args.large, args.repeats, args.replay_demos, args.render_demos = 8, 16, 1, 2, 1
     parts = set(args.only.split(","))
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     t0 = time.perf_counter()
@@ -208,8 +210,8 @@ def main(argv=None) -> int:
         twin = work / "twin.hdf5"
         _clean(twin)
         subprocess.run([PY, "-m", "mirrorgen", "mirror", str(small), str(twin), "-q"], check=True, env=_env())
-        log(f"replay ({args.replay_demos} demos of the twin)")
-        replay = results["replay"] = bench_replay(twin, work, args.replay_demos, log)
+        log(f"replay ({args.replay_demos} demos of the twin, {args.render_demos} with --render)")
+        replay = results["replay"] = bench_replay(twin, work, args.replay_demos, args.render_demos, log)
     results["ratios"] = _ratios(m, replay)
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["loadavg"] = {"before": load_before, "after": os.getloadavg()}

@@ -14,9 +14,11 @@ because a mirrored ``model_file`` does not move them.
 """
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import logging
+import os
 import re
 import time
 from pathlib import Path
@@ -271,7 +273,28 @@ def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
     """Results in task order."""
     from mirrorgen.executor import ordered_map
 
-    return ordered_map(_init, init_args, _task, tasks, workers=workers, close=_close_worker, executor=executor)
+    with _one_blas_thread_per_worker(workers):
+        yield from ordered_map(_init, init_args, _task, tasks, workers=workers, close=_close_worker,
+                               executor=executor)
+
+
+#: read by numpy's OpenBLAS when a spawned worker imports it
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread_per_worker(workers: int):
+    """Workers inherit single-threaded BLAS (unless the user set it): each worker already
+    has a core, and OpenBLAS's spinning threads in every worker made 2 workers slower per demo
+    (measured: 1.7 -> 1.25 s per Stack demo, bench/)."""
+    set_here = [k for k in _BLAS_THREADS if k not in os.environ] if workers > 1 else []
+    for k in set_here:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in set_here:
+            os.environ.pop(k, None)
 
 
 # ---------------------------------------------------------------------------------------------
