@@ -182,8 +182,8 @@ def rule_image(x, ctx, key):
 
 def flip_width(x: np.ndarray) -> np.ndarray:
     """``x[:, :, ::-1]`` as a new contiguous array. uint8 (T, H, W, C<=4) images go through
-    OpenCV's vectorised flip of the (T*H, W, C) rows, ~5x faster than numpy's strided copy of
-    3-byte pixels (the same bytes)."""
+    OpenCV's vectorised flip of the (T*H, W, C) rows, faster than numpy's strided copy of
+    3-byte pixels (same bytes; 0.14 s instead of 0.54 s for 50 Stack demos, bench/)."""
     if x.dtype == np.uint8 and x.ndim == 4 and 1 <= x.shape[3] <= 4 and x.size and x.flags.c_contiguous:
         import cv2
 

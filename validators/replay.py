@@ -286,7 +286,7 @@ _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 def _one_blas_thread_per_worker(workers: int):
     """Workers inherit single-threaded BLAS (unless the user set it): each worker already
     has a core, and OpenBLAS's spinning threads in every worker made 2 workers slower per demo
-    (measured: 1.7 -> 1.25 s per Stack demo, bench/)."""
+    (measured: 1.7 -> 0.8 s per Stack demo with 2 workers, bench/)."""
     set_here = [k for k in _BLAS_THREADS if k not in os.environ] if workers > 1 else []
     for k in set_here:
         os.environ[k] = "1"
