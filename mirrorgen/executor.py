@@ -84,8 +84,9 @@ def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterabl
                 close(state)
         return
     # spawn: children inherit no HDF5 handles, MuJoCo/EGL contexts or locks from this process
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_local_init,
-                             initargs=(init, init_args, close)) as pool:
+    with _one_blas_thread_per_worker(), \
+            ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_local_init,
+                                initargs=(init, init_args, close)) as pool:
         pending: deque = deque()
         it = iter(items)
         for item in it:
@@ -100,6 +101,25 @@ def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterabl
 
 
 _END = object()
+
+#: read by numpy's OpenBLAS / OpenMP / MKL when a spawned worker imports numpy
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread_per_worker():
+    """Workers inherit single-threaded BLAS (unless the user set it): each worker already has
+    a core, and OpenBLAS's spinning threads in every worker made 2 replay workers slower per
+    demo (measured: 1.7 -> 0.8 s per Stack demo, bench/). Workers are spawned lazily, so the
+    variables stay set while the pool lives."""
+    set_here = [k for k in _BLAS_THREADS if k not in os.environ]
+    for k in set_here:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in set_here:
+            os.environ.pop(k, None)
 
 
 def chunks(items: Sequence, size: int) -> list[list]:
