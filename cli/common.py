@@ -65,6 +65,24 @@ def zarr_options(func: Callable) -> Callable:
     return func
 
 
+def mirror_settings_options(func: Callable) -> Callable:
+    """What decides how a file is mirrored: the plane, the camera check, key rules and drops.
+    ``mirror`` uses them; ``inspect`` takes the same so it shows exactly what mirror would do."""
+    options = [
+        click.option("--normal", help="Mirror plane normal x,y,z (default: the robot base's lateral axis)."),
+        click.option("--point", help="A point x,y,z on the mirror plane (default: the robot base)."),
+        click.option("--camera", default="agentview", show_default=True,
+                     help="Third-person camera whose image flip must agree with the plane."),
+        click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE (repeatable)."),
+        click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable)."),
+        click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
+                     help="JSON layout of obs/object for environments mirrorgen does not know."),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
 def executor_options(func: Callable) -> Callable:
     """``--executor`` and ``--ray-address``: where `mirror` and `validate --replay` run their demos."""
 

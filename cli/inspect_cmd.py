@@ -4,20 +4,13 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, handle_errors, mirror_settings_options, setup_logging, verbosity_options
 from mirrorgen.errors import MirrorgenError
 
 
 @click.command("inspect")
 @click.argument("path", type=click.Path(dir_okay=False))
-@click.option("--normal", help="Mirror plane normal x,y,z, as for mirror (default: the robot base's lateral axis).")
-@click.option("--point", help="A point x,y,z on the mirror plane, as for mirror (default: the robot base).")
-@click.option("--camera", default="agentview", show_default=True,
-              help="Third-person camera whose image flip is checked against the plane, as for mirror.")
-@click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE, as for mirror (repeatable).")
-@click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out, as for mirror (repeatable).")
-@click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
-              help="JSON layout of obs/object, as for mirror.")
+@mirror_settings_options
 @click.option("--centre", metavar="CAMERA", help="Dry-run with mirror's --centre CAMERA.")
 @click.option("--recentre", is_flag=True, help="Dry-run with mirror's --recentre (its reference is shown anyway).")
 @click.option("--check-all", is_flag=True, help="Dry-run the mirror on every demo, not only the first.")

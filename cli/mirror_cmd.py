@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import (emit_json, executor_options, handle_errors, setup_logging, verbosity_options,
-                                  zarr_options)
+from mirrorgen.cli.common import (emit_json, executor_options, handle_errors, mirror_settings_options,
+                                  setup_logging, verbosity_options, zarr_options)
 from mirrorgen.errors import UsageError
 
 
@@ -24,14 +24,7 @@ def parse_vector(text: str | None, what: str):
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
 @zarr_options
-@click.option("--normal", help="Mirror plane normal x,y,z (default: the robot base's lateral axis).")
-@click.option("--point", help="A point x,y,z on the mirror plane (default: the robot base).")
-@click.option("--camera", default="agentview", show_default=True,
-              help="Third-person camera whose image flip must agree with the plane.")
-@click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE (repeatable).")
-@click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable).")
-@click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
-              help="JSON layout of obs/object for environments mirrorgen does not know.")
+@mirror_settings_options
 @click.option("--centre", metavar="CAMERA",
               help="Off-centre camera: roll its images so the initial TCP is on the centre line, then flip.")
 @click.option("--centred-source", type=click.Path(dir_okay=False), metavar="PATH",
