@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import time
+import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -712,11 +713,24 @@ def episode_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 # -- workers: each opens the input itself and mirrors whole demos (see mirrorgen.executor) --------
-def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Packing:
+    """What a worker sends back for one demo when it also writes it (``workers >= 2``, Ray):
+    the demo as an in-memory HDF5 file image, with the twin at ``/twin`` (and, for
+    ``--centred-source``, the centred source demo at ``/centred``), already compressed by the
+    same h5py calls the parent would make; plus the uncompressed arrays only when the parent
+    needs them (``--zarr``)."""
+
+    centred: bool = False
+    arrays: bool = False
+
+
+def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool,
+                 packing: Packing | None = None) -> dict[str, Any]:
     builder = TwinBuilder(src, options)
     f = dataset.open_dataset(src)
     builder.plan(f, reference=reference)
-    return {"builder": builder, "file": f, "want_original": want_original}
+    return {"builder": builder, "file": f, "want_original": want_original, "packing": packing}
 
 
 def _worker_close(state: dict[str, Any]) -> None:
@@ -731,9 +745,64 @@ def _worker_mirror(state: dict[str, Any], name: str):
     return (name, *builder.mirror_demo(grp, name), None)
 
 
+def _worker_pack(state: dict[str, Any], name: str):
+    """(name, file image, arrays or None, original or None) for one demo: the mirror and the
+    gzip of its images (~70% of the work) both happen here, so the parent only copies
+    compressed chunks (:func:`_copy_packed`). Pickling ~2.5 MB of compressed bytes back instead
+    of ~7 MB of arrays is also cheaper."""
+    packing: Packing = state["packing"]
+    name, arrays, attrs, original = _worker_mirror(state, name)
+    grp = state["file"]["data"][name]
+    image = _demo_image(grp, arrays, attrs, original if packing.centred else None)
+    if packing.arrays:
+        return name, image, arrays, original
+    return name, image, None, None
+
+
+def _demo_image(src_grp: h5py.Group, arrays: dict[str, np.ndarray], attrs: dict[str, Any],
+                centred: dict[str, np.ndarray] | None) -> bytes:
+    """The demo written exactly as :func:`mirror_file` writes it in-process (``_write_demo``),
+    into an HDF5 file that lives only in memory; its bytes."""
+    with h5py.File(f"mirrorgen-demo-{uuid.uuid4().hex}.hdf5", "w", driver="core", backing_store=False,
+                   track_order=True) as f:
+        _write_demo(f, src_grp, "twin", arrays, attrs)
+        if centred is not None:
+            _write_demo(f, src_grp, "centred", centred, _centred_attrs(src_grp, attrs))
+        f.flush()
+        return f.id.get_file_image()
+
+
+def _centred_attrs(src_grp: h5py.Group, attrs: dict[str, Any]) -> dict[str, Any]:
+    """``--centred-source``: the source demo's attrs plus the shift its images were rolled by."""
+    out = dict(src_grp.attrs)
+    out["mirrorgen_centre_shift"] = attrs["mirrorgen_centre_shift"]
+    return out
+
+
+def _open_image(image: bytes) -> h5py.File:
+    """A read-only h5py file over an in-memory file image (HDF5's core driver; no disk)."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fapl_core(backing_store=False)
+    fapl.set_file_image(image)
+    fid = h5py.h5f.open(f"mirrorgen-demo-{uuid.uuid4().hex}.hdf5".encode(), h5py.h5f.ACC_RDONLY, fapl=fapl)
+    return h5py.File(fid)
+
+
+def _copy_packed(image: bytes, data: h5py.Group, name: str, centred_data: h5py.Group | None) -> None:
+    """Copy a worker's demo into the output with HDF5's object copy (H5Ocopy): chunks are
+    copied as stored, never decompressed or recompressed, and dtypes, chunking, filters,
+    attributes and the groups' creation order come along unchanged."""
+    with _open_image(image) as f:
+        data.copy(f["twin"], name)
+        if centred_data is not None:
+            centred_data.copy(f["centred"], name)
+
+
 def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_original: bool,
-                    executor: str = "local", ray_address: str | None = None) -> Iterator:
-    """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight."""
+                    executor: str = "local", ray_address: str | None = None,
+                    packing: Packing | None = None) -> Iterator:
+    """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight.
+    With ``packing`` and workers (or Ray): (name, file image, arrays or None, original or None)."""
     from mirrorgen.executor import ordered_map
 
     if workers <= 1 and executor == "local":  # reuse the parent's open file and plan
@@ -741,9 +810,10 @@ def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_ori
         for name in builder.names:
             yield _worker_mirror(state, name)
         return
-    yield from ordered_map(_worker_init, (str(builder.src), builder.options, builder.reference, want_original),
-                           _worker_mirror, builder.names, workers=workers, close=_worker_close,
-                           executor=executor, ray_address=ray_address)
+    args = (str(builder.src), builder.options, builder.reference, want_original, packing)
+    yield from ordered_map(_worker_init, args, _worker_pack if packing is not None else _worker_mirror,
+                           builder.names, workers=workers, close=_worker_close, executor=executor,
+                           ray_address=ray_address)
 
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
@@ -789,16 +859,22 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
         want_original = store is not None or centred_data is not None
+        # workers (or Ray) also write and compress each demo; the parent copies compressed chunks
+        packed = workers > 1 or executor != "local"
+        packing = Packing(centred=centred_data is not None, arrays=store is not None) if packed else None
         demos = _mirrored_demos(builder, f, workers, want_original=want_original, executor=executor,
-                                ray_address=ray_address)
-        for name, arrays, attrs, original in progress_bar(demos, desc="mirror", total=len(builder.names),
-                                                          enabled=progress):
+                                ray_address=ray_address, packing=packing)
+        for name, payload, attrs_or_arrays, original in progress_bar(demos, desc="mirror",
+                                                                     total=len(builder.names), enabled=progress):
             src_grp = f["data"][name]
-            _write_demo(data, src_grp, name, arrays, attrs)
-            if centred_data is not None:
-                src_attrs = dict(src_grp.attrs)
-                src_attrs["mirrorgen_centre_shift"] = attrs["mirrorgen_centre_shift"]
-                _write_demo(centred_data, src_grp, name, original, src_attrs)
+            if packed:
+                _copy_packed(payload, data, name, centred_data)
+                arrays = attrs_or_arrays
+            else:
+                arrays, attrs = payload, attrs_or_arrays
+                _write_demo(data, src_grp, name, arrays, attrs)
+                if centred_data is not None:
+                    _write_demo(centred_data, src_grp, name, original, _centred_attrs(src_grp, attrs))
             if store is not None:
                 store.add_episode(episode_arrays(original), mirrored=False, source=name)
                 store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
