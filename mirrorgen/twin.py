@@ -516,6 +516,23 @@ class TwinBuilder:
             self.reference = reference if reference is not None else self._reference_frame(f)
         return {"demos": len(names), "roles": roles}
 
+    def planned(self) -> dict[str, Any]:
+        """The checked plan, for workers (:meth:`adopt`)."""
+        return {"names": self.names, "roles": self.roles, "env_args": self.env_args, "space": self.space,
+                "reference": self.reference}
+
+    def adopt(self, f: h5py.File, planned: dict[str, Any]) -> None:
+        """Take the parent's plan instead of :meth:`plan`, which reads every demo's metadata
+        again (O(demos) in every worker: 0.25 s per worker for 50 demos). The demo names are
+        still checked, so a worker that sees a different file (a Ray node) fails cleanly."""
+        if dataset.demo_names(f) != planned["names"]:
+            raise MirrorgenError("a worker sees other demos in the input than the driver (the file changed, or "
+                                 "differs on this node)", file=str(self.src))
+        self.names, self.roles = planned["names"], planned["roles"]
+        self.env_args, self.space, self.reference = planned["env_args"], planned["space"], planned["reference"]
+        if "object" in self.roles.values():
+            self._load_layout()
+
     def _reference_frame(self, f: h5py.File):
         """``--recentre``: one reference frame for the dataset, from the initial site poses of
         all demos *and their twins*. The union is mirror-symmetric, so its mean pose is an
@@ -726,10 +743,17 @@ class Packing:
 
 
 def _worker_init(src: str, options: MirrorOptions, reference, want_original: bool,
-                 packing: Packing | None = None) -> dict[str, Any]:
+                 packing: Packing | None = None, planned: dict[str, Any] | None = None) -> dict[str, Any]:
     builder = TwinBuilder(src, options)
     f = dataset.open_dataset(src)
-    builder.plan(f, reference=reference)
+    try:
+        if planned is not None:
+            builder.adopt(f, planned)
+        else:
+            builder.plan(f, reference=reference)
+    except BaseException:
+        f.close()
+        raise
     return {"builder": builder, "file": f, "want_original": want_original, "packing": packing}
 
 
@@ -810,7 +834,8 @@ def _mirrored_demos(builder: "TwinBuilder", f: h5py.File, workers: int, want_ori
         for name in builder.names:
             yield _worker_mirror(state, name)
         return
-    args = (str(builder.src), builder.options, builder.reference, want_original, packing)
+    args = (str(builder.src), builder.options, builder.reference, want_original, packing,
+            builder.planned() if packing is not None else None)
     yield from ordered_map(_worker_init, args, _worker_pack if packing is not None else _worker_mirror,
                            builder.names, workers=workers, close=_worker_close, executor=executor,
                            ray_address=ray_address)
