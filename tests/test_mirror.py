@@ -355,6 +355,45 @@ def test_workers_give_identical_bytes_in_every_array(square_lowdim, tmp_path):
         assert a[k].tobytes() == b[k].tobytes(), k
 
 
+def _layout(path) -> list[tuple]:
+    """Every object in file order: names, attrs, dtype, shape, chunks, filters, fill value, bytes."""
+    rows: list[tuple] = []
+
+    def attrs(obj):
+        return [(k, v.tobytes() if isinstance(v, np.ndarray) else v) for k, v in obj.attrs.items() if k != "mirrorgen"]
+
+    def walk(g, prefix):
+        rows.append((prefix or "/", list(g.keys()), attrs(g)))
+        for k, obj in g.items():
+            if isinstance(obj, h5py.Group):
+                walk(obj, f"{prefix}/{k}")
+            else:
+                dcpl = obj.id.get_create_plist()
+                fill = np.zeros((1,), obj.dtype)
+                dcpl.get_fill_value(fill)
+                rows.append((f"{prefix}/{k}", obj.dtype.str, obj.shape, obj.chunks, obj.maxshape,
+                             [dcpl.get_filter(i) for i in range(dcpl.get_nfilters())], fill.tobytes(),
+                             dcpl.get_layout(), attrs(obj), obj[()].tobytes()))
+
+    with h5py.File(path, "r") as f:
+        walk(f, "")
+    return rows
+
+
+def test_workers_write_the_same_file_structure_and_compression(stack_images, tmp_path):
+    """Workers compress demos themselves and the parent copies the chunks as stored: the result
+    has the same objects in the same order, the same chunks, filters (gzip, shuffle), fill
+    values, attrs and bytes as the in-process mirror, images included."""
+    one, two = tmp_path / "one.hdf5", tmp_path / "two.hdf5"
+    mirror_file(stack_images, one, progress=False, zarr_path=tmp_path / "one.zarr")
+    mirror_file(stack_images, two, progress=False, workers=2, zarr_path=tmp_path / "two.zarr")
+    a, b = _layout(one), _layout(two)
+    assert any(r[0].endswith("agentview_image") and r[5] for r in a)  # compressed images are compared
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x == y, x[0]
+
+
 def test_centre_rolls_then_flips_and_writes_the_centred_source(stack_images, tmp_path):
     from mirrorgen.centring import camera_from_model, project_points, roll_images
     from mirrorgen.zarr_store import read_episode
