@@ -306,19 +306,46 @@ def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
 # ---------------------------------------------------------------------------------------------
 # workers
 # ---------------------------------------------------------------------------------------------
-def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str) -> dict[str, Any]:
+def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str, xml0: str = "",
+          plane: dict | None = None) -> dict[str, Any]:
     """Once per worker: the environment is built here, never per demo (only again after a
-    simulator exception, see :func:`_task`)."""
+    simulator exception, see :func:`_task`), and the report's environment notes are read from
+    it while it is fresh (the parent builds no env of its own; :data:`NOTES_ITEM`). A failure
+    to build it is raised by the worker's first task: raised here it would break a process
+    pool without its message."""
     import os
 
     import mujoco
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     state = {"files": {}, "cameras": tuple(cameras), "success_at": success_at, "scenes": {},
-             "env_args": env_args, "render": render, "mj_warning": mujoco.get_mju_user_warning()}
+             "env_args": env_args, "render": render, "mj_warning": mujoco.get_mju_user_warning(),
+             "env": None, "init_error": None}
     mujoco.set_mju_user_warning(_mujoco_warning)
-    state["env"] = _new_env(state)
+    try:
+        state["env"] = _new_env(state)
+        state["notes"] = _notes(state["env"], env_args, xml0, plane)
+    except Exception as exc:  # noqa: BLE001  (re-raised by _task, in the parent's order of results)
+        state["init_error"] = exc
     return state
+
+
+def _notes(env, env_args: dict, xml0: str, plane: dict | None) -> dict[str, Any]:
+    """:func:`environment_notes` of a freshly built ``env`` for the twin's first ``model_file``
+    and the provenance's mirror plane (``{"normal": ..., "point": ...}``)."""
+    from mirrorgen.scene import SceneModel
+
+    scene = None
+    try:
+        scene = SceneModel.from_xml(xml0) if xml0 else None
+    except MirrorgenError:
+        pass
+    mirror_plane = None
+    if isinstance(plane, dict):
+        from mirrorgen.reflection import Plane
+
+        mirror_plane = Plane.from_normal_point(plane["normal"], plane["point"])
+    return environment_notes(env, env_args, scene, mirror_plane)
 
 
 def _new_env(state: dict[str, Any]):
@@ -331,7 +358,15 @@ def _new_env(state: dict[str, Any]):
     return env
 
 
+#: the first item of every run's task stream: its result is the worker's environment notes
+NOTES_ITEM = ("notes", "", False)
+
+
 def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
+    if state["init_error"] is not None:
+        raise state["init_error"]
+    if item == NOTES_ITEM:
+        return state["notes"]
     path, name, keep = item
     files = state["files"]
     if path not in files:
@@ -352,7 +387,8 @@ def _close_worker(state: dict[str, Any]) -> None:
 
     for f in state["files"].values():
         f.close()
-    state["env"].close()
+    if state["env"] is not None:
+        state["env"].close()
     mujoco.set_mju_user_warning(state["mj_warning"])
 
 
@@ -448,12 +484,28 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     rows: list[dict] = []
     base_rows: list[dict] = []
     n_ok = 0
+    plane = prov.get("plane") if prov and isinstance(prov.get("plane"), dict) else None
+    init_args = (env_args, render, cameras, success_at, xml0, plane)
     with contextlib.ExitStack() as outer:
         ckpt = outer.enter_context(Checkpoint.acquire(primary)) if primary is not None else None
-        meta = _checkpoint_meta(twin, baseline, kept, tasks, validation) if ckpt is not None else None
-        resumed = bool(resume) and ckpt.resume(meta)
-        if resume and not resumed:
-            log.info("%s: no checkpoint to resume, starting from the first demo", primary)
+        meta = None
+        resumed = False
+        if resume:  # resume needs a primary output, so ckpt is not None
+            meta = _checkpoint_meta(twin, baseline, kept, tasks, validation)
+            resumed = ckpt.resume(meta)
+            if not resumed:
+                log.info("%s: no checkpoint to resume, starting from the first demo", primary)
+        # after the checks above, so that a refused resume or an existing output fail at once
+        done = ckpt.done if resumed else {}
+        todo = [t for i, t in enumerate(tasks) if i not in done]
+        # the workers start now: they spawn and build their envs while this process hashes its
+        # inputs and creates KEPT (the first result is awaited in the background, see _Started)
+        fresh = _Started(_run([NOTES_ITEM, *todo], init_args, workers, executor, ray_address),
+                         background=executor == "local" and workers > 1) if todo else None
+        if fresh is not None:
+            outer.callback(fresh.close)  # stops the workers if anything below fails
+        if ckpt is not None and meta is None:
+            meta = _checkpoint_meta(twin, baseline, kept, tasks, validation)
         kept_published = resumed and kept is not None and ckpt.published(kept)
         with contextlib.ExitStack() as stack:
             writer = None
@@ -473,14 +525,12 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
                     log.warning("warning: discarding the checkpoint of an interrupted run of %s "
                                 "(pass --resume to continue it instead)", primary)
                 ckpt.start(meta)
-            # after the checks above, so that a refused resume or an existing output fail at once
-            notes = _probe_notes(env_args, xml0, prov)
-            done = ckpt.done if ckpt is not None else {}
             if done:
                 log.info("resuming: %d of %d replays were done by the interrupted run", len(done), len(tasks))
-            todo = [t for i, t in enumerate(tasks) if i not in done]
-            fresh = (_run(todo, (env_args, render, cameras, success_at), workers, executor, ray_address) if todo
-                     else iter(()))
+            # a worker's notes; with nothing left to replay (a resume of a finished run), a probe env's
+            notes = fresh.first() if fresh is not None else _probe_notes(*init_args)
+            if notes.get("version"):
+                log.warning("warning: %s", notes["version"])
             bar = progress_bar(desc="replay", total=len(tasks), enabled=progress)
             try:
                 for i in range(len(tasks)):
@@ -503,8 +553,8 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
                     bar.set_postfix(success=f"{n_ok / max(1, len(rows)):.0%}")
             finally:
                 bar.close()
-                if hasattr(fresh, "close"):
-                    fresh.close()  # stops the workers if the loop was left early
+                if fresh is not None:
+                    fresh.close()  # stops the workers (also if the loop was left early)
             kept_names = [r["name"] for r in rows if r["success"]] if kept is not None else []
             if writer is not None:
                 for key, members in mask.items():
@@ -525,28 +575,64 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     return report
 
 
-def _probe_notes(env_args: dict, xml0: str, prov: dict | None) -> dict[str, Any]:
-    """Environment notes from a probe env in this process (cheap without cameras)."""
-    from mirrorgen.scene import SceneModel
-
+def _probe_notes(env_args: dict, render: bool, cameras, success_at: str, xml0: str,
+                 plane: dict | None) -> dict[str, Any]:
+    """Environment notes from a probe env in this process, for a resumed run that has no
+    demo left to replay (so no worker that would report them)."""
     probe = build_env(env_args, render=False)
     try:
-        scene = None
-        try:
-            scene = SceneModel.from_xml(xml0) if xml0 else None
-        except MirrorgenError:
-            pass
-        plane = None
-        if prov and isinstance(prov.get("plane"), dict):
-            from mirrorgen.reflection import Plane
-
-            plane = Plane.from_normal_point(prov["plane"]["normal"], prov["plane"]["point"])
-        notes = environment_notes(probe, env_args, scene, plane)
+        return _notes(probe, env_args, xml0, plane)
     finally:
         probe.close()
-    if notes.get("version"):
-        log.warning("warning: %s", notes["version"])
-    return notes
+
+
+class _Started:
+    """The ordered results of :func:`_run`, begun at once.
+
+    With ``background`` the first result (the notes, :data:`NOTES_ITEM`) is awaited in a
+    thread: the pool's first submits spawn the workers (robosuite import and env build, ~3 s
+    each), and meanwhile this process hashes the inputs for the checkpoint and creates KEPT.
+    After :meth:`first` the results are read in the calling thread."""
+
+    def __init__(self, results: Iterator[Any], *, background: bool):
+        import threading
+
+        self._results = results
+        self._first: Any = None
+        self._error: BaseException | None = None
+        self._thread = None
+        if background:
+            self._thread = threading.Thread(target=self._read_first, name="mirrorgen-replay-start", daemon=True)
+            self._thread.start()
+
+    def _read_first(self) -> None:
+        try:
+            self._first = next(self._results)
+        except BaseException as exc:  # noqa: BLE001  (re-raised in the calling thread by first())
+            self._error = exc
+
+    def _join(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        else:
+            self._read_first()
+
+    def first(self) -> Any:
+        self._join()
+        if self._error is not None:
+            raise self._error
+        return self._first
+
+    def __next__(self) -> Any:
+        return next(self._results)
+
+    def close(self) -> None:
+        if self._thread is not None:  # a generator cannot be closed while another thread runs it
+            self._thread.join()
+            self._thread = None
+        if hasattr(self._results, "close"):
+            self._results.close()
 
 
 def _checkpoint_meta(twin: Path, baseline, kept, tasks: list[tuple[str, str, bool]],
