@@ -13,7 +13,8 @@ median is taken, because on a shared machine load drifts during a run.
   memory        peak RSS of `mirror` and `mirror --zarr` with the small and the large input;
   replay        `validate --replay` per demo vs a bare robosuite loop (:mod:`bench.replay`),
                 without and with `--render` (vs a bare loop that renders the same cameras),
-                `--workers 2` vs 1, and robosuite.make calls per process;
+                `--workers 2` vs 1 (alternately, repeated), and robosuite.make calls per
+                process (1 per worker; the parent builds none when there are workers);
   geometry      geometry-core micro-benchmarks vs numpy floors (:mod:`bench.geometry`).
 
 The page cache is not dropped (that needs root and disturbs other work): inputs are read warm
@@ -106,7 +107,7 @@ def bench_memory(src: Path, work: Path, log) -> dict:
     return res
 
 
-def bench_replay(twin: Path, work: Path, n: int, n_render: int, log) -> dict:
+def bench_replay(twin: Path, work: Path, n: int, n_render: int, log, repeats: int = 1) -> dict:
     res: dict = {}
     makes = work / "makes.log"
 
@@ -119,9 +120,18 @@ def bench_replay(twin: Path, work: Path, n: int, n_render: int, log) -> dict:
         report = json.loads((work / "report.json").read_text())
         pids = makes.read_text().split() if makes.exists() else []
         per_proc = {p: pids.count(p) for p in set(pids)}
-        return {**_summary([r]), "per_demo": [d["seconds"] for d in report["demos"]],
+        # the parent builds no env with workers (a worker reports the env notes): 1 process per
+        # worker, 1 env each
+        return {"run": r, "per_demo": [d["seconds"] for d in report["demos"]],
                 "success_rate": report["success_rate"], "env_builds": len(pids),
                 "env_builds_per_process": sorted(per_proc.values())}
+
+    def rounds(runs: list[dict]) -> dict:
+        """Repeated tool runs as one case: median seconds; per-demo times of every round."""
+        return {**_summary([t["run"] for t in runs]), "per_demo": [s for t in runs for s in t["per_demo"]],
+                "success_rate": min(t["success_rate"] for t in runs),
+                "env_builds": max(t["env_builds"] for t in runs),
+                "env_builds_per_process": max((t["env_builds_per_process"] for t in runs), key=sum)}
 
     def bare(label, *extra, n=n):
         r = _timed(label, [PY, "-m", "bench.replay", str(twin), str(n), *extra], log)
@@ -130,11 +140,16 @@ def bench_replay(twin: Path, work: Path, n: int, n_render: int, log) -> dict:
                 "success_rate": sum(x["success"] for x in d["demos"]) / len(d["demos"])}
 
     res["bare"] = bare("bare loop")
-    res["validate"] = tool("validate --replay")
+    # 1 and 2 workers alternately, so load drift on a shared machine hits both alike
+    one, two = [], []
+    for i in range(repeats):
+        one.append(tool(f"validate --replay [{i + 1}/{repeats}]"))
+        two.append(tool(f"validate --replay --workers 2 [{i + 1}/{repeats}]", workers=2))
+    res["validate"] = rounds(one)
     res["bare_render"] = bare("bare loop, rendering", "--render", n=n_render)
-    res["validate_render"] = tool("validate --replay --render -o", "--render", "-o", str(work / "kept.hdf5"),
-                                  n=n_render)
-    res["validate_workers2"] = tool("validate --replay --workers 2", workers=2)
+    res["validate_render"] = rounds([tool("validate --replay --render -o", "--render", "-o",
+                                          str(work / "kept.hdf5"), n=n_render)])
+    res["validate_workers2"] = rounds(two)
     _clean(makes, work / "kept.hdf5", work / "report.json")
     for r in res.values():
         r["per_demo_median"] = statistics.median(r["per_demo"])
@@ -170,13 +185,17 @@ def main(argv=None) -> int:
     parser.add_argument("--demos", type=int, default=50, help="demos of the input the ratios are measured on")
     parser.add_argument("--large", type=int, default=200, help="demos of the large input (memory, rates)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the mirror cases (median)")
-    parser.add_argument("--replay-demos", type=int, default=10)
+    parser.add_argument("--replay-demos", type=int, default=24,
+                        help="demos of the replay cases (setup, ~3 s a process, is amortised over them)")
+    parser.add_argument("--replay-repeats", type=int, default=2,
+                        help="rounds of validate --replay with 1 and 2 workers, alternately (median)")
     parser.add_argument("--render-demos", type=int, default=3, help="demos of the --render cases (CPU rendering is slow)")
     parser.add_argument("--only", default="geometry,mirror,memory,replay",
                         help="comma-separated parts: geometry, mirror, memory, replay")
     args = parser.parse_args(argv)
     if args.quick:
         args.demos, args.large, args.repeats, args.replay_demos, args.render_demos = 8, 16, 1, 2, 1
+        args.replay_repeats = 1
     parts = set(args.only.split(","))
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     t0 = time.perf_counter()
@@ -211,7 +230,8 @@ def main(argv=None) -> int:
         _clean(twin)
         subprocess.run([PY, "-m", "mirrorgen", "mirror", str(small), str(twin), "-q"], check=True, env=_env())
         log(f"replay ({args.replay_demos} demos of the twin, {args.render_demos} with --render)")
-        replay = results["replay"] = bench_replay(twin, work, args.replay_demos, args.render_demos, log)
+        replay = results["replay"] = bench_replay(twin, work, args.replay_demos, args.render_demos, log,
+                                                  args.replay_repeats)
     results["ratios"] = _ratios(m, replay)
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["loadavg"] = {"before": load_before, "after": os.getloadavg()}
