@@ -104,10 +104,12 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     if kept is None and not report_path:
         raise UsageError("--replay needs -o KEPT.hdf5 and/or --report REPORT.json")
     try:
-        from mirrorgen.validators.replay import replay_file, summary_lines
-        from mirrorgen.validators.envs import import_robosuite
+        import importlib.util
 
-        import_robosuite()
+        from mirrorgen.validators.replay import replay_file, summary_lines
+
+        if importlib.util.find_spec("robosuite") is None:  # found, not imported: workers import it
+            raise ImportError("No module named 'robosuite'")
     except ImportError as exc:
         raise MirrorgenError(f"--replay needs robosuite ({exc})",
                              hint="install the simulator extra: pip install 'mirrorgen[sim]'") from None

@@ -433,8 +433,6 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     from mirrorgen.progress import progress_bar
     from mirrorgen.robomimic_writer import RobomimicWriter, is_image_array
     from mirrorgen.validation import read_provenance
-    from mirrorgen.validators.envs import import_robosuite
-
     t0 = time.perf_counter()
     if success_at not in SUCCESS_AT:
         raise UsageError(f"--success-at must be one of {', '.join(SUCCESS_AT)}, got {success_at!r}")
@@ -448,7 +446,6 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
         raise UsageError("--resume needs -o KEPT.hdf5 or --report REPORT.json (the checkpoint is kept beside it)")
     if kept is not None and Path(kept).exists() and not overwrite and not resume:
         raise MirrorgenError("output already exists", file=str(kept), hint="pass --overwrite to replace it")
-    robosuite = import_robosuite()
     with dataset.open_dataset(twin) as f:
         names = list(demos) if demos is not None else dataset.demo_names(f)
         if not names:
@@ -479,7 +476,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     tasks = [(str(twin), n, kept is not None) for n in names]
     tasks += [(str(baseline), n, False) for n in base_names]
     validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
-                  "cameras": list(cameras), "robosuite_version": robosuite.__version__,
+                  "cameras": list(cameras), "robosuite_version": _robosuite_version(),
                   "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
     rows: list[dict] = []
     base_rows: list[dict] = []
@@ -573,6 +570,19 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
         if ckpt is not None:
             ckpt.remove()
     return report
+
+
+def _robosuite_version() -> str:
+    """robosuite's version from its install metadata: with workers this process never imports
+    robosuite (~1.5 s before the first worker could start)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("robosuite")
+    except metadata.PackageNotFoundError:  # run from a source tree
+        from mirrorgen.validators.envs import import_robosuite
+
+        return import_robosuite().__version__
 
 
 def _probe_notes(env_args: dict, render: bool, cameras, success_at: str, xml0: str,
