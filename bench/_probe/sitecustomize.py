@@ -13,14 +13,24 @@ _LOG = os.environ.get("MIRRORGEN_BENCH_MAKE_LOG")
 
 
 class _CountMake(importlib.abc.MetaPathFinder):
+    """Wraps ``robosuite.make`` when robosuite is executed. Stays in place until then: a bare
+    ``importlib.util.find_spec("robosuite")`` (the CLI checks robosuite is installed that way)
+    asks for a spec without loading it."""
+
     def find_spec(self, name, path, target=None):
         if name != "robosuite":
             return None
         sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(name)
+        try:
+            spec = importlib.util.find_spec(name)
+        finally:
+            sys.meta_path.insert(0, self)
         exec_module = spec.loader.exec_module
+        finder = self
 
         def exec_and_wrap(module):
+            if finder in sys.meta_path:
+                sys.meta_path.remove(finder)
             exec_module(module)
             make = module.make
 
