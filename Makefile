@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export PYTHONHASHSEED := 0
 
-.PHONY: install test demo bench sample clean sysdeps
+.PHONY: install test demo bench bench-transfer sample clean sysdeps
 
 install: $(STAMP)
 
@@ -34,6 +34,14 @@ demo: install
 
 bench: install
 	$(PY) -m bench.run $(BENCH_ARGS)
+
+# Policy transfer (bench/transfer.py): BC on originals / twins / both, evaluated in robosuite on
+# both sides. Needs the bench extra (torch); installs only it if missing (not the whole
+# extra set, which would bring back robosuite's GUI opencv). TRANSFER_ARGS e.g. --workers 2.
+bench-transfer: install
+	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $$($(PY) -c "import tomllib; \
+	  print(*tomllib.load(open('pyproject.toml', 'rb'))['project']['optional-dependencies']['bench'])")
+	OMP_NUM_THREADS=1 $(PY) -m bench.transfer $(TRANSFER_ARGS)
 
 # Regenerate the shipped sample dataset (deterministic: fixed seeds).
 sample: install
