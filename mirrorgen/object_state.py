@@ -45,7 +45,8 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.poses import mirror_pos_quat_xyzw
 from mirrorgen.reflection import Plane
-from mirrorgen.rotations import quat_xyzw_multiply, quat_xyzw_to_matrix
+from mirrorgen.rotations import (quat_xyzw_multiply, quat_xyzw_signs_like, quat_xyzw_to_matrix,
+                                 quat_xyzw_w_nonnegative)
 
 __all__ = [
     "KIND_WIDTHS",
@@ -55,6 +56,7 @@ __all__ = [
     "load_object_layout",
     "layout_from_dict",
     "mirror_object_obs",
+    "sensor_quat_bodies",
 ]
 
 KEY = "obs/object"
@@ -380,15 +382,41 @@ def _paired(layout: ObjectLayout, comp: ObjectComponent, kind: str) -> ObjectCom
                f"so its mirror needs the frame's orientation ({kind}), which the layout lacks")
 
 
+def _sensor_sign(c: ObjectComponent, q: np.ndarray, sensor_quats_xyzw) -> np.ndarray:
+    """``q`` with the sign robosuite's observable for component ``c`` reports."""
+    if c.precision == "float32":
+        return quat_xyzw_w_nonnegative(q)
+    ref = (sensor_quats_xyzw or {}).get(c.name)
+    if ref is None:
+        return q
+    if q.ndim != 2:
+        raise _err(f"component {c.name}: sensor signs need (T, 4) rows, got {q.shape}")
+    return quat_xyzw_signs_like(q, ref)
+
+
+def sensor_quat_bodies(layout: ObjectLayout) -> dict[str, str]:
+    """Component name -> body, for the quaternion components robosuite reads from a body's
+    MuJoCo ``xquat`` (float64 ``world_quat`` of a body frame): their sign is the state's."""
+    return {c.name: c.frame[1] for c in layout.components
+            if c.kind == "world_quat" and c.precision != "float32" and c.frame and c.frame[0] == "body"}
+
+
 def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
                       object_normals: Mapping[str, Any] | None = None,
-                      eef_tool_normal=None) -> np.ndarray:
+                      eef_tool_normal=None,
+                      sensor_quats_xyzw: Mapping[str, Any] | None = None) -> np.ndarray:
     """Mirror ``obs/object`` rows ``(T, D)`` (or any ``(..., D)``) component by component.
 
     ``object_normals`` maps body name -> local unit normal ``m`` of that object's mirror
     symmetry (``C_B = I - 2 m m^T``); ``eef_tool_normal`` is ``m_eef`` of the eef frame of the
     relative components, i.e. of ``robot0_eef_quat``'s hand body (``R_hand(q_ref)^T n``).
-    Returns a new array of the input's float dtype; an exact involution (up to rounding).
+
+    Quaternion components get the sign robosuite's sensor would report for the twin:
+    ``precision == "float32"`` components come from ``transform_utils.mat2quat`` (``w >= 0``);
+    the others read MuJoCo's ``xquat``, whose sign only the twin's state decides, so
+    ``sensor_quats_xyzw`` maps such a component's name to ``(T, 4)`` quaternions of the same
+    rotations with that sign (NaN rows: unknown, continue the previous row's sign). Without
+    it the formula's sign is kept. Returns a new array of the input's float dtype.
     """
     if not isinstance(layout, ObjectLayout):
         raise _err(f"layout must be an ObjectLayout, got {type(layout).__name__}")
@@ -457,6 +485,8 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
         else:
             raise _err(f"component {c.name} has kind {k!r}: mirrorgen does not know how it mirrors",
                        "pass --object-layout with a kind for it, or --drop obs/object")
+        if k in ("world_quat", "eef_frame_quat"):
+            res = _sensor_sign(c, res, sensor_quats_xyzw)
         out[..., c.slice] = res
     if np.issubdtype(x_in.dtype, np.floating):
         return out.astype(x_in.dtype, copy=False)

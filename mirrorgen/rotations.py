@@ -24,6 +24,8 @@ __all__ = [
     "rotvec_to_matrix",
     "matrix_to_rotvec",
     "quat_xyzw_multiply",
+    "quat_xyzw_signs_like",
+    "quat_xyzw_w_nonnegative",
     "mean_rotation",
     "is_rotation",
     "project_to_so3",
@@ -143,6 +145,47 @@ def quat_xyzw_multiply(a_xyzw, b_xyzw) -> np.ndarray:
         aw * bz + ax * by - ay * bx + az * bw,
         aw * bw - ax * bx - ay * by - az * bz,
     ], axis=-1)
+
+
+# --------------------------------------------------------------------------------------
+# Signs: ``q`` and ``-q`` are one rotation but two different inputs to a network
+# --------------------------------------------------------------------------------------
+
+def quat_xyzw_signs_like(quat_xyzw, reference_xyzw) -> np.ndarray:
+    """``(T, 4)`` quaternions, each row negated where it points away from ``reference``'s row.
+
+    ``reference`` holds the sign a sensor would report (e.g. MuJoCo's ``xquat`` of the same
+    state). A reference row of NaN means "unknown": that row keeps the sign continuous with the
+    row before it (quaternions from a simulation are continuous in time), the first row its own.
+
+    >>> quat_xyzw_signs_like([[0.0, 0.0, 0.0, -1.0]], [[0.0, 0.0, 0.1, 0.99]]).tolist()
+    [[-0.0, -0.0, -0.0, 1.0]]
+    """
+    q = np.array(quat_xyzw, dtype=np.float64)
+    ref = np.asarray(reference_xyzw, dtype=np.float64)
+    if q.ndim != 2 or q.shape[-1] != 4 or ref.shape != q.shape:
+        raise MirrorgenError(f"quaternions {q.shape} and reference {ref.shape} must both be (T, 4)",
+                             key="quat_xyzw")
+    known = np.all(np.isfinite(ref), axis=-1)
+    flip = known & (np.sum(q * np.where(np.isfinite(ref), ref, 0.0), axis=-1) < 0.0)
+    q[flip] *= -1.0
+    for t in np.flatnonzero(~known):
+        if t > 0 and float(q[t] @ q[t - 1]) < 0.0:
+            q[t] *= -1.0
+    return q
+
+
+def quat_xyzw_w_nonnegative(quat_xyzw) -> np.ndarray:
+    """Quaternions with ``w >= 0`` (rows with ``w < 0`` negated; ``w == 0`` kept): the sign
+    robosuite's ``transform_utils.mat2quat`` returns, used by its relative-pose observables.
+
+    >>> quat_xyzw_w_nonnegative([[0.1, 0.2, 0.3, -0.9]]).tolist()
+    [[-0.1, -0.2, -0.3, 0.9]]
+    """
+    q = np.array(quat_xyzw, dtype=np.float64)
+    neg = q[..., 3] < 0.0
+    q[neg] *= -1.0
+    return q
 
 
 # --------------------------------------------------------------------------------------

@@ -17,10 +17,20 @@ The mirror acts on each block of the state (``P(x) = S x + d`` the plane's refle
   involution); ``v* = S v``; the angular velocity is a pseudovector: in the world frame
   ``w* = -S w``, hence in the body frame ``w_b* = R*^T w* = -C w_b``.
 
-Which symmetry ``m`` an object uses (a cube has three) does not change the physical result;
-by default it is picked once per call from the first state (the local axis closest to the
-mirror normal), so a trajectory's quaternions stay continuous and stay close to the
-original's.
+Which symmetry ``m`` an object uses (a cube has three) does not change the physical result,
+but it decides what a learner sees, so it is chosen as a recording of the mirrored world
+would hold it:
+
+* **conjugate rule.** An object that is symmetric under the reflection taken in its own
+  model frame (``m = n``: the mirror normal, read as a body-frame vector, is one of its
+  symmetry axes) gets ``R* = S R S``, quaternion ``q* = (w, -S v)`` (wxyz). An object
+  standing in its model orientation turned by yaw ``theta`` becomes the same object turned
+  by ``-theta``: exactly what the env's placement sampler draws on the mirrored side
+  (``(cos(-theta/2), 0, 0, sin(-theta/2))``, the same ``w``), and continuous over a demo.
+* **otherwise** ``m`` is picked once per call from the first state (the local axis closest
+  to the mirror normal), and ``q* = (0, n) ⊗ q ⊗ (0, m)``, continuous over a demo.
+
+Both are exact involutions.
 """
 from __future__ import annotations
 
@@ -39,6 +49,9 @@ __all__ = [
     "object_symmetry_normals",
     "mirror_limit_slack",
     "mirror_free_pose_wxyz",
+    "mirror_quat_conjugate_wxyz",
+    "conjugate_axis",
+    "body_quats_xyzw",
     "mirror_model_xml",
     "quat_wxyz_to_matrix",
 ]
@@ -79,8 +92,38 @@ def mirror_free_pose_wxyz(pos, quat_wxyz, plane: Plane, local_normal):
     return plane.reflect_points(pos), _mirror_quat_wxyz(q, plane.normal, m)
 
 
+def conjugate_axis(obj, n) -> np.ndarray | None:
+    """``n`` when the object is symmetric under the reflection taken in its own model frame
+    (the mirror normal, as a body-frame vector, is one of its preferred symmetry axes), else
+    None. Such objects mirror by the conjugate rule ``R* = S R S``."""
+    n = np.asarray(n, dtype=np.float64)
+    for m in obj.preferred_axes:
+        if abs(float(np.asarray(m) @ n)) > 1.0 - 1e-9:
+            return n.copy()
+    return None
+
+
+def mirror_quat_conjugate_wxyz(q_wxyz, n) -> np.ndarray:
+    """``(w, v) -> (w, -S v)`` (wxyz, ``S = I - 2 n n^T``): the quaternion of ``S R S``.
+
+    It keeps ``w``, so a yaw ``theta`` about an axis in the plane's normal direction's
+    complement becomes ``-theta`` with the sign a sampler of ``-theta`` gives.
+
+    >>> mirror_quat_conjugate_wxyz([0.9, 0.1, 0.2, 0.3], [0.0, 1.0, 0.0]).round(3).tolist()
+    [0.9, -0.1, 0.2, -0.3]
+    """
+    q = np.array(q_wxyz, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    v = q[..., 1:]
+    q[..., 1:] = 0.0 - (v - 2.0 * (v @ n)[..., None] * n)  # 0.0 - : no negative zeros
+    return q
+
+
 def _axes_for_rows(obj, quats_wxyz: np.ndarray, n: np.ndarray, axis_choice: str) -> np.ndarray:
-    """Body-frame symmetry normal per state row (T, 3)."""
+    """Body-frame symmetry normal per state row (T, 3): ``n`` itself under the conjugate rule."""
+    conj = conjugate_axis(obj, n)
+    if conj is not None:
+        return np.broadcast_to(conj, (len(quats_wxyz), 3))
     rots = quat_wxyz_to_matrix(quats_wxyz)
     local_n = np.einsum("tji,j->ti", rots, n)  # R^T n
     if axis_choice == "first":
@@ -209,7 +252,9 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         else:
             m = _axes_for_rows(o, quat, n, axis_choice)
         oq[:, a:a + 3] = plane.reflect_points(qpos[:, a:a + 3])
-        oq[:, a + 3:a + 7] = _mirror_quat_wxyz(quat, n, m)
+        conj = np.abs(np.sum(m * n, axis=-1)) > 1.0 - 1e-9  # m = +-n: the conjugate rule S R S
+        oq[:, a + 3:a + 7] = np.where(conj[:, None], mirror_quat_conjugate_wxyz(quat, n),
+                                      _mirror_quat_wxyz(quat, n, m))
         ov[:, b:b + 3] = plane.reflect_vectors(qvel[:, b:b + 3])
         w = qvel[:, b + 3:b + 6]
         ov[:, b + 3:b + 6] = -(w - 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m)
@@ -220,6 +265,38 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} / qvel entries "
                              f"{np.flatnonzero(~done_v).tolist()} are not covered by the mirror", key="states")
     return out[0] if single else out
+
+
+def body_quats_xyzw(states, scene: SceneModel, bodies) -> dict[str, np.ndarray]:
+    """What MuJoCo's forward kinematics reports as each body's ``xquat`` for each state,
+    as xyzw ``(T, 4)`` per body name (robosuite's ``convert_quat(body_xquat, to="xyzw")``).
+
+    This is the sign a sensor reading ``xquat`` shows: a product of the bodies' and joints'
+    quaternions along the tree (free joints: the qpos quaternion, normalised), continuous in
+    the state and never canonicalised. Unknown body names raise.
+    """
+    import mujoco
+
+    x = np.asarray(states, dtype=np.float64)
+    x = x[None] if x.ndim == 1 else x
+    if x.shape[-1] != scene.state_size:
+        raise MirrorgenError(f"states have {x.shape[-1]} columns, expected {scene.state_size}", key="states")
+    model = scene.model
+    ids = {}
+    for name in bodies:
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            raise MirrorgenError(f"model_file has no body {name!r}", key="model_file")
+        ids[name] = bid
+    data = mujoco.MjData(model)
+    out = {name: np.empty((len(x), 4)) for name in ids}
+    for t, row in enumerate(x):
+        data.qpos[:] = row[1:1 + scene.nq]
+        mujoco.mj_kinematics(model, data)
+        for name, bid in ids.items():
+            w, a, b, c = data.xquat[bid]
+            out[name][t] = (a, b, c, w)
+    return out
 
 
 def mirror_limit_slack(states, scene: SceneModel) -> np.ndarray:

@@ -42,7 +42,8 @@ from mirrorgen.progress import progress_bar
 from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
 from mirrorgen.roles import RoleRegistry
 from mirrorgen.scene import SceneModel
-from mirrorgen.states import mirror_model_xml, mirror_states, object_symmetry_normals
+from mirrorgen.rotations import quat_xyzw_signs_like
+from mirrorgen.states import body_quats_xyzw, mirror_model_xml, mirror_states, object_symmetry_normals
 
 log = logging.getLogger("mirrorgen")
 
@@ -83,6 +84,7 @@ class SceneFrames:
     hand_normal: np.ndarray   # hand body frame, m = R_hand(q_ref)^T n
     hand_to_site: np.ndarray  # (3, 3) rotation of the grip site in the hand frame (constant)
     camera_check: dict[str, Any] = field(default_factory=dict)
+    hand_sign: float = 1.0    # xquat_hand(q*) = hand_sign * (n ⊗ xquat_hand(q) ⊗ m_hand), for every q
 
 
 def _frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFrames:
@@ -115,7 +117,10 @@ def _frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneF
         dist = float(np.max(plane_distance_at(cam_plane, plane, at)))
         check.update(angle_deg=round(angle, 4), distance_mm=round(dist * 1000, 3),
                      status="agrees" if angle <= 1.0 and dist <= 0.01 else "disagrees")
-    return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site, check)
+    q_hand = np.roll(d.xquat[hid], -1)  # xyzw; q_ref is its own mirror image
+    formula = mirror_pos_quat_xyzw(np.zeros((1, 3)), q_hand[None], plane, hand)[1][0]
+    sign = 1.0 if float(formula @ q_hand) >= 0.0 else -1.0
+    return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site, check, sign)
 
 
 def resolve_plane(scene: SceneModel, options: MirrorOptions) -> Plane:
@@ -144,6 +149,8 @@ class DemoContext:
     object_layout: Any = None
     centre_key: str | None = None   # image key name (e.g. "frontview_image") rolled before the flip
     centre_shift: int = 0
+    _mirrored: np.ndarray | None = field(default=None, repr=False)
+    _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def plane(self) -> Plane:
@@ -151,6 +158,34 @@ class DemoContext:
 
     def error(self, key: str, message: str, hint: str | None = None) -> MirrorgenError:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=key, hint=hint)
+
+    def mirrored_states(self) -> np.ndarray:
+        """The twin's MuJoCo states (computed once per demo; ``states`` and the sensor signs
+        of the quaternion keys both come from them)."""
+        if self._mirrored is None:
+            try:
+                self._mirrored = mirror_states(self.states, self.frames.scene, self.plane)
+            except MirrorgenError as exc:
+                raise self.error("states", exc.message, exc.hint) from None
+        return self._mirrored
+
+    def simulated_quats_xyzw(self, key: str, body: str) -> np.ndarray | None:
+        """``(T, 4)`` xyzw: MuJoCo's ``xquat`` of ``body`` in the twin's own states for the rows
+        of ``key`` (``obs/``: ``states[t]``; ``next_obs/``: ``states[t + 1]``, the last row
+        unknown, NaN). None when the demo has no states."""
+        if self.states is None:
+            return None
+        if body not in self._xquat:
+            scene = self.frames.scene
+            bodies = {HAND_BODY, body, *(o.body for o in scene.free_objects)}
+            try:
+                self._xquat.update(body_quats_xyzw(self.mirrored_states(), scene, sorted(bodies)))
+            except MirrorgenError as exc:
+                raise self.error(key, exc.message, exc.hint) from None
+        q = self._xquat[body]
+        if key.startswith("next_obs/"):
+            return np.concatenate([q[1:], np.full((1, 4), np.nan)])
+        return q
 
 
 def _check_width(ctx: DemoContext, key: str, x: np.ndarray, width: int) -> None:
@@ -214,7 +249,14 @@ def _quat_rule(x, ctx, key, normal):
 
 
 def rule_eef_quat(x, ctx, key):
-    return _quat_rule(x, ctx, key, ctx.frames.hand_normal)
+    """The hand body's ``xquat`` (xyzw) in the twin: the mirrored rotation with the sign MuJoCo's
+    forward kinematics of the twin's state gives (without states: the sign that holds for
+    every configuration, found at the reference one)."""
+    q = _quat_rule(x, ctx, key, ctx.frames.hand_normal)
+    ref = ctx.simulated_quats_xyzw(key, HAND_BODY)
+    if ref is None:
+        return q * ctx.frames.hand_sign
+    return quat_xyzw_signs_like(q, ref)
 
 
 def rule_site_pose(x, ctx, key):
@@ -296,14 +338,19 @@ def rule_world_pseudovector(x, ctx, key):
 
 
 def rule_object(x, ctx, key):
-    from mirrorgen.object_state import mirror_object_obs
+    from mirrorgen.object_state import mirror_object_obs, sensor_quat_bodies
 
     if ctx.object_layout is None:
         raise ctx.error(key, "the object-state layout of this environment is unknown",
                         hint="pass --object-layout FILE.json, or --drop obs/object")
     try:
+        refs = {}
+        for name, body in sensor_quat_bodies(ctx.object_layout).items():
+            ref = ctx.simulated_quats_xyzw(key, body)
+            if ref is not None:
+                refs[name] = ref
         return mirror_object_obs(x, ctx.object_layout, ctx.plane, object_normals=ctx.object_normals,
-                                 eef_tool_normal=ctx.frames.hand_normal)
+                                 eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs)
     except MirrorgenError as exc:
         raise ctx.error(key, exc.message, exc.hint) from None
 
@@ -323,10 +370,7 @@ def rule_actions(x, ctx, key):
 
 
 def rule_states(x, ctx, key):
-    try:
-        return mirror_states(x, ctx.frames.scene, ctx.plane)
-    except MirrorgenError as exc:
-        raise ctx.error(key, exc.message, exc.hint) from None
+    return ctx.mirrored_states()
 
 
 def rule_unchanged(x, ctx, key):

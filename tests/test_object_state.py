@@ -22,7 +22,7 @@ from mirrorgen.object_state import (
     known_object_layouts,
     layout_from_dict,
     load_object_layout,
-    mirror_object_obs,
+    mirror_object_obs, sensor_quat_bodies,
 )
 from mirrorgen.reflection import Plane
 
@@ -38,7 +38,9 @@ def random_obs(layout: ObjectLayout, rng, T=7):
     x = rng.normal(size=(T, layout.width))
     for c in layout.components:
         if c.kind in QUAT_KINDS:
-            x[:, c.slice] = Rotation.random(T, random_state=rng.integers(1 << 31)).as_quat()
+            # robosuite's mat2quat observables (float32) have w >= 0; xquat ones either sign
+            x[:, c.slice] = Rotation.random(T, random_state=rng.integers(1 << 31)).as_quat(
+                canonical=c.precision == "float32")
     return x
 
 
@@ -166,6 +168,8 @@ def test_involution_and_unit_quats(name, plane):
     for c in lay.components:
         if c.kind in QUAT_KINDS:
             np.testing.assert_allclose(np.linalg.norm(y[:, c.slice], axis=1), 1.0, atol=1e-12)
+            if c.precision == "float32":  # robosuite's mat2quat sign
+                assert np.all(y[:, c.slice][:, 3] >= 0), c.name
         if c.kind == "scalar_unchanged":
             np.testing.assert_array_equal(y[:, c.slice], x[:, c.slice])
 
@@ -422,3 +426,31 @@ def test_mirror_matches_physically_mirrored_sim(env_name):
                     _assert_match(lay, wrong, want, "grip-site normal")
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("name", ["Lift", "Stack", "NutAssemblySquare", "PickPlace"])
+def test_body_quats_take_the_sensor_sign(name):
+    """xquat components take exactly the sign of the reference rows given for them (the twin's
+    own MuJoCo state); NaN rows continue the previous row's sign; other components are unaffected."""
+    rng = np.random.default_rng(3)
+    lay = load_object_layout(name)
+    x = random_obs(lay, rng, T=9)
+    normals = _hinge_safe_normals(lay, rng)
+    m_eef = _unit(rng.normal(size=3))
+    plane = Plane.world_y()
+    y = mirror_object_obs(x, lay, plane, object_normals=normals, eef_tool_normal=m_eef)
+    bodies = sensor_quat_bodies(lay)
+    assert bodies and all(lay.component(c).kind == "world_quat" for c in bodies)
+    signs = rng.choice([-1.0, 1.0], size=(9, 1))
+    refs = {c: signs * y[:, lay.component(c).slice] for c in bodies}
+    for r in refs.values():
+        r[-1] = np.nan
+    z = mirror_object_obs(x, lay, plane, object_normals=normals, eef_tool_normal=m_eef, sensor_quats_xyzw=refs)
+    for c in lay.components:
+        if c.name in bodies:
+            np.testing.assert_array_equal(z[:-1, c.slice], (signs * y[:, c.slice])[:-1])
+            last = z[-1, c.slice]  # unknown reference: +-y, in the hemisphere of the row before
+            assert np.array_equal(last, y[-1, c.slice]) or np.array_equal(last, -y[-1, c.slice])
+            assert last @ z[-2, c.slice] > 0
+        else:
+            np.testing.assert_array_equal(z[:, c.slice], y[:, c.slice])
