@@ -10,7 +10,8 @@ No simulator is needed. Checks, per demo:
   have norm 1;
 * ``kinematics``: forward kinematics of ``states`` in the twin's own ``model_file`` reproduce
   ``obs/robot0_eef_pos`` (grip site) within 1 mm and ``obs/robot0_eef_quat`` (hand body)
-  within 1 deg;
+  within 1 deg, with the sign of MuJoCo's ``xquat`` (``q`` and ``-q`` are one rotation but two
+  different inputs to a policy);
 
 and for the file: ``provenance`` (``data.attrs["mirrorgen"]`` with the keys the twin must carry).
 With a source file: ``source_digest`` (the twin names exactly this source) and ``relations``
@@ -211,13 +212,16 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
         return
     dpos = float(np.max(np.linalg.norm(pos - pos_obs, axis=1))) * 1000.0
     drot = float(np.max(_quat_angle_deg(quat, quat_obs)))
-    if not (dpos <= FK_POS_TOL_MM and drot <= FK_ROT_TOL_DEG):
+    flipped = np.flatnonzero(np.sum(quat * quat_obs[:, [3, 0, 1, 2]], axis=1) < 0)
+    if not (dpos <= FK_POS_TOL_MM and drot <= FK_ROT_TOL_DEG) or flipped.size:
         what = (f"grip site FK is {dpos:.2f} mm from obs/robot0_eef_pos" if dpos > FK_POS_TOL_MM else
-                f"hand FK is {drot:.2f} deg from obs/robot0_eef_quat")
+                f"hand FK is {drot:.2f} deg from obs/robot0_eef_quat" if drot > FK_ROT_TOL_DEG else
+                f"obs/robot0_eef_quat is -q of the hand's xquat in its own state at {flipped.size} steps "
+                f"(first {int(flipped[0])}): the same rotation, but not what robosuite reports")
         findings.fail("kinematics", what, name, "obs/robot0_eef_pos" if dpos > FK_POS_TOL_MM else
-                      "obs/robot0_eef_quat", max_pos_mm=dpos, max_rot_deg=drot)
+                      "obs/robot0_eef_quat", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=int(flipped.size))
     else:
-        findings.ok("kinematics", max_pos_mm=dpos, max_rot_deg=drot)
+        findings.ok("kinematics", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=0)
 
 
 def _options_from_provenance(prov: dict[str, Any]):

@@ -181,6 +181,50 @@ def lift_lowdim(request, tmp_path_factory) -> Path:
     return _recording(request, tmp_path_factory, "lift_lowdim")
 
 
+@pytest.fixture(scope="session")
+def twins(request, tmp_path_factory):
+    """Recording fixture name -> (source, twin, twin of the twin) paths, mirrored with default
+    settings once per session and shared by every test that reads twins."""
+    from mirrorgen.twin import mirror_file
+
+    cache: dict[str, tuple[Path, Path, Path]] = {}
+
+    def get(name: str):
+        if name not in cache:
+            src = request.getfixturevalue(name)
+            d = tmp_path_factory.mktemp(f"twin_{name}")
+            twin, back = d / "twin.hdf5", d / "back.hdf5"
+            mirror_file(src, twin, progress=False)
+            mirror_file(twin, back, progress=False)
+            cache[name] = (src, twin, back)
+        return cache[name]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def replay_env():
+    """A robosuite env per environment name (built from a file's env_args, no cameras)."""
+    import json
+
+    import h5py
+
+    from mirrorgen.validators.envs import make_env
+
+    envs = {}
+
+    def get(path):
+        with h5py.File(path, "r") as f:
+            args = json.loads(f["data"].attrs["env_args"])
+        if args["env_name"] not in envs:
+            envs[args["env_name"]] = make_env(args, render_cameras=False)
+        return envs[args["env_name"]]
+
+    yield get
+    for e in envs.values():
+        e.close()
+
+
 def pytest_sessionfinish(session, exitstatus):
     if _RECORDER is not None:
         _RECORDER.close()

@@ -25,24 +25,6 @@ Q_REF = np.array([0, np.pi / 16, 0, -np.pi / 2 - np.pi / 3, 0, np.pi - 0.2, np.p
 FIXTURES = ["stack_lowdim", "square_lowdim", "lift_lowdim", "stack_images"]
 
 
-@pytest.fixture(scope="session")
-def twins(request, tmp_path_factory):
-    """source path -> (twin path, twin-of-twin path), mirrored once per session."""
-    cache: dict[str, tuple[Path, Path]] = {}
-
-    def get(name: str):
-        if name not in cache:
-            src = request.getfixturevalue(name)
-            d = tmp_path_factory.mktemp(f"twin_{name}")
-            twin, back = d / "twin.hdf5", d / "back.hdf5"
-            mirror_file(src, twin, progress=False)
-            mirror_file(twin, back, progress=False)
-            cache[name] = (src, twin, back)
-        return cache[name]
-
-    return get
-
-
 def _arrays(path):
     out = {}
     with h5py.File(path, "r") as f:
@@ -169,24 +151,6 @@ def test_mirrored_states_reproduce_mirrored_eef_observations(twins, name):
             worst_deg = max(worst_deg, rotation_angle_deg(rot, quat_xyzw_to_matrix(g["obs/robot0_eef_quat"][()])).max())
     print(f"\n{name}: FK of mirrored states vs mirrored eef obs: {worst_mm:.4f} mm, {worst_deg:.4f} deg")
     assert worst_mm < 1.0 and worst_deg < 1.0
-
-
-@pytest.fixture(scope="session")
-def replay_env():
-    from mirrorgen.validators.envs import make_env
-
-    envs = {}
-
-    def get(path):
-        with h5py.File(path, "r") as f:
-            args = json.loads(f["data"].attrs["env_args"])
-        if args["env_name"] not in envs:
-            envs[args["env_name"]] = make_env(args, render_cameras=False)
-        return envs[args["env_name"]]
-
-    yield get
-    for e in envs.values():
-        e.close()
 
 
 @pytest.mark.parametrize("name", ["stack_lowdim", "square_lowdim"])
