@@ -229,9 +229,14 @@ def kinematic_xml(xml_string: str) -> str:
     Mesh and height-field geoms become boxes of half-size 0.00123 m (placeholders: their
     symmetry is unknown), ``<mesh>``/``<hfield>``/``<skin>``/``<texture>`` assets are dropped and
     materials lose their texture. Bodies, joints, primitive geoms, sites keep their values,
-    so kinematics are unchanged.
+    so kinematics are unchanged. ``<size>`` loses its contact and stack allocations
+    (robosuite asks for ``njmax=nconmax=5000``, a 1.3 GB arena per ``MjData`` under MuJoCo 3):
+    forward kinematics needs none of it.
     """
     root = _parse_xml(xml_string)
+    for el in root.iter("size"):
+        for a in ("njmax", "nconmax", "nstack", "memory"):
+            el.attrib.pop(a, None)
     if root.find(".//include") is not None:
         raise MirrorgenError("model XML contains <include>, which cannot be resolved here",
                              key="model_file", hint="pass the fully expanded XML (env.sim.model.get_xml())")
