@@ -62,13 +62,16 @@ OWN_SIDE_MIN = {"Lift": 0.70, "Stack": 0.70, "NutAssemblySquare": 0.40}
 DROP_MIN = 0.30   # originals-only must be this much lower on the mirrored side
 SLACK = 0.10      # twins / both may be this much below originals-only on its own side
 
-FULL = dict(tasks=TASKS, demos=100, episodes=51, seeds=3, train_steps=8000)
+FULL = dict(tasks=TASKS, demos=100, episodes=51, seeds=3)
 QUICK = dict(tasks=("Lift",), demos=4, episodes=2, seeds=1, train_steps=150, horizon=40)
 #: episode length: this many times the longest demo (capped by the recorder's own limit)
 HORIZON_FACTOR = 1.5
-#: std of the Gaussian noise added to the normalised inputs while training: scripted demos
-#: cover a thin tube of states, and the noise teaches the policy to act back towards it
-INPUT_NOISE = 0.3
+#: gradient steps and the std of the Gaussian noise added to the normalised inputs while
+#: training, per task. Scripted demos cover a thin tube of states; the noise teaches the
+#: policy to act back towards it (Stack needs that most), but blurs the few-millimetre
+#: handle grasp of NutAssemblySquare, which needs little noise and longer training instead.
+TRAINING = {"Lift": {"steps": 4000, "noise": 0.3}, "Stack": {"steps": 8000, "noise": 0.3},
+            "NutAssemblySquare": {"steps": 16000, "noise": 0.05}}
 
 
 # ---------------------------------------------------------------------------------------
@@ -135,7 +138,7 @@ def obs_vector(obs: dict) -> np.ndarray:
 # policy: a BC-MLP ensemble trained in one batch
 # ---------------------------------------------------------------------------------------
 def train(sets: list[tuple[np.ndarray, np.ndarray]], seeds: list[int], *, steps: int, hidden=(256, 256),
-          batch: int = 128, lr: float = 1e-3, noise: float = INPUT_NOISE) -> list[dict]:
+          batch: int = 128, lr: float = 1e-3, noise: float = 0.0) -> list[dict]:
     """Train one MLP per (training set, seed), all at once; return their numpy parameters.
 
     Every model is the same shape, so the ensemble is a stack of weight tensors and one
@@ -189,6 +192,12 @@ def train(sets: list[tuple[np.ndarray, np.ndarray]], seeds: list[int], *, steps:
                                               params[j + 1][e, 0].detach().double().numpy())
                                              for j in range(0, len(params), 2)], "loss": losses[e]}
             for e, (m, sd) in enumerate(stats)]
+
+
+def _train_job(fit: tuple) -> list[dict]:
+    """:func:`train` on ``(sets, seeds, {"steps", "noise"})``, picklable for a worker process."""
+    sets, seeds, cfg = fit
+    return train(sets, seeds, steps=cfg["steps"], noise=cfg["noise"])
 
 
 def act(policy: dict, x: np.ndarray) -> np.ndarray:
@@ -409,7 +418,8 @@ def _git() -> dict:
 # ---------------------------------------------------------------------------------------
 # the run
 # ---------------------------------------------------------------------------------------
-def run(*, tasks=TASKS, demos: int, episodes: int, seeds: int, train_steps: int, horizon: int | None = None,
+def run(*, tasks=TASKS, demos: int, episodes: int, seeds: int, train_steps: int | None = None,
+        horizon: int | None = None,
         workers: int = 1, sources: dict | None = None, log=print) -> dict:
     """The whole benchmark; returns the results dict (see :func:`main` for where it is written).
 
@@ -440,15 +450,27 @@ def run(*, tasks=TASKS, demos: int, episodes: int, seeds: int, train_steps: int,
             timings[f"{task}/mirror"] = time.perf_counter() - t0
             prepared[task] = (sources[task], load(sources[task]), load(twin))
 
-    jobs, trained = [], {}
-    for task, (src, orig, twin) in prepared.items():
-        t0 = time.perf_counter()
+    # one batched ensemble per task: (originals, twins, both) x seeds
+    t0 = time.perf_counter()
+    fits = []
+    for task, (_, orig, twin) in prepared.items():
         xo, yo = np.concatenate(orig.obs), np.concatenate(orig.actions)
         xt, yt = np.concatenate(twin.obs), np.concatenate(twin.actions)
-        sets = {"originals": (xo, yo), "twins": (xt, yt), "both": (np.concatenate([xo, xt]), np.concatenate([yo, yt]))}
-        models = train(list(sets.values()), seed_list, steps=train_steps)
-        policies = {(ts, s): models[i * seeds + j] for i, ts in enumerate(sets) for j, s in enumerate(seed_list)}
-        timings[f"{task}/train"] = time.perf_counter() - t0
+        sets = [(xo, yo), (xt, yt), (np.concatenate([xo, xt]), np.concatenate([yo, yt]))]
+        cfg = dict(TRAINING[task], **({"steps": train_steps} if train_steps else {}))
+        fits.append((sets, seed_list, cfg))
+    if workers > 1 and len(fits) > 1:
+        order = sorted(range(len(fits)), key=lambda i: -fits[i][2]["steps"])  # longest first
+        with cf.ProcessPoolExecutor(min(workers, len(fits))) as pool:
+            by_index = dict(zip(order, pool.map(_train_job, [fits[i] for i in order])))
+        fitted = [by_index[i] for i in range(len(fits))]
+    else:
+        fitted = [_train_job(f) for f in fits]
+    timings["train_wall"] = time.perf_counter() - t0
+
+    jobs, trained = [], {}
+    for (task, (src, orig, twin)), models, (sets, _, cfg) in zip(prepared.items(), fitted, fits):
+        policies = {(ts, s): models[i * seeds + j] for i, ts in enumerate(TRAIN_SETS) for j, s in enumerate(seed_list)}
         longest = max(len(a) for a in orig.actions)
         h = min(int(math.ceil(HORIZON_FACTOR * longest)), MAX_STEPS[task])
         h = min(h, horizon) if horizon else h
@@ -459,8 +481,8 @@ def run(*, tasks=TASKS, demos: int, episodes: int, seeds: int, train_steps: int,
         finally:
             env.close()
         mirrored = [mirror_placement(p, q_ref, signs) for p in placements]
-        trained[task] = {"policies": policies, "horizon": h, "longest_demo": longest,
-                         "samples": {k: int(len(v[0])) for k, v in sets.items()},
+        trained[task] = {"policies": policies, "horizon": h, "longest_demo": longest, "training": cfg,
+                         "samples": {ts: int(len(x)) for ts, (x, _) in zip(TRAIN_SETS, sets)},
                          "final_loss": {f"{ts}/{s}": p["loss"] for (ts, s), p in policies.items()}}
         # placement i is evaluated by the seed-(i mod seeds) policy of every training set
         for side, demos_, pl in (("original", orig, placements), ("mirrored", twin, mirrored)):
@@ -484,7 +506,7 @@ def run(*, tasks=TASKS, demos: int, episodes: int, seeds: int, train_steps: int,
 
     results = {"benchmark": "transfer", "git": _git(), "created": datetime.now(timezone.utc).isoformat(),
                "settings": {"tasks": list(tasks), "demos": demos, "episodes_per_case": episodes,
-                            "seeds": seed_list, "train_steps": train_steps, "obs_keys": list(OBS_KEYS),
+                            "seeds": seed_list, "obs_keys": list(OBS_KEYS),
                             "record_seed": RECORD_SEED, "eval_seed": EVAL_SEED, "workers": workers},
                "tasks": {}, "timings": timings}
     for task in tasks:
@@ -520,7 +542,7 @@ def main(argv=None) -> int:
     parser.add_argument("--demos", type=int, help="recorded demos per task (default 100)")
     parser.add_argument("--episodes", type=int, help="evaluation episodes per case, split over the seeds (default 51)")
     parser.add_argument("--seeds", type=int, help="training seeds (default 3)")
-    parser.add_argument("--train-steps", type=int, help="gradient steps (default 8000)")
+    parser.add_argument("--train-steps", type=int, help="gradient steps for every task (default: per task, TRAINING)")
     parser.add_argument("--horizon", type=int, help=f"cap on the episode length (default {HORIZON_FACTOR}x the longest demo)")
     parser.add_argument("--workers", type=int, default=1, help="evaluation processes (default 1)")
     parser.add_argument("--source", action="append", default=[], metavar="TASK=PATH",
