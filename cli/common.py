@@ -65,6 +65,60 @@ def zarr_options(func: Callable) -> Callable:
     return func
 
 
+LEROBOT_OPTIONS = ("lerobot_format", "lerobot_task", "lerobot_task_mirrored", "lerobot_state", "lerobot_images",
+                   "lerobot_vcodec", "lerobot_crf", "lerobot_pix_fmt")
+
+
+def lerobot_options(func: Callable) -> Callable:
+    """``--lerobot DIR`` and its ``--lerobot-*`` settings: the LeRobot dataset `mirror` and `merge` can
+    write. The command gets ``lerobot_path`` and ``lerobot_settings`` (a ``LeRobotSettings``)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        values = {name: kwargs.pop(name) for name in LEROBOT_OPTIONS}
+        if kwargs.get("lerobot_path") is None:
+            ctx = click.get_current_context()
+            given = [n for n in LEROBOT_OPTIONS if ctx.get_parameter_source(n) == click.core.ParameterSource.COMMANDLINE]
+            if given:
+                raise click.UsageError(f"--{given[0].replace('_', '-')} needs --lerobot DIR")
+            kwargs["lerobot_settings"] = None
+            return func(*args, **kwargs)
+        from mirrorgen.lerobot_features import DEFAULT_STATE, LeRobotSettings
+        from mirrorgen.lerobot_video import VideoSettings
+
+        state = tuple(k.strip() for k in values["lerobot_state"].split(",")) if values["lerobot_state"] else DEFAULT_STATE
+        kwargs["lerobot_settings"] = LeRobotSettings(
+            format=values["lerobot_format"], task=values["lerobot_task"], task_mirrored=values["lerobot_task_mirrored"],
+            state=state, images=values["lerobot_images"],
+            video=VideoSettings(codec=values["lerobot_vcodec"], crf=values["lerobot_crf"], pix_fmt=values["lerobot_pix_fmt"]))
+        return func(*args, **kwargs)
+
+    options = [
+        click.option("--lerobot", "lerobot_path", type=click.Path(file_okay=False), metavar="DIR",
+                     help="Also write originals + twins as one LeRobot dataset (each original, then its twin); "
+                          "needs pip install 'mirrorgen[lerobot]'."),
+        click.option("--lerobot-format", type=click.Choice(["v3.0", "v2.1"]), default="v3.0", show_default=True,
+                     help="LeRobot layout: v3.0 (lerobot >= 0.4) or the per-episode v2.1 (lerobot 0.3, GR00T)."),
+        click.option("--lerobot-task", metavar="TEXT", help="Task description of the originals (default: the env name)."),
+        click.option("--lerobot-task-mirrored", metavar="TEXT",
+                     help="Task description of the twins (default: the originals' task)."),
+        click.option("--lerobot-state", metavar="KEY,...",
+                     help="obs keys concatenated into observation.state "
+                          "(default: robot0_eef_pos,robot0_eef_quat,robot0_gripper_qpos)."),
+        click.option("--lerobot-images", type=click.Choice(["video", "image"]), default="video", show_default=True,
+                     help="Cameras as MP4 video features, or as PNG image features in the parquet files."),
+        click.option("--lerobot-vcodec", default="h264", show_default=True, metavar="CODEC",
+                     help="Video codec: h264, hevc, av1 (libsvtav1), mpeg4; must be in PyAV's FFmpeg."),
+        click.option("--lerobot-crf", type=int, default=18, show_default=True,
+                     help="Video quality (constant rate factor; lower is better and larger)."),
+        click.option("--lerobot-pix-fmt", type=click.Choice(["yuv444p", "yuv420p"]), default="yuv444p",
+                     show_default=True, help="Video pixel format (hevc and av1 need yuv420p)."),
+    ]
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
 def mirror_settings_options(func: Callable) -> Callable:
     """What decides how a file is mirrored: the plane, the camera check, key rules and drops.
     ``mirror`` uses them; ``inspect`` takes the same so it shows exactly what mirror would do."""

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options, zarr_options
+from mirrorgen.cli.common import (emit_json, handle_errors, lerobot_options, setup_logging, verbosity_options,
+                                  zarr_options)
 
 
 @click.command("merge")
@@ -11,6 +12,9 @@ from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbos
 @click.argument("twin", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
 @zarr_options
+@lerobot_options
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --lerobot: processes encoding the videos in parallel (same bytes as one).")
 @click.option("--filter-key", "filter_keys", multiple=True, metavar="NAME=N,K",
               help="Also write mask/NAME with the first N originals and the first K twins (repeatable).")
 @click.option("--no-check", is_flag=True,
@@ -20,7 +24,8 @@ from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbos
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @verbosity_options
 @handle_errors
-def merge_command(source, twin, output, zarr_path, image_codec, filter_keys, no_check, overwrite, as_json,
+def merge_command(source, twin, output, zarr_path, image_codec, lerobot_path, lerobot_settings, workers,
+                  filter_keys, no_check, overwrite, as_json,
                   verbose, quiet):
     """Write SOURCE's demos and their mirrored TWIN's into one robomimic file OUTPUT.
 
@@ -45,14 +50,20 @@ def merge_command(source, twin, output, zarr_path, image_codec, filter_keys, no_
       mirrorgen mirror demo.hdf5 twin.hdf5
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --filter-key few=50,10 --zarr merged.zarr
+      mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --lerobot lerobot_dataset/
     """
     from mirrorgen.merge import MergeOptions, merge_files, parse_filter_key
 
     setup_logging(verbose, quiet)
+    if lerobot_settings is not None:
+        import dataclasses
+
+        lerobot_settings = dataclasses.replace(lerobot_settings, workers=workers)
+        lerobot_settings.check()
     options = MergeOptions(overwrite=overwrite, check_digest=not no_check,
                            filter_keys=tuple(parse_filter_key(t) for t in filter_keys))
     summary = merge_files(source, twin, output, options, zarr_path=zarr_path, image_codec=image_codec,
-                          progress=not quiet)
+                          progress=not quiet, lerobot_path=lerobot_path, lerobot_settings=lerobot_settings)
     if as_json:
         emit_json(summary)
     elif not quiet:

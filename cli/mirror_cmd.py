@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import (emit_json, executor_options, handle_errors, mirror_settings_options,
-                                  setup_logging, verbosity_options, zarr_options)
+from mirrorgen.cli.common import (emit_json, executor_options, handle_errors, lerobot_options,
+                                  mirror_settings_options, setup_logging, verbosity_options, zarr_options)
 from mirrorgen.errors import UsageError
 
 
@@ -24,6 +24,7 @@ def parse_vector(text: str | None, what: str):
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
 @zarr_options
+@lerobot_options
 @mirror_settings_options
 @click.option("--centre", metavar="CAMERA",
               help="Off-centre camera: roll its images so the initial TCP is on the centre line, then flip.")
@@ -38,7 +39,7 @@ def parse_vector(text: str | None, what: str):
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @verbosity_options
 @handle_errors
-def mirror_command(source, output, zarr_path, image_codec, normal, point, camera, rules, drop, object_layout,
+def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot_settings, normal, point, camera, rules, drop, object_layout,
                    centre, centred_source, recentre, workers, executor, ray_address, overwrite, as_json, verbose,
                    quiet):
     """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
@@ -47,17 +48,24 @@ def mirror_command(source, output, zarr_path, image_codec, normal, point, camera
     Example:
       mirrorgen mirror demo.hdf5 demo_mirrored.hdf5
       mirrorgen mirror demo.hdf5 twin.hdf5 --zarr merged.zarr
+      mirrorgen mirror demo.hdf5 twin.hdf5 --lerobot lerobot_dataset/
       mirrorgen mirror demo.hdf5 twin.hdf5 --drop obs/robot0_proprio-state
     """
     from mirrorgen.twin import MirrorOptions, mirror_file
 
     setup_logging(verbose, quiet)
+    if lerobot_settings is not None:
+        import dataclasses
+
+        lerobot_settings = dataclasses.replace(lerobot_settings, workers=workers)
+        lerobot_settings.check()
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
                             camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
                             object_layout=object_layout, recentre=recentre, centre=centre)
     summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
                           progress=not quiet, workers=workers, centred_source=centred_source,
-                          executor=executor, ray_address=ray_address)
+                          executor=executor, ray_address=ray_address,
+                          lerobot_path=lerobot_path, lerobot_settings=lerobot_settings)
     check = summary["camera_check"]
     if check.get("status") == "disagrees":
         click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "

@@ -265,8 +265,12 @@ def _write_mask(mask: h5py.Group, key: str, names: list[str], attrs_from: h5py.D
 
 def merge_files(source: str | Path, twin: str | Path, output: str | Path, options: MergeOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
-                progress: bool = True) -> dict[str, Any]:
+                progress: bool = True, lerobot_path: str | Path | None = None,
+                lerobot_settings=None) -> dict[str, Any]:
     """Write SOURCE's demos and then TWIN's into ``output`` (atomically). Returns a summary.
+
+    With ``lerobot_path``, also write a LeRobot dataset from the merged file, each original
+    followed by its twin (:mod:`mirrorgen.lerobot_store`).
 
     With ``zarr_path``, also write the merged store from the merged file: every merged demo as
     one episode (``meta/episode_mirrored`` from its origin, ``meta/episode_source`` = the
@@ -340,6 +344,14 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
             # HDF5 output is discarded too
             store = stack.enter_context(ZarrEpisodeWriter(zarr_target, overwrite=options.overwrite,
                                                           image_codec=image_codec, attrs=provenance))
+        lerobot = None
+        if lerobot_path is not None:
+            from mirrorgen.lerobot_features import LeRobotSettings
+            from mirrorgen.lerobot_store import open_lerobot
+
+            lerobot = stack.enter_context(open_lerobot(
+                lerobot_path, fs, lerobot_settings or LeRobotSettings(), overwrite=options.overwrite,
+                provenance=provenance, inputs=(source, twin, output, zarr_target)))
         out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
         _copy_attrs(fs, out)
         data = out.create_group("data", track_order=True)
@@ -363,6 +375,11 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
                 store.add_episode({k: v[()] for k, v in episode_arrays(lazy).items()},
                                   mirrored=origin == MIRRORED, source=old)
 
+        if lerobot is not None:
+            for old in progress_bar(names, desc="lerobot", enabled=progress):
+                lerobot.add_demo(data[original_name[old]], mirrored=False, source=old)
+                lerobot.add_demo(data[mirrored_name[old]], mirrored=True, source=old)
+
         mask = out.create_group("mask", track_order=True)
         mask_sizes: dict[str, int] = {}
         for key, members in s_masks.items():
@@ -381,4 +398,5 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
         data.attrs["mirrorgen"] = json.dumps(provenance)
     return {"source": str(source), "twin": str(twin), "output": str(output), "originals": n, "mirrored": n,
             "demos": 2 * n, "steps": total, "masks": mask_sizes, "source_digest_checked": options.check_digest,
-            "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None}
+            "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None,
+            "lerobot": str(lerobot_path) if lerobot_path else None}

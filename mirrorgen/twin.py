@@ -845,8 +845,12 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
                 progress: bool = True, workers: int = 1,
                 centred_source: str | Path | None = None,
-                executor: str = "local", ray_address: str | None = None) -> dict[str, Any]:
+                executor: str = "local", ray_address: str | None = None,
+                lerobot_path: str | Path | None = None, lerobot_settings=None) -> dict[str, Any]:
     """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
+
+    With ``lerobot_path``, also write originals and twins as one LeRobot dataset
+    (:mod:`mirrorgen.lerobot_store`, ``lerobot_settings`` a ``LeRobotSettings``).
 
     With ``zarr_path``, also write the merged store: for every demo its original and then its
     twin, as consecutive episodes (``meta/episode_mirrored``, ``meta/episode_source``).
@@ -871,6 +875,14 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
 
             store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=options.overwrite,
                                                           image_codec=image_codec, attrs=provenance))
+        lerobot = None
+        if lerobot_path is not None:
+            from mirrorgen.lerobot_features import LeRobotSettings
+            from mirrorgen.lerobot_store import open_lerobot
+
+            lerobot = stack.enter_context(open_lerobot(
+                lerobot_path, f, lerobot_settings or LeRobotSettings(), overwrite=options.overwrite,
+                provenance=provenance, inputs=(src, dst, zarr_path, centred_source)))
         centred_data = None
         if centred_source is not None:
             ctmp = stack.enter_context(atomic_output(centred_source, overwrite=options.overwrite,
@@ -883,10 +895,11 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
         _copy_attrs(f, out)
         data = out.create_group("data", track_order=True)
-        want_original = store is not None or centred_data is not None
+        want_original = store is not None or centred_data is not None or lerobot is not None
         # workers (or Ray) also write and compress each demo; the parent copies compressed chunks
         packed = workers > 1 or executor != "local"
-        packing = Packing(centred=centred_data is not None, arrays=store is not None) if packed else None
+        packing = Packing(centred=centred_data is not None, arrays=store is not None or lerobot is not None) \
+            if packed else None
         demos = _mirrored_demos(builder, f, workers, want_original=want_original, executor=executor,
                                 ray_address=ray_address, packing=packing)
         for name, payload, attrs_or_arrays, original in progress_bar(demos, desc="mirror",
@@ -903,6 +916,9 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
             if store is not None:
                 store.add_episode(episode_arrays(original), mirrored=False, source=name)
                 store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
+            if lerobot is not None:
+                lerobot.add_episode(original, model_file=src_grp.attrs.get("model_file"), mirrored=False, source=name)
+                lerobot.add_episode(arrays, model_file=data[name].attrs.get("model_file"), mirrored=True, source=name)
             steps += int(src_grp["actions"].shape[0])
         if "mask" in f:
             f.copy(f["mask"], out, name="mask")
@@ -917,6 +933,7 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
             "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
             "camera_check": provenance["camera_check"], "plane": provenance["plane"],
             "zarr": str(zarr_path) if zarr_path else None,
+            "lerobot": str(lerobot_path) if lerobot_path else None,
             "centred_source": str(centred_source) if centred_source else None}
 
 
