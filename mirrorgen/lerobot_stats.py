@@ -121,7 +121,7 @@ def combine_stats(total: dict[str, dict] | None, episode: dict[str, dict]) -> di
     if total is None:
         return episode
     out = {}
-    for key in {*total, *episode}:
+    for key in dict.fromkeys([*total, *episode]):   # ordered: the same file every run
         if key in total and key in episode:
             out[key] = _combine_feature(total[key], episode[key])
         else:

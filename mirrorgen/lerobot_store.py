@@ -258,8 +258,7 @@ class LeRobotWriter:
         payload = {"model_file": np.asarray("" if model_file is None else str(model_file))}
         if "states" in arrays:
             payload["states"] = np.asarray(arrays["states"])
-        with open(path, "wb") as out:
-            np.savez_compressed(out, **payload)
+        _write_npz(path, payload)
 
     # -- videos and episode rows ---------------------------------------------------------------
     def _finish_episode(self, tag, mp4s: dict[str, bytes]) -> None:
@@ -406,6 +405,20 @@ class LeRobotWriter:
             (meta / f"{name}.jsonl").write_text("".join(line + "\n" for line in lines))
         (meta / "tasks.jsonl").write_text("".join(json.dumps({"task_index": i, "task": t}) + "\n"
                                                   for t, i in self.task_index.items()))
+
+
+def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """``np.savez_compressed`` with a fixed entry date (numpy stamps the current time), so the
+    same episode gives the same bytes; ``np.load`` reads it."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as out:
+                np.lib.format.write_array(out, np.asanyarray(value), allow_pickle=False)
 
 
 def _umask() -> int:

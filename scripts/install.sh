@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Build .venv/ with mirrorgen (editable) and its sim, dev and ray extras.
+# Build .venv/ with mirrorgen (editable) and its sim, dev, ray and lerobot extras.
 #
 # opencv: robosuite 1.4.1 declares `opencv-python` (GUI build) while mirrorgen uses
 # `opencv-python-headless`; both install the same `cv2` package, and whichever is removed
@@ -12,7 +12,7 @@ PYTHON=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 PIP=".venv/bin/python -m pip"
 $PIP install -q --upgrade pip setuptools wheel 2>&1 | grep -v '^WARNING: Location' || true
-$PIP install -q -e '.[sim,dev,ray]' 2>&1 | grep -v '^WARNING: Location' || true
+$PIP install -q -e '.[sim,dev,ray,lerobot]' 2>&1 | grep -v '^WARNING: Location' || true
 headless=$(.venv/bin/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))")
 $PIP uninstall -q -y opencv-python opencv-python-headless 2>&1 | grep -v '^WARNING' || true
 $PIP install -q --no-deps "opencv-python-headless==${headless}" 2>&1 | grep -v '^WARNING: Location' || true
