@@ -15,7 +15,9 @@ median is taken, because on a shared machine load drifts during a run.
                 without and with `--render` (vs a bare loop that renders the same cameras),
                 `--workers 2` vs 1 (alternately, repeated), and robosuite.make calls per
                 process (1 per worker; the parent builds none when there are workers);
-  geometry      geometry-core micro-benchmarks vs numpy floors (:mod:`bench.geometry`).
+  geometry      geometry-core micro-benchmarks vs numpy floors (:mod:`bench.geometry`);
+  lerobot       the LeRobot export (``--lerobot``'s writer) vs encoding the same frames with the
+                same codec and settings and writing the same parquet (:mod:`bench.lerobot`).
 
 The page cache is not dropped (that needs root and disturbs other work): inputs are read warm
 by the floor and the tool alike. Results: a table on stdout and JSON in bench/results/.
@@ -42,7 +44,7 @@ PY = sys.executable
 
 TARGETS = {  # ratio (lower is better) or speed-up (higher is better)
     "mirror": ("<=", 1.3), "mirror_zarr": ("<=", 1.3), "replay": ("<=", 1.15), "replay_render": ("<=", 1.15),
-    "mirror_workers": (">=", 1.8), "replay_workers": (">=", 1.8),
+    "mirror_workers": (">=", 1.8), "replay_workers": (">=", 1.8), "lerobot": ("<=", 1.2),
 }
 
 
@@ -93,6 +95,20 @@ def bench_mirror(src: Path, work: Path, repeats: int, log) -> dict:
             _clean(out, store)
             runs[name].append(_timed(name, cmd(out, store), log))
     _clean(out, store)
+    return {k: _summary(v) for k, v in runs.items()}
+
+
+def bench_lerobot(src: Path, work: Path, repeats: int, log) -> dict:
+    """LeRobot export and its floor alternately, ``repeats`` rounds; medians."""
+    out = work / "lerobot"
+    cases = {"lerobot_floor": "floor", "lerobot_export": "export"}
+    runs: dict[str, list[dict]] = {k: [] for k in cases}
+    for i in range(repeats):
+        log(f" round {i + 1}/{repeats}")
+        for name, mode in cases.items():
+            _clean(out)
+            runs[name].append(_timed(name, [PY, "-m", "bench.lerobot", mode, str(src), str(out)], log))
+    _clean(out)
     return {k: _summary(v) for k, v in runs.items()}
 
 
@@ -156,8 +172,10 @@ def bench_replay(twin: Path, work: Path, n: int, n_render: int, log, repeats: in
     return res
 
 
-def _ratios(m: dict, replay: dict | None) -> dict:
+def _ratios(m: dict, replay: dict | None, lerobot: dict | None = None) -> dict:
     out = {}
+    if lerobot:
+        out["lerobot"] = lerobot["lerobot_export"]["seconds_median"] / lerobot["lerobot_floor"]["seconds_median"]
     if m:
         out["mirror"] = m["mirror"]["seconds_median"] / m["copy_floor"]["seconds_median"]
         out["mirror_zarr"] = m["mirror_zarr"]["seconds_median"] / m["zarr_floor"]["seconds_median"]
@@ -190,8 +208,8 @@ def main(argv=None) -> int:
     parser.add_argument("--replay-repeats", type=int, default=2,
                         help="rounds of validate --replay with 1 and 2 workers, alternately (median)")
     parser.add_argument("--render-demos", type=int, default=3, help="demos of the --render cases (CPU rendering is slow)")
-    parser.add_argument("--only", default="geometry,mirror,memory,replay",
-                        help="comma-separated parts: geometry, mirror, memory, replay")
+    parser.add_argument("--only", default="geometry,mirror,memory,replay,lerobot",
+                        help="comma-separated parts: geometry, mirror, memory, replay, lerobot")
     args = parser.parse_args(argv)
     if args.quick:
         args.demos, args.large, args.repeats, args.replay_demos, args.render_demos = 8, 16, 1, 2, 1
@@ -232,7 +250,11 @@ def main(argv=None) -> int:
         log(f"replay ({args.replay_demos} demos of the twin, {args.render_demos} with --render)")
         replay = results["replay"] = bench_replay(twin, work, args.replay_demos, args.render_demos, log,
                                                   args.replay_repeats)
-    results["ratios"] = _ratios(m, replay)
+    lerobot = None
+    if "lerobot" in parts:
+        log(f"lerobot ({args.repeats} rounds, floor and export alternately)")
+        lerobot = results["lerobot"] = bench_lerobot(small, work, args.repeats, log)
+    results["ratios"] = _ratios(m, replay, lerobot)
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["loadavg"] = {"before": load_before, "after": os.getloadavg()}
     results.update(commit=_commit(), machine=platform.platform(), cpus=os.cpu_count(),
@@ -269,6 +291,10 @@ def print_table(r: dict, log) -> None:
         row("mirror --zarr", m["mirror_zarr"]["seconds_median"], m["zarr_floor"]["seconds_median"], "mirror_zarr")
         row("mirror --workers 2 (speed-up vs 1)", m["mirror_workers2"]["seconds_median"],
             m["mirror"]["seconds_median"], "mirror_workers")
+    lr = r.get("lerobot")
+    if lr:
+        row(f"--lerobot export ({inp['demos']} demos)", lr["lerobot_export"]["seconds_median"],
+            lr["lerobot_floor"]["seconds_median"], "lerobot")
     rp = r.get("replay")
     if rp:
         row("validate --replay, per demo", rp["validate"]["per_demo_median"], rp["bare"]["per_demo_median"], "replay")

@@ -26,14 +26,20 @@ import torch  # noqa: E402
 
 import lerobot  # noqa: E402
 
-try:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.datasets import compute_stats as CS
-except ImportError:  # lerobot 0.3.x
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.datasets import compute_stats as CS
+from lerobot.datasets import compute_stats as CS  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 torch.set_num_threads(1)
+
+
+def episode_rows(ds) -> list[dict]:
+    """Each episode's metadata row with its frame range (v3.0 stores it; v2.1 readers compute it)."""
+    if isinstance(ds.meta.episodes, dict):   # lerobot 0.3.x, v2.1: {index: row}, ranges in episode_data_index
+        rows = [dict(ds.meta.episodes[i]) for i in sorted(ds.meta.episodes)]
+        for row, a, b in zip(rows, ds.episode_data_index["from"].tolist(), ds.episode_data_index["to"].tolist()):
+            row.update(dataset_from_index=a, dataset_to_index=b)
+        return rows
+    return [{k: (v.item() if isinstance(v, np.generic) else v) for k, v in dict(e).items()} for e in ds.meta.episodes]
 
 
 def every_frame(ds) -> dict:
@@ -57,8 +63,9 @@ def lerobot_stats(ds, frames: dict, expected) -> dict:
     episode. Image std as lerobot computes it on uint8 (``std_uint8``) and on floats (``std``)."""
     features = ds.meta.features
     total = None
-    ends = np.cumsum([e["length"] for e in ds.meta.episodes])
-    starts = ends - [e["length"] for e in ds.meta.episodes]
+    rows = episode_rows(ds)
+    starts = [e["dataset_from_index"] for e in rows]
+    ends = [e["dataset_to_index"] for e in rows]
     with tempfile.TemporaryDirectory() as tmp:
         for ep, (a, b) in enumerate(zip(starts, ends)):
             data = {k: frames[k][a:b] for k in features
@@ -70,7 +77,7 @@ def lerobot_stats(ds, frames: dict, expected) -> dict:
             stats = CS.compute_episode_stats(data, features)
             for key in ds.meta.camera_keys:
                 picked = expected[f"{key}/{ep}"][CS.sample_indices(b - a)].transpose(0, 3, 1, 2).astype(np.float64)
-                true = CS.get_feature_stats(picked, axis=(0, 2, 3), keepdims=True)
+                true = CS.get_feature_stats(picked, (0, 2, 3), True)
                 stats[key]["std_uint8"] = stats[key]["std"]
                 stats[key]["std"] = np.squeeze(true["std"] / 255.0, axis=0)
             total = stats if total is None else aggregate(total, stats)
@@ -106,8 +113,9 @@ def windows(root: str) -> dict:
         deltas[key] = [-1 / fps, 0.0]
     ds = LeRobotDataset("mirrorgen/export", root=root, video_backend="pyav", delta_timestamps=deltas)
     probes = []
-    first = ds.meta.episodes[1]["dataset_from_index"]
-    last = ds.meta.episodes[0]["dataset_to_index"] - 1
+    rows = episode_rows(ds)
+    first = rows[1]["dataset_from_index"]
+    last = rows[0]["dataset_to_index"] - 1
     for idx in (0, last, first, first + 2):
         item = ds[idx]
         probes.append({"index": idx, "episode_index": int(item["episode_index"]),
@@ -126,8 +134,7 @@ def main(root: str, expected_path: str, out_path: str) -> None:
     expected = np.load(expected_path)
     frames = every_frame(ds)
     np.savez(out_path, **{k: v for k, v in frames.items() if k != "task"})
-    episodes = [{k: (v if not isinstance(v, np.generic) else v.item()) for k, v in dict(e).items()}
-                for e in ds.meta.episodes]
+    episodes = episode_rows(ds)
     report = {
         "lerobot": lerobot.__version__ if hasattr(lerobot, "__version__") else None,
         "len": len(ds), "num_episodes": ds.num_episodes, "fps": ds.fps, "features": ds.meta.features,
