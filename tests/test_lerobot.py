@@ -1,7 +1,8 @@
-"""`mirror --lerobot` / `merge --lerobot` read back by lerobot's own LeRobotDataset (0.4.4, v3.0).
+"""`mirror --lerobot` / `merge --lerobot` read back by lerobot's own LeRobotDataset: lerobot 0.4.4
+for the v3.0 layout, lerobot 0.3.3 (the last release that reads it) for ``--lerobot-format v2.1``.
 
 The export of a lowdim file (Lift) and an image file (Stack, two 84x84 cameras) is loaded in a
-cached venv holding lerobot 0.4.4 (``tests/lerobot_venv.py``) by ``tests/lerobot_reader.py``,
+cached venv holding that lerobot (``tests/lerobot_venv.py``) by ``tests/lerobot_reader.py``,
 which returns every frame lerobot gives. Checked here against the HDF5 files:
 
 * every frame's ``action`` and ``observation.state`` equal the HDF5 values (float32);
@@ -33,16 +34,29 @@ STATE = ("obs/robot0_eef_pos", "obs/robot0_eef_quat", "obs/robot0_gripper_qpos")
 MIN_PSNR_DB = 38.0
 
 
-@pytest.fixture(scope="session")
-def lerobot04(tmp_path_factory):
+def _reader(name: str, version: str, tmp_path_factory) -> dict:
     try:
-        info = lerobot_env("lerobot04", tmp_path_factory)
+        info = lerobot_env(name, tmp_path_factory)
     except Unavailable as exc:
-        pytest.skip(f"pip cannot install lerobot 0.4.4 for the reader tests (no network?): {exc}")
+        pytest.skip(f"pip cannot install lerobot {version} for the reader tests (no network?): {exc}")
     print(f"\nlerobot reader venv: {'cached' if info['cached'] else 'built'} "
           f"(build took {info['install_seconds']} s): {info}")
-    assert info["lerobot"] == "0.4.4", info
+    assert info["lerobot"] == version, info
     return info
+
+
+@pytest.fixture(scope="session")
+def lerobot04(tmp_path_factory):
+    return _reader("lerobot04", "0.4.4", tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def lerobot03(tmp_path_factory):
+    return _reader("lerobot03", "0.3.3", tmp_path_factory)
+
+
+#: (recording fixture, layout): the v3.0 cases read by lerobot 0.4.4, v2.1 by lerobot 0.3.3
+CASES = [("lift_lowdim", "v3.0"), ("stack_images", "v3.0"), ("lift_lowdim", "v2.1"), ("stack_images", "v2.1")]
 
 
 def _cli(*args):
@@ -74,20 +88,23 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
 
 
-@pytest.fixture(scope="module", params=["lift_lowdim", "stack_images"])
-def export(request, tmp_path_factory, lerobot04):
+@pytest.fixture(scope="module", params=CASES, ids=[f"{f}-{v}" for f, v in CASES])
+def export(request, tmp_path_factory):
     """mirror --lerobot and merge --lerobot of one file, and what lerobot read from the mirror's."""
-    source = request.getfixturevalue(request.param)
-    d = tmp_path_factory.mktemp(f"lerobot-{request.param}")
+    name, layout = request.param
+    reader = request.getfixturevalue("lerobot04" if layout == "v3.0" else "lerobot03")
+    source = request.getfixturevalue(name)
+    d = tmp_path_factory.mktemp(f"lerobot-{name}-{layout}")
     twin, merged = d / "twin.hdf5", d / "merged.hdf5"
-    _cli("mirror", source, twin, "--lerobot", d / "mirror_lr", "-q")
-    _cli("merge", source, twin, merged, "--lerobot", d / "merge_lr", "-q")
+    fmt = ("--lerobot-format", layout)
+    _cli("mirror", source, twin, "--lerobot", d / "mirror_lr", *fmt, "-q")
+    _cli("merge", source, twin, merged, "--lerobot", d / "merge_lr", *fmt, "-q")
     eps = expected_episodes(source, twin)
     expected = {f"observation.images.{cam}/{i}": frames for i, e in enumerate(eps) for cam, frames in e["cams"].items()}
     np.savez(d / "expected.npz", **expected)
-    proc = run([lerobot04["python"], READER, d / "mirror_lr", d / "expected.npz", d / "read.npz"], timeout=1800)
+    proc = run([reader["python"], READER, d / "mirror_lr", d / "expected.npz", d / "read.npz"], timeout=1800)
     report = json.loads(proc.stdout.strip().splitlines()[-1])
-    return {"name": request.param, "dir": d, "eps": eps, "report": report, "read": dict(np.load(d / "read.npz")),
+    return {"name": name, "layout": layout, "dir": d, "eps": eps, "report": report, "read": dict(np.load(d / "read.npz")),
             "root": d / "mirror_lr", "merge_root": d / "merge_lr"}
 
 
@@ -95,12 +112,17 @@ def test_layout_and_metadata(export):
     r, eps = export["report"], export["eps"]
     assert r["num_episodes"] == len(eps) and r["len"] == sum(len(e["action"]) for e in eps)
     assert r["fps"] == 20 and r["robot_type"] == "Panda"
-    for rel in ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet",
-                "data/chunk-000/file-000.parquet"):
-        assert (export["root"] / rel).is_file(), rel
     info = json.loads((export["root"] / "meta/info.json").read_text())
-    assert info["codebase_version"] == "v3.0" and info["chunks_size"] == 1000
-    assert info["data_files_size_in_mb"] == 100 and info["video_files_size_in_mb"] == 200
+    assert info["codebase_version"] == export["layout"] and info["chunks_size"] == 1000
+    if export["layout"] == "v3.0":
+        files = ["meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"]
+        assert info["data_files_size_in_mb"] == 100 and info["video_files_size_in_mb"] == 200
+    else:
+        files = ["meta/tasks.jsonl", "meta/episodes.jsonl", "meta/episodes_stats.jsonl",
+                 *(f"data/chunk-000/episode_{i:06d}.parquet" for i in range(len(eps)))]
+        assert info["total_chunks"] == 1
+    for rel in ["meta/info.json", "meta/stats.json", *files]:
+        assert (export["root"] / rel).is_file(), rel
     assert r["features"]["action"]["names"] == ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
     assert len(r["features"]["observation.state"]["names"]) == 9
     assert [e["mirrored"] for e in r["episodes"]] == [e["mirrored"] for e in eps]
@@ -137,8 +159,9 @@ def test_images_psnr_and_size(export):
         assert got.shape == want.shape
         db = psnr(got, want)
         worst = min(psnr(got[i:i + 1], want[i:i + 1]) for i in range(len(want)))
-        size = sum(p.stat().st_size for p in (export["root"] / "videos" / f"observation.images.{cam}").rglob("*.mp4"))
-        print(f"\n{export['name']} {cam}: PSNR {db:.2f} dB (worst frame {worst:.2f} dB), "
+        size = sum(p.stat().st_size for p in (export["root"] / "videos").rglob("*.mp4")
+                   if f"observation.images.{cam}" in p.parts)
+        print(f"\n{export['name']} {export['layout']} {cam}: PSNR {db:.2f} dB (worst frame {worst:.2f} dB), "
               f"video {size} B = {size / want.nbytes:.3f} of raw")
         assert db >= MIN_PSNR_DB, (cam, db)
         assert size <= want.nbytes / 4, (cam, size, want.nbytes)
