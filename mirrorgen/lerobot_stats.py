@@ -68,6 +68,31 @@ def _columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _uint8_columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
+    """:func:`_columns_stats` of uint8 columns from each column's 256 value counts: the same
+    numbers (a value's histogram bin is the bin of every pixel with that value), without
+    sorting millions of pixels."""
+    values = np.arange(256, dtype=np.float64)
+    counts = [np.bincount(x[:, j], minlength=256).astype(np.float64) for j in range(x.shape[1])]
+    present = [np.flatnonzero(c) for c in counts]
+    out = {"min": np.array([p[0] for p in present], dtype=np.uint8),
+           "max": np.array([p[-1] for p in present], dtype=np.uint8)}
+    n = x.shape[0]
+    out["mean"] = np.array([c @ values / n for c in counts])
+    squares = np.array([c @ values ** 2 / n for c in counts])
+    out["std"] = np.sqrt(np.maximum(0.0, squares - out["mean"] ** 2))
+    out["count"] = np.array([count])
+    quantiles = {key: [] for key in QUANTILE_KEYS}
+    for j, c in enumerate(counts):
+        edges = np.linspace(float(out["min"][j]) - 1e-10, float(out["max"][j]) + 1e-10, HISTOGRAM_BINS + 1)
+        bins = np.clip(np.searchsorted(edges, values[present[j]], side="right") - 1, 0, HISTOGRAM_BINS - 1)
+        hist = np.bincount(bins, weights=c[present[j]], minlength=HISTOGRAM_BINS)
+        for q, key in zip(QUANTILES, QUANTILE_KEYS):
+            quantiles[key].append(_quantile(hist, edges, q * n))
+    out.update({key: np.asarray(v) for key, v in quantiles.items()})
+    return out
+
+
 def feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     """One numeric feature of one episode: ``values`` is (T,) or (T, D)."""
     values = np.asarray(values)
@@ -88,7 +113,9 @@ def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
     if max(h, w) >= 300:
         step = int(w / 150) if w > h else int(h / 150)
         picked = picked[:, ::step, ::step]
-    stats = _columns_stats(picked.reshape(-1, picked.shape[-1]), picked.shape[0])
+    flat = picked.reshape(-1, picked.shape[-1])
+    stats = (_uint8_columns_stats(flat, picked.shape[0]) if flat.dtype == np.uint8 and flat.shape[0] >= 2
+             else _columns_stats(flat, picked.shape[0]))
     return {k: v if k == "count" else (np.asarray(v, dtype=np.float64) / 255.0).reshape(-1, 1, 1)
             for k, v in stats.items()}
 

@@ -261,10 +261,10 @@ class LeRobotWriter:
         _write_npz(path, payload)
 
     # -- videos and episode rows ---------------------------------------------------------------
-    def _finish_episode(self, tag, mp4s: dict[str, bytes]) -> None:
+    def _finish_episode(self, tag, videos: dict) -> None:
         row, stats, mirrored, source = tag
-        for key, mp4 in mp4s.items():
-            row.update(self._append_video(key, mp4, row["episode_index"], row["length"]))
+        for key, video in videos.items():
+            row.update(self._append_video(key, video, row["episode_index"]))
         flat = {f"stats/{key}/{k}": np.asarray(v).tolist() for key, s in stats.items() for k, v in s.items()}
         if self.v21:
             self._v21_lines["episodes"].append(json.dumps({**row, "mirrored": mirrored, "source_demo": source}))
@@ -278,22 +278,24 @@ class LeRobotWriter:
         if len(self._episode_rows) >= EPISODE_ROWS_PER_WRITE:
             self._flush_episode_rows()
 
-    def _append_video(self, key: str, mp4: bytes, index: int, length: int) -> dict:
+    def _append_video(self, key: str, video, index: int) -> dict:
         if self.v21:
             path = self.root / V21_VIDEO.format(episode_chunk=index // CHUNKS_SIZE, video_key=key, episode_index=index)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(mp4)
+            one = VideoFile(path, self.video)
+            one.append(video)
+            one.close()
             return {}
         place = self._video_place[key]
         current = self._video_files.get(key)
-        if current is not None and current.size + len(mp4) >= VIDEO_FILE_MB * 1024 * 1024:
+        if current is not None and current.size + video.size >= VIDEO_FILE_MB * 1024 * 1024:
             current.close()
             place[:] = _next_file(*place)
             current = None
         if current is None:
-            current = VideoFile(self.root / V30_VIDEO.format(video_key=key, chunk_index=place[0], file_index=place[1]))
+            current = VideoFile(self.root / V30_VIDEO.format(video_key=key, chunk_index=place[0], file_index=place[1]),
+                                self.video)
             self._video_files[key] = current
-        start, end = current.append(mp4)
+        start, end = current.append(video)
         return {f"videos/{key}/chunk_index": place[0], f"videos/{key}/file_index": place[1],
                 f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end}
 
@@ -381,10 +383,8 @@ class LeRobotWriter:
     def _info(self) -> dict:
         features = self.plan.features()
         if self.videos:
-            for key in self.plan.cameras:
-                first = (self.root / V21_VIDEO.format(episode_chunk=0, video_key=key, episode_index=0)) if self.v21 \
-                    else (self.root / V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0))
-                features[key]["info"] = video_info(first)
+            for key, (height, width, _) in self.plan.cameras.items():
+                features[key]["info"] = video_info(self.video, height, width)
         info = {"codebase_version": self.settings.format, "robot_type": self.plan.robot_type,
                 "total_episodes": self.n_episodes, "total_frames": self.n_frames, "total_tasks": len(self.task_index)}
         if self.v21:

@@ -4,14 +4,15 @@ LeRobot v3.0 keeps many episodes in one ``file-NNN.mp4`` per camera and finds an
 its ``from_timestamp`` in that file; lerobot itself encodes each episode on its own and then
 joins the files by copying packets (no re-encoding). mirrorgen does the same, with PyAV:
 
-* :func:`encode_episode` encodes one episode's frames into an in-memory MP4. It depends only
-  on the frames and the :class:`VideoSettings` (one encoder thread), so an episode encoded in a
+* :func:`encode_episode` encodes one episode's frames into packets. They depend only on the
+  frames and the :class:`VideoSettings` (one encoder thread), so an episode encoded in a
   worker process is byte for byte the one the parent would have encoded: ``--workers`` changes
   the speed, never the output.
-* :class:`VideoFile` appends such MP4s to one output file, shifting each packet's timestamps
-  by the duration already written. Every episode starts on a key frame and B-frames are off
-  (``bf=0``: decode order is presentation order), so the joined stream has increasing
-  timestamps and frame ``j`` of an episode is at ``from_timestamp + j / fps`` exactly.
+* :class:`VideoFile` muxes such episodes into one MP4, shifting each packet's timestamps by
+  the frames already written (the encoder's global header is the same for every episode of
+  the same settings and size, and is checked). Every episode starts on a key frame and
+  B-frames are off (``bf=0``: decode order is presentation order), so the joined stream has
+  increasing timestamps and frame ``j`` of an episode is at ``from_timestamp + j / fps``.
 * :class:`EncoderPool` runs :func:`encode_episode` in ``workers`` spawned processes, at most
   ``2 x workers`` episodes in flight, results in submission order.
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import io
 import multiprocessing as mp
+import os
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -34,8 +36,8 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError, UsageError
 
-__all__ = ["VideoSettings", "encode_episode", "VideoFile", "EncoderPool", "CODEC_ALIASES", "video_info",
-           "import_av"]
+__all__ = ["VideoSettings", "EncodedEpisode", "encode_episode", "VideoFile", "EncoderPool", "CODEC_ALIASES",
+           "video_info", "import_av"]
 
 #: user-facing codec names -> FFmpeg encoder
 CODEC_ALIASES = {"h264": "libx264", "libx264": "libx264", "hevc": "libx265", "h265": "libx265",
@@ -107,58 +109,89 @@ def _available(av, encoder: str) -> bool:
         return False
 
 
-def encode_episode(frames: np.ndarray, settings: VideoSettings) -> bytes:
-    """uint8 (T, H, W, 3) RGB frames -> an MP4 file's bytes (one video stream)."""
+@dataclass(frozen=True)
+class EncodedEpisode:
+    """One episode's compressed video: the encoder's global header and its packets in order.
+
+    Packets, not an MP4, so that joining never needs a decoder (some PyAV builds list an AV1
+    decoder they cannot open)."""
+
+    extradata: bytes
+    packets: tuple[tuple[bytes, int, int, bool], ...]   # (data, pts, dts, key frame), in 1/fps units
+    width: int
+    height: int
+
+    @property
+    def size(self) -> int:
+        return sum(len(p[0]) for p in self.packets)
+
+
+def _encoder(settings: VideoSettings, width: int, height: int):
     av = import_av()
-    buf = io.BytesIO()
-    with av.open(buf, "w", format="mp4") as container:
-        stream = container.add_stream(settings.encoder, rate=settings.fps, options=settings.options())
-        stream.width, stream.height = int(frames.shape[2]), int(frames.shape[1])
-        stream.pix_fmt = settings.pix_fmt
-        for frame in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    return buf.getvalue()
+    ctx = av.CodecContext.create(settings.encoder, "w")
+    ctx.width, ctx.height, ctx.pix_fmt = width, height, settings.pix_fmt
+    ctx.time_base = Fraction(1, settings.fps)
+    ctx.framerate = Fraction(settings.fps)
+    ctx.flags |= av.codec.context.Flags.global_header   # SPS/PPS in extradata, as MP4 stores them
+    ctx.options = settings.options()
+    ctx.open()
+    return ctx
+
+
+def encode_episode(frames: np.ndarray, settings: VideoSettings) -> EncodedEpisode:
+    """uint8 (T, H, W, 3) RGB frames -> the episode's packets (one encoder, one thread)."""
+    av = import_av()
+    os.environ.setdefault("SVT_LOG", "1")   # SVT-AV1 prints its banner to stderr unless told: errors only
+    height, width = int(frames.shape[1]), int(frames.shape[2])
+    ctx = _encoder(settings, width, height)
+    packets = []
+    for i, frame in enumerate(frames):
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
+        vf.pts, vf.time_base = i, ctx.time_base
+        packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(vf)]
+    packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(None)]
+    return EncodedEpisode(bytes(ctx.extradata or b""), tuple(packets), width, height)
 
 
 class VideoFile:
-    """One ``file-NNN.mp4``: episodes' MP4s appended by packet copy; see the module docstring."""
+    """One MP4 file: episodes' packets appended one after another; see the module docstring."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, settings: VideoSettings):
         self.av = import_av()
         self.path = path
+        self.settings = settings
         self.container = None
         self.stream = None
-        self.duration = Fraction(0)   # seconds written so far
-        self.size = 0                 # bytes of the episode MP4s appended (about the file's size)
+        self.extradata = None
+        self.frames = 0               # frames written so far
+        self.size = 0                 # bytes of the packets written (about the file's size)
 
-    def append(self, mp4: bytes) -> tuple[float, float]:
-        """Append one episode; returns its (from_timestamp, to_timestamp) in this file."""
-        start = self.duration
-        with self.av.open(io.BytesIO(mp4), "r") as src:
-            in_stream = src.streams.video[0]
-            if self.container is None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self.container = self.av.open(str(self.path), "w", format="mp4")
-                self.stream = self.container.add_stream_from_template(in_stream)
-                self.stream.time_base = in_stream.time_base
-            tb = in_stream.time_base
-            offset = int(start / tb)
-            end = 0
-            for packet in src.demux(in_stream):
-                if packet.dts is None:
-                    continue
-                end = max(end, packet.pts + (packet.duration or 0))
-                packet.pts += offset
-                packet.dts += offset
-                packet.stream = self.stream
-                self.container.mux(packet)
-            episode = Fraction(end) * tb if in_stream.duration is None else Fraction(in_stream.duration) * tb
-        self.duration = start + episode
-        self.size += len(mp4)
-        return float(start), float(self.duration)
+    def _open(self, episode: EncodedEpisode) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.container = self.av.open(str(self.path), "w", format="mp4")
+        self.stream = self.container.add_stream(self.settings.encoder, rate=self.settings.fps,
+                                                options=self.settings.options())
+        self.stream.width, self.stream.height = episode.width, episode.height
+        self.stream.pix_fmt = self.settings.pix_fmt
+        self.extradata = episode.extradata
+
+    def append(self, episode: EncodedEpisode) -> tuple[float, float]:
+        """Append one episode; returns its (from_timestamp, to_timestamp) in seconds in this file."""
+        if self.container is None:
+            self._open(episode)
+        if episode.extradata != self.extradata:
+            raise MirrorgenError("episodes' video headers differ, so they cannot share one video file",
+                                 file=str(self.path))
+        tb = Fraction(1, self.settings.fps)
+        for data, pts, dts, key in episode.packets:
+            packet = self.av.Packet(data)
+            packet.pts, packet.dts, packet.duration = pts + self.frames, dts + self.frames, 1
+            packet.time_base, packet.is_keyframe, packet.stream = tb, key, self.stream
+            self.container.mux(packet)
+        start = self.frames
+        self.frames += len(episode.packets)
+        self.size += episode.size
+        return float(start * tb), float(self.frames * tb)
 
     def close(self) -> None:
         if self.container is not None:
@@ -166,17 +199,16 @@ class VideoFile:
             self.container = None
 
 
-def video_info(path: Path) -> dict:
-    """``info.json``'s ``features[key]["info"]`` for a written video, as lerobot records it."""
+def video_info(settings: VideoSettings, height: int, width: int) -> dict:
+    """``info.json``'s ``features[key]["info"]``, the fields lerobot records for a video."""
     av = import_av()
-    with av.open(str(path), "r") as f:
-        s = f.streams.video[0]
-        return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec.canonical_name,
-                "video.pix_fmt": s.pix_fmt, "video.is_depth_map": False, "video.fps": int(s.base_rate),
-                "video.channels": 3, "has_audio": False}
+    return {"video.height": height, "video.width": width,
+            "video.codec": av.codec.Codec(settings.encoder, "w").canonical_name,
+            "video.pix_fmt": settings.pix_fmt, "video.is_depth_map": False, "video.fps": settings.fps,
+            "video.channels": 3, "has_audio": False}
 
 
-def _encode_job(frames: np.ndarray, settings: VideoSettings) -> bytes:
+def _encode_job(frames: np.ndarray, settings: VideoSettings) -> EncodedEpisode:
     return encode_episode(frames, settings)
 
 
@@ -199,7 +231,7 @@ class EncoderPool:
         return len(self.pending) >= max(1, 2 * self.workers)
 
     def pop(self):
-        """The oldest episode: (tag, {key: mp4 bytes})."""
+        """The oldest episode: (tag, {key: EncodedEpisode})."""
         tag, results = self.pending.popleft()
         return tag, {k: (v.result() if isinstance(v, Future) else v) for k, v in results.items()}
 

@@ -32,6 +32,9 @@ pytestmark = pytest.mark.sim
 READER = Path(__file__).with_name("lerobot_reader.py")
 STATE = ("obs/robot0_eef_pos", "obs/robot0_eef_quat", "obs/robot0_gripper_qpos")
 MIN_PSNR_DB = 38.0
+#: the image cases name their tasks, the twins' differently; the lowdim cases use the env name
+TASKS = ("stack the red cube on the green cube", "stack the red cube on the green cube, mirrored")
+TASKS_OPTIONS = ("--lerobot-task", TASKS[0], "--lerobot-task-mirrored", TASKS[1])
 
 
 def _reader(name: str, version: str, tmp_path_factory) -> dict:
@@ -96,7 +99,7 @@ def export(request, tmp_path_factory):
     source = request.getfixturevalue(name)
     d = tmp_path_factory.mktemp(f"lerobot-{name}-{layout}")
     twin, merged = d / "twin.hdf5", d / "merged.hdf5"
-    fmt = ("--lerobot-format", layout)
+    fmt = ("--lerobot-format", layout, *(TASKS_OPTIONS if name == "stack_images" else ()))
     _cli("mirror", source, twin, "--lerobot", d / "mirror_lr", *fmt, "-q")
     _cli("merge", source, twin, merged, "--lerobot", d / "merge_lr", *fmt, "-q")
     eps = expected_episodes(source, twin)
@@ -127,7 +130,8 @@ def test_layout_and_metadata(export):
     assert len(r["features"]["observation.state"]["names"]) == 9
     assert [e["mirrored"] for e in r["episodes"]] == [e["mirrored"] for e in eps]
     assert [e["source_demo"] for e in r["episodes"]] == [e["name"] for e in eps]
-    assert set(r["tasks"]) == {"Lift" if export["name"] == "lift_lowdim" else "Stack"}
+    tasks = ("Lift", "Lift") if export["name"] == "lift_lowdim" else TASKS
+    assert list(r["tasks"]) == [tasks[e["mirrored"]] for e in eps for _ in e["action"]]
     cams = sorted(eps[0]["cams"])
     assert sorted(r["video_keys"]) == [f"observation.images.{c}" for c in cams]
 
@@ -208,3 +212,22 @@ def test_merge_export_is_the_mirror_export(export):
     for rel in files:
         if rel.as_posix() != "meta/mirrorgen.json":
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+
+
+def test_av1_by_choice(stack_images, lerobot04, tmp_path):
+    """--lerobot-vcodec av1 (SVT-AV1, lerobot's own default codec, at its crf 30) loads in lerobot too."""
+    twin, root = tmp_path / "twin.hdf5", tmp_path / "lr"
+    _cli("mirror", stack_images, twin, "--lerobot", root, "--lerobot-vcodec", "av1", "--lerobot-pix-fmt", "yuv420p",
+         "--lerobot-crf", "30", "-q")
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["features"]["observation.images.agentview"]["info"]["video.codec"] == "av1"
+    eps = expected_episodes(stack_images, twin)
+    np.savez(tmp_path / "expected.npz", **{f"observation.images.{c}/{i}": fr for i, e in enumerate(eps)
+                                           for c, fr in e["cams"].items()})
+    run([lerobot04["python"], READER, root, tmp_path / "expected.npz", tmp_path / "read.npz"], timeout=1800)
+    read = np.load(tmp_path / "read.npz")
+    np.testing.assert_array_equal(read["action"], np.concatenate([e["action"] for e in eps]))
+    for cam in eps[0]["cams"]:
+        db = psnr(read[f"observation.images.{cam}"], np.concatenate([e["cams"][cam] for e in eps]))
+        print(f"\nav1 crf 30 {cam}: PSNR {db:.2f} dB")
+        assert db >= 33, (cam, db)
