@@ -49,7 +49,8 @@ def tree_rss_kb(pid: int) -> int:
 
 
 def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> dict:
-    """``{"seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout", "stderr"}``; raises on failure."""
+    """``{"seconds", "cpu_seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout", "stderr"}``; raises on
+    failure. ``cpu_seconds`` is user + system time of the process and the children it waited for."""
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
             tempfile.NamedTemporaryFile("r", suffix=".rusage") as ru:
         t0 = time.perf_counter()
@@ -64,7 +65,7 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
 
         th = threading.Thread(target=sample, daemon=True)
         th.start()
-        _, status, _ = os.wait4(p.pid, 0)
+        _, status, usage = os.wait4(p.pid, 0)
         seconds = time.perf_counter() - t0
         maxrss_kb = int(ru.read().strip() or 0)
         done.set()
@@ -75,8 +76,8 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
         stdout, stderr = out.read().decode(errors="replace"), err.read().decode(errors="replace")
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {p.returncode}:\n{stderr[-2000:]}")
-    return {"seconds": seconds, "maxrss_mb": maxrss_kb / 1024, "tree_rss_mb": peak[0] / 1024,
-            "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
+    return {"seconds": seconds, "cpu_seconds": usage.ru_utime + usage.ru_stime, "maxrss_mb": maxrss_kb / 1024,
+            "tree_rss_mb": peak[0] / 1024, "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
 
 
 def _launch(argv: list[str]) -> int:

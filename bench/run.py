@@ -108,8 +108,10 @@ def bench_lerobot(src: Path, work: Path, repeats: int, log) -> dict:
         for name, mode in cases.items():
             _clean(out)
             runs[name].append(_timed(name, [PY, "-m", "bench.lerobot", mode, str(src), str(out)], log))
+            log(f"  {'':<28} {runs[name][-1]['cpu_seconds']:7.2f} s CPU")
     _clean(out)
-    return {k: _summary(v) for k, v in runs.items()}
+    return {k: {**_summary(v), "cpu_seconds_median": statistics.median(r["cpu_seconds"] for r in v),
+                "cpu_seconds": [round(r["cpu_seconds"], 3) for r in v]} for k, v in runs.items()}
 
 
 def bench_memory(src: Path, work: Path, log) -> dict:
@@ -174,8 +176,9 @@ def bench_replay(twin: Path, work: Path, n: int, n_render: int, log, repeats: in
 
 def _ratios(m: dict, replay: dict | None, lerobot: dict | None = None) -> dict:
     out = {}
-    if lerobot:
-        out["lerobot"] = lerobot["lerobot_export"]["seconds_median"] / lerobot["lerobot_floor"]["seconds_median"]
+    if lerobot:   # CPU time: both run on one core, and wall time on a shared machine is others' load too
+        out["lerobot"] = lerobot["lerobot_export"]["cpu_seconds_median"] / lerobot["lerobot_floor"]["cpu_seconds_median"]
+        out["lerobot_wall"] = lerobot["lerobot_export"]["seconds_median"] / lerobot["lerobot_floor"]["seconds_median"]
     if m:
         out["mirror"] = m["mirror"]["seconds_median"] / m["copy_floor"]["seconds_median"]
         out["mirror_zarr"] = m["mirror_zarr"]["seconds_median"] / m["zarr_floor"]["seconds_median"]
@@ -293,8 +296,10 @@ def print_table(r: dict, log) -> None:
             m["mirror"]["seconds_median"], "mirror_workers")
     lr = r.get("lerobot")
     if lr:
-        row(f"--lerobot export ({inp['demos']} demos)", lr["lerobot_export"]["seconds_median"],
-            lr["lerobot_floor"]["seconds_median"], "lerobot")
+        row(f"--lerobot export ({inp['demos']} demos), CPU s", lr["lerobot_export"]["cpu_seconds_median"],
+            lr["lerobot_floor"]["cpu_seconds_median"], "lerobot")
+        log(f"{'  (wall s)':<34}{lr['lerobot_export']['seconds_median']:>9.2f}{lr['lerobot_floor']['seconds_median']:>9.2f}"
+            f"{r['ratios']['lerobot_wall']:>8.2f}")
     rp = r.get("replay")
     if rp:
         row("validate --replay, per demo", rp["validate"]["per_demo_median"], rp["bare"]["per_demo_median"], "replay")

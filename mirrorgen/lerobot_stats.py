@@ -32,18 +32,23 @@ QUANTILE_KEYS = tuple(f"q{int(q * 100):02d}" for q in QUANTILES)
 HISTOGRAM_BINS = 5000
 
 
-def _quantile(hist: np.ndarray, edges: np.ndarray, target: float) -> float:
+def _quantiles(hist: np.ndarray, edges: np.ndarray, count: int) -> list[float]:
+    """Each of QUANTILES read off one histogram, interpolating linearly inside its bin."""
     cumsum = np.cumsum(hist)
-    i = int(np.searchsorted(cumsum, target))
-    if i == 0:
-        return float(edges[0])
-    if i >= len(cumsum):
-        return float(edges[-1])
-    before = cumsum[i - 1]
-    inside = cumsum[i] - before
-    if inside == 0:
-        return float(edges[i])
-    return float(edges[i] + (target - before) / inside * (edges[i + 1] - edges[i]))
+    out = []
+    for q in QUANTILES:
+        target = q * count
+        i = int(np.searchsorted(cumsum, target))
+        if i == 0:
+            out.append(float(edges[0]))
+        elif i >= len(cumsum):
+            out.append(float(edges[-1]))
+        elif cumsum[i] == cumsum[i - 1]:
+            out.append(float(edges[i]))
+        else:
+            before = cumsum[i - 1]
+            out.append(float(edges[i] + (target - before) / (cumsum[i] - before) * (edges[i + 1] - edges[i])))
+    return out
 
 
 def _columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
@@ -62,8 +67,8 @@ def _columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
     for j in range(x.shape[1]):
         edges = np.linspace(out["min"][j] - 1e-10, out["max"][j] + 1e-10, HISTOGRAM_BINS + 1)
         hist, _ = np.histogram(x[:, j], bins=edges)
-        for q, key in zip(QUANTILES, QUANTILE_KEYS):
-            quantiles[key].append(_quantile(hist, edges, q * x.shape[0]))
+        for key, value in zip(QUANTILE_KEYS, _quantiles(hist, edges, x.shape[0])):
+            quantiles[key].append(value)
     out.update({key: np.asarray(v) for key, v in quantiles.items()})
     return out
 
@@ -73,7 +78,9 @@ def _uint8_columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
     numbers (a value's histogram bin is the bin of every pixel with that value), without
     sorting millions of pixels."""
     values = np.arange(256, dtype=np.float64)
-    counts = [np.bincount(x[:, j], minlength=256).astype(np.float64) for j in range(x.shape[1])]
+    channels = x.shape[1]
+    shifted = x.astype(np.int32) + np.arange(channels, dtype=np.int32) * 256   # one bincount for all channels
+    counts = list(np.bincount(shifted.ravel(), minlength=256 * channels).astype(np.float64).reshape(channels, 256))
     present = [np.flatnonzero(c) for c in counts]
     out = {"min": np.array([p[0] for p in present], dtype=np.uint8),
            "max": np.array([p[-1] for p in present], dtype=np.uint8)}
@@ -87,8 +94,8 @@ def _uint8_columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
         edges = np.linspace(float(out["min"][j]) - 1e-10, float(out["max"][j]) + 1e-10, HISTOGRAM_BINS + 1)
         bins = np.clip(np.searchsorted(edges, values[present[j]], side="right") - 1, 0, HISTOGRAM_BINS - 1)
         hist = np.bincount(bins, weights=c[present[j]], minlength=HISTOGRAM_BINS)
-        for q, key in zip(QUANTILES, QUANTILE_KEYS):
-            quantiles[key].append(_quantile(hist, edges, q * n))
+        for key, value in zip(QUANTILE_KEYS, _quantiles(hist, edges, n)):
+            quantiles[key].append(value)
     out.update({key: np.asarray(v) for key, v in quantiles.items()})
     return out
 

@@ -163,6 +163,16 @@ class LeRobotWriter:
         """One episode from a demo's arrays by HDF5 path (``actions``, ``obs/<key>``, ``states``)."""
         if self._closed:
             raise MirrorgenError("the LeRobot writer is already closed", file=str(self.path))
+        if self.n_episodes == 0:   # cameras the mirror dropped (--drop) are not exported
+            kept = {k: p for k, p in self.plan.camera_paths.items() if p in arrays}
+            self.plan.cameras = {k: v for k, v in self.plan.cameras.items() if k in kept}
+            self.plan.camera_paths = kept
+            self.videos = self.settings.images == "video" and bool(kept)
+        for path in ["actions", *self.plan.state_keys, *self.plan.camera_paths.values()]:
+            if path not in arrays:
+                raise MirrorgenError("the LeRobot export needs this key, but the episode has none (dropped?)",
+                                     file=str(self.path), demo=source, key=path,
+                                     hint="keep it, or leave it out of --lerobot-state")
         index = self.n_episodes
         columns = self._columns(arrays, index, mirrored, source)
         length = len(columns["frame_index"])
@@ -410,6 +420,7 @@ class LeRobotWriter:
 def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     """``np.savez_compressed`` with a fixed entry date (numpy stamps the current time), so the
     same episode gives the same bytes; ``np.load`` reads it."""
+    import io
     import zipfile
 
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
@@ -417,8 +428,9 @@ def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
-            with zf.open(info, "w", force_zip64=True) as out:
-                np.lib.format.write_array(out, np.asanyarray(value), allow_pickle=False)
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+            zf.writestr(info, buf.getvalue(), compresslevel=1)
 
 
 def _umask() -> int:

@@ -91,6 +91,17 @@ def test_image_features_and_chosen_state(stack_images, tmp_path):
     assert sorted(set(table.column("task_index").to_pylist())) == [0, 1]
 
 
+def test_dropped_camera_is_not_exported(stack_images, tmp_path):
+    root = tmp_path / "lr"
+    r = run("mirror", stack_images, tmp_path / "twin.hdf5", "--drop", "obs/agentview_image", "--lerobot", root, "-q")
+    assert r.returncode == 0, r.stderr
+    info = json.loads((root / "meta/info.json").read_text())
+    assert [k for k in info["features"] if k.startswith("observation.images.")] == [
+        "observation.images.robot0_eye_in_hand"]
+    assert not (root / "videos/observation.images.agentview").exists()
+    assert_complete(root, info["total_episodes"])
+
+
 def test_sim_states_and_model_file_beside_the_data(lift_lowdim, tmp_path):
     import h5py
 
