@@ -65,12 +65,26 @@ def _columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
     out["count"] = np.array([count])
     quantiles = {key: [] for key in QUANTILE_KEYS}
     for j in range(x.shape[1]):
-        edges = np.linspace(out["min"][j] - 1e-10, out["max"][j] + 1e-10, HISTOGRAM_BINS + 1)
-        hist, _ = np.histogram(x[:, j], bins=edges)
+        # numpy's equal-width path: the same bins as np.linspace(lo, hi, 5001) edges, without sorting
+        hist, edges = np.histogram(x[:, j], bins=HISTOGRAM_BINS,
+                                   range=(out["min"][j] - 1e-10, out["max"][j] + 1e-10))
         for key, value in zip(QUANTILE_KEYS, _quantiles(hist, edges, x.shape[0])):
             quantiles[key].append(value)
     out.update({key: np.asarray(v) for key, v in quantiles.items()})
     return out
+
+
+def _value_counts(x: np.ndarray) -> list[np.ndarray]:
+    """How often each of the 256 values occurs in each uint8 column. OpenCV's histogram is
+    several times faster than numpy's bincount here; it counts in float32, exact below 2**24
+    pixels, which every sample of lerobot's size (<= 10 000 frames of <= 300 px) is."""
+    if x.shape[0] < 1 << 24 and x.shape[1] <= 512:
+        import cv2
+
+        image = np.ascontiguousarray(x).reshape(-1, 1, x.shape[1])
+        return [cv2.calcHist([image], [j], None, [256], [0, 256]).ravel().astype(np.float64)
+                for j in range(x.shape[1])]
+    return [np.bincount(x[:, j], minlength=256).astype(np.float64) for j in range(x.shape[1])]
 
 
 def _uint8_columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
@@ -78,9 +92,7 @@ def _uint8_columns_stats(x: np.ndarray, count: int) -> dict[str, np.ndarray]:
     numbers (a value's histogram bin is the bin of every pixel with that value), without
     sorting millions of pixels."""
     values = np.arange(256, dtype=np.float64)
-    channels = x.shape[1]
-    shifted = x.astype(np.int32) + np.arange(channels, dtype=np.int32) * 256   # one bincount for all channels
-    counts = list(np.bincount(shifted.ravel(), minlength=256 * channels).astype(np.float64).reshape(channels, 256))
+    counts = _value_counts(x)
     present = [np.flatnonzero(c) for c in counts]
     out = {"min": np.array([p[0] for p in present], dtype=np.uint8),
            "max": np.array([p[-1] for p in present], dtype=np.uint8)}

@@ -147,7 +147,7 @@ def encode_episode(frames: np.ndarray, settings: VideoSettings) -> EncodedEpisod
     packets = []
     for i, frame in enumerate(frames):
         vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
-        vf.pts, vf.time_base = i, ctx.time_base
+        vf.pts = i   # in the encoder's time base, 1/fps
         packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(vf)]
     packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(None)]
     return EncodedEpisode(bytes(ctx.extradata or b""), tuple(packets), width, height)
