@@ -23,7 +23,6 @@ about 36-37 dB there.
 """
 from __future__ import annotations
 
-import io
 import multiprocessing as mp
 import os
 from collections import deque
