@@ -141,8 +141,15 @@ def _publish(tmp: Path, target: Path, *, overwrite: bool, directory: bool) -> No
     """Move the finished temporary to ``target``. Without ``overwrite`` this never replaces an
     output another run published meanwhile: exactly one of two concurrent runs succeeds."""
     if overwrite:
-        if directory and target.exists():
-            _remove(target)
+        if directory and (target.exists() or target.is_symlink()):
+            # rename the old output aside first: a kill while it is being deleted must not leave
+            # a half-deleted directory at the target (the aside is a temporary the next run cleans)
+            aside = target.parent / f".{target.name}{TMP_MARK}{os.getpid()}-old"
+            _remove(aside)
+            os.rename(target, aside)
+            os.replace(tmp, target)
+            _remove(aside)
+            return
         os.replace(tmp, target)
         return
     if target.exists() or target.is_symlink():
