@@ -59,9 +59,10 @@ MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400}
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
 #: +x, so y > 0 is the robot's left.
 SIDE_Y_RANGES = {
-    "Lift": {  # default UniformRandomSampler y_range (-0.03, 0.03)
-        "left": {"ObjectSampler": (0.005, 0.03)},
-        "right": {"ObjectSampler": (-0.03, -0.005)},
+    "Lift": {  # default UniformRandomSampler y_range (-0.03, 0.03): a side of it is 1-6 cm from the
+        # other, too close for a policy to need the other side's demos; a clear side instead
+        "left": {"ObjectSampler": (0.08, 0.18)},
+        "right": {"ObjectSampler": (-0.18, -0.08)},
     },
     "Stack": {  # default (-0.08, 0.08), both cubes in one sampler
         "left": {"ObjectSampler": (0.01, 0.08)},
