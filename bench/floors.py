@@ -73,7 +73,7 @@ class _ZarrFloor:
     def __init__(self, path: str, src: str):
         import zarr
 
-        from mirrorgen import zarr_store as zs
+        from mirrorgen.io import zarr_store as zs
 
         with h5py.File(src, "r") as f:
             first = f["data"][next(iter(f["data"]))]

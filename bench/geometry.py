@@ -15,10 +15,10 @@ import time
 import numpy as np
 
 from mirrorgen import __version__
-from mirrorgen.actions import mirror_osc_pose_delta
-from mirrorgen.joints import mirror_joint_cos_sin, mirror_joint_positions
-from mirrorgen.poses import mirror_pos_quat_xyzw
-from mirrorgen.reflection import Plane
+from mirrorgen.geometry.actions import mirror_osc_pose_delta
+from mirrorgen.geometry.joints import mirror_joint_cos_sin, mirror_joint_positions
+from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
+from mirrorgen.geometry.reflection import Plane
 
 
 

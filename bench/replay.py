@@ -22,7 +22,7 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     import h5py
 
-    from mirrorgen import dataset
+    from mirrorgen.io import dataset
     from mirrorgen.validators.envs import make_env
 
     with h5py.File(path, "r") as f:

@@ -35,8 +35,8 @@ def inspect_command(path, normal, point, camera, rules, drop, object_layout, cen
       mirrorgen inspect demo.hdf5 --json | jq .problems
     """
     from mirrorgen.cli.mirror_cmd import parse_vector
-    from mirrorgen.inspection import inspect_dataset
-    from mirrorgen.twin import MirrorOptions
+    from mirrorgen.commands.inspect import inspect_dataset
+    from mirrorgen.commands.twin import MirrorOptions
 
     setup_logging(verbose, quiet)
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),

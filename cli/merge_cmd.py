@@ -46,7 +46,7 @@ def merge_command(source, twin, output, zarr_path, image_codec, filter_keys, no_
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --filter-key few=50,10 --zarr merged.zarr
     """
-    from mirrorgen.merge import MergeOptions, merge_files, parse_filter_key
+    from mirrorgen.commands.merge import MergeOptions, merge_files, parse_filter_key
 
     setup_logging(verbose, quiet)
     options = MergeOptions(overwrite=overwrite, check_digest=not no_check,

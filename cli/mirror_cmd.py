@@ -49,7 +49,7 @@ def mirror_command(source, output, zarr_path, image_codec, normal, point, camera
       mirrorgen mirror demo.hdf5 twin.hdf5 --zarr merged.zarr
       mirrorgen mirror demo.hdf5 twin.hdf5 --drop obs/robot0_proprio-state
     """
-    from mirrorgen.twin import MirrorOptions, mirror_file
+    from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
     setup_logging(verbose, quiet)
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),

@@ -53,7 +53,7 @@ def preview_command(source, twin, output, demo, steps, at, fps, panel_size, flip
       mirrorgen preview demo.hdf5 twin.hdf5 --at 0,30,60 -o preview.jpg
       mirrorgen preview demo.hdf5 twin.hdf5 --demo demo_3 -o preview.mp4 --fps 20
     """
-    from mirrorgen.preview import PreviewOptions, write_preview
+    from mirrorgen.commands.preview import PreviewOptions, write_preview
 
     setup_logging(verbose, quiet)
     options = PreviewOptions(demo=demo, steps=steps, at=_parse_at(at), fps=fps, panel_size=panel_size,

@@ -12,7 +12,7 @@ from mirrorgen.errors import MirrorgenError, UsageError
 
 
 def _write_report(path, report) -> None:
-    from mirrorgen.atomic import atomic_output
+    from mirrorgen.io.atomic import atomic_output
 
     with atomic_output(path, overwrite=True) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2, default=str))
@@ -87,7 +87,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
             # a [validate] table in mirrorgen.toml holds replay settings: the static check ignores them
             if value and ctx.get_parameter_source(name) != ParameterSource.DEFAULT_MAP:
                 raise UsageError(f"{flag} needs --replay")
-        from mirrorgen.validation import ValidationFailed, first_failure_line, summary_lines, validate_file
+        from mirrorgen.commands.validate import ValidationFailed, first_failure_line, summary_lines, validate_file
 
         report = validate_file(twin, source, progress=not quiet)
         if report_path:
@@ -115,7 +115,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
                              hint="install the simulator extra: pip install 'mirrorgen[sim]'") from None
     demos = None
     if limit is not None:
-        from mirrorgen import dataset
+        from mirrorgen.io import dataset
 
         with dataset.open_dataset(twin) as f:
             demos = dataset.demo_names(f)[:limit]
@@ -133,7 +133,7 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     elif not quiet:
         click.echo("\n".join(summary_lines(report)), err=True)
     if min_success_rate is not None and report["success_rate"] < min_success_rate:
-        from mirrorgen.validation import BelowSuccessRate
+        from mirrorgen.commands.validate import BelowSuccessRate
 
         raise BelowSuccessRate(f"mirrored open-loop success rate {report['success_rate']:.1%} is below "
                                f"--min-success-rate {min_success_rate:.1%}", file=str(twin))

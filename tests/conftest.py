@@ -185,7 +185,7 @@ def lift_lowdim(request, tmp_path_factory) -> Path:
 def twins(request, tmp_path_factory):
     """Recording fixture name -> (source, twin, twin of the twin) paths, mirrored with default
     settings once per session and shared by every test that reads twins."""
-    from mirrorgen.twin import mirror_file
+    from mirrorgen.commands.twin import mirror_file
 
     cache: dict[str, tuple[Path, Path, Path]] = {}
 

@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from mirrorgen.atomic import TMP_MARK, atomic_output
+from mirrorgen.io.atomic import TMP_MARK, atomic_output
 from mirrorgen.errors import MirrorgenError
 
 
@@ -54,7 +54,7 @@ def test_sigkill_leaves_no_output_and_next_run_cleans_up(tmp_path):
     target = tmp_path / "out.hdf5"
     code = textwrap.dedent(f"""
         import os, time
-        from mirrorgen.atomic import atomic_output
+        from mirrorgen.io.atomic import atomic_output
         with atomic_output({str(target)!r}) as tmp:
             tmp.write_bytes(b"partial")
             print("writing", flush=True)

@@ -1,4 +1,4 @@
-"""Off-centre camera centring (mirrorgen.centring): image roll, pinhole projection, mirror planes.
+"""Off-centre camera centring (mirrorgen.scene.centring): image roll, pinhole projection, mirror planes.
 
 Pure tests use a synthetic camera or a tiny MJCF; the ``sim`` tests check the pixel convention
 against real robosuite 1.4.1 renders (coloured marker centroids), robosuite's own camera
@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from mirrorgen.centring import (
+from mirrorgen.scene.centring import (
     PinholeCamera,
     camera_from_model,
     camera_mirror_plane,
@@ -27,7 +27,7 @@ from mirrorgen.centring import (
     roll_images,
 )
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane
+from mirrorgen.geometry.reflection import Plane
 
 
 

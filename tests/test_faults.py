@@ -24,7 +24,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from mirrorgen.atomic import TMP_MARK
+from mirrorgen.io.atomic import TMP_MARK
 
 pytestmark = pytest.mark.sim
 
@@ -69,7 +69,7 @@ def assert_complete(out: Path, zarr: Path | None, n: int) -> None:
             for d in f["data"]:
                 f[f"data/{d}/actions"][()]
     if zarr is not None and zarr.exists():
-        from mirrorgen.zarr_store import store_summary
+        from mirrorgen.io.zarr_store import store_summary
 
         s = store_summary(zarr)
         assert s["n_episodes"] == 2 * n and s["n_mirrored"] == n
@@ -215,7 +215,7 @@ def test_atomic_output_exactly_one_winner(tmp_path):
     target = tmp_path / "out.bin"
     code = (
         "import sys, time\n"
-        "from mirrorgen.atomic import atomic_output\n"
+        "from mirrorgen.io.atomic import atomic_output\n"
         "from mirrorgen.errors import MirrorgenError\n"
         "start = float(sys.argv[1]); tag = sys.argv[2].encode()\n"
         f"target = {str(target)!r}\n"

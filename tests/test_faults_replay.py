@@ -35,9 +35,9 @@ import h5py
 import numpy as np
 import pytest
 
-from mirrorgen.atomic import TMP_MARK
-from mirrorgen.checkpoint import CHECKPOINT_MARK
-from mirrorgen.twin import mirror_file
+from mirrorgen.io.atomic import TMP_MARK
+from mirrorgen.io.checkpoint import CHECKPOINT_MARK
+from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim
 

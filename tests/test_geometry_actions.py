@@ -4,17 +4,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mirrorgen.actions import (
+from mirrorgen.geometry.actions import (
     mirror_osc_pose_absolute,
     mirror_osc_pose_delta,
     mirror_osc_position,
     mirror_osc_position_absolute,
 )
-from mirrorgen.alignment import compute_alignment, tool_flip_from_axis
+from mirrorgen.geometry.alignment import compute_alignment, tool_flip_from_axis
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import mirror_pose_matrices, pose_matrices
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import is_rotation, quat_xyzw_to_matrix, rotvec_to_matrix
+from mirrorgen.geometry.poses import mirror_pose_matrices, pose_matrices
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import is_rotation, quat_xyzw_to_matrix, rotvec_to_matrix
 
 SETTINGS = settings(max_examples=100, deadline=None)
 seeds = st.integers(min_value=0, max_value=2**32 - 1)

@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.joints import (
+from mirrorgen.geometry.joints import (
     joint_mirror_signs,
     mirror_joint_cos_sin,
     mirror_joint_positions,
@@ -13,8 +13,8 @@ from mirrorgen.joints import (
     mirror_parallel_gripper,
     mirror_parallel_gripper_velocities,
 )
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import rotvec_to_matrix
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import rotvec_to_matrix
 
 SETTINGS = settings(max_examples=100, deadline=None)
 seeds = st.integers(min_value=0, max_value=2**32 - 1)

@@ -5,9 +5,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from mirrorgen.alignment import tool_flip_from_axis
+from mirrorgen.geometry.alignment import tool_flip_from_axis
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import (
+from mirrorgen.geometry.poses import (
     invert_pose_matrices,
     mirror_pos_quat_xyzw,
     mirror_pose_matrices,
@@ -15,8 +15,8 @@ from mirrorgen.poses import (
     pose_matrices,
     split_pose_matrices,
 )
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import (
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import (
     is_rotation,
     matrix_to_quat_xyzw,
     matrix_to_rotvec,

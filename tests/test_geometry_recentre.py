@@ -4,10 +4,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mirrorgen.alignment import E, canonical_axis_rotation, compute_alignment, tool_flip_from_axis
+from mirrorgen.geometry.alignment import E, canonical_axis_rotation, compute_alignment, tool_flip_from_axis
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import invert_pose_matrices, mirror_pose_matrices, pose_matrices
-from mirrorgen.recentre import (
+from mirrorgen.geometry.poses import invert_pose_matrices, mirror_pose_matrices, pose_matrices
+from mirrorgen.geometry.recentre import (
     E_H,
     RHO,
     delta_poses,
@@ -17,8 +17,8 @@ from mirrorgen.recentre import (
     relative_poses,
     vec9_to_pose,
 )
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import is_rotation, quat_xyzw_to_matrix, rotation_angle_deg, rotvec_to_matrix
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import is_rotation, quat_xyzw_to_matrix, rotation_angle_deg, rotvec_to_matrix
 
 SETTINGS = settings(max_examples=100, deadline=None)
 seeds = st.integers(min_value=0, max_value=2**32 - 1)

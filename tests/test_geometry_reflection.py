@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
 
 SETTINGS = settings(max_examples=100, deadline=None)
 seeds = st.integers(min_value=0, max_value=2**32 - 1)

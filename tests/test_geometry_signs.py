@@ -6,9 +6,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import is_rotation, quat_xyzw_signs_like, quat_xyzw_w_nonnegative
-from mirrorgen.states import mirror_quat_conjugate_wxyz, quat_wxyz_to_matrix
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import is_rotation, quat_xyzw_signs_like, quat_xyzw_w_nonnegative
+from mirrorgen.scene.states import mirror_quat_conjugate_wxyz, quat_wxyz_to_matrix
 
 SETTINGS = settings(max_examples=100, deadline=None)
 seeds = st.integers(min_value=0, max_value=2**32 - 1)

@@ -90,7 +90,7 @@ def assert_bounded(r: Run) -> None:
 
 
 def assert_complete_twin(out: Path, src: Path, zarr: Path | None = None) -> None:
-    from mirrorgen import dataset
+    from mirrorgen.io import dataset
 
     with h5py.File(src, "r") as s:
         n = len(dataset.demo_names(s))
@@ -101,7 +101,7 @@ def assert_complete_twin(out: Path, src: Path, zarr: Path | None = None) -> None
         for d in names:
             f[f"data/{d}/actions"][()]
     if zarr is not None:
-        from mirrorgen.zarr_store import store_summary
+        from mirrorgen.io.zarr_store import store_summary
 
         summary = store_summary(zarr)
         assert summary["n_episodes"] == 2 * n and summary["n_mirrored"] == n

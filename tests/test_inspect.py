@@ -12,10 +12,10 @@ import pytest
 from click.testing import CliRunner
 
 from mirrorgen.cli.main import main
-from mirrorgen.inspection import inspect_dataset
-from mirrorgen.rotations import quat_xyzw_to_matrix
+from mirrorgen.commands.inspect import inspect_dataset
+from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.samples import sample_path
-from mirrorgen.twin import MirrorOptions, mirror_file
+from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
 
 def cli(*args):
@@ -198,8 +198,8 @@ def test_square_check_all(square_lowdim):
     # the pegs are fixed bodies that mirror reflects in model_file
     assert any("peg" in b for b in info["scene"]["fixed_bodies"]), info["scene"]["fixed_bodies"]
     # the joint-limit slack inspect reports is the minimum of mirror_limit_slack over every demo
-    from mirrorgen.scene import SceneModel
-    from mirrorgen.states import mirror_limit_slack
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_limit_slack
 
     with h5py.File(square_lowdim, "r") as f:
         scene = SceneModel.from_xml(f["data/demo_0"].attrs["model_file"])

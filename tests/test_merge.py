@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from mirrorgen.errors import MirrorgenError, UsageError
-from mirrorgen.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
-from mirrorgen.twin import file_digest, mirror_file
+from mirrorgen.commands.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
+from mirrorgen.commands.twin import file_digest, mirror_file
 
 sim = pytest.mark.sim
 
@@ -298,7 +298,7 @@ def test_inputs_are_never_written(pairs, tmp_path):
 
 @sim
 def test_zarr_from_the_merged_file(pairs, tmp_path):
-    from mirrorgen.zarr_store import read_episode, store_summary
+    from mirrorgen.io.zarr_store import read_episode, store_summary
 
     src, twin, _ = pairs("stack_images")
     out, store = tmp_path / "m.hdf5", tmp_path / "m.zarr"
@@ -367,8 +367,8 @@ def test_cli_help_documents_subsets():
 def test_recentred_twin_merges_with_the_originals_recentred_keys(stack_lowdim, tmp_path):
     """A ``--recentre`` twin merges: the originals get the re-centred keys, equal to what ``mirror --zarr`` computes from the originals' own poses, so every merged demo
     has the same keys, as robomimic requires. (The store holds float32: compared to 1e-6.)"""
-    from mirrorgen.twin import MirrorOptions
-    from mirrorgen.zarr_store import read_episode
+    from mirrorgen.commands.twin import MirrorOptions
+    from mirrorgen.io.zarr_store import read_episode
 
     twin, store, merged = tmp_path / "twin.hdf5", tmp_path / "m.zarr", tmp_path / "merged.hdf5"
     mirror_file(stack_lowdim, twin, MirrorOptions(recentre=True), zarr_path=store, progress=False)

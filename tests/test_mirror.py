@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mirrorgen.joints import mirror_joint_positions
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import quat_xyzw_to_matrix, rotation_angle_deg
-from mirrorgen.scene import SceneModel, kinematic_model
-from mirrorgen.twin import MirrorOptions, mirror_file
+from mirrorgen.geometry.joints import mirror_joint_positions
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import quat_xyzw_to_matrix, rotation_angle_deg
+from mirrorgen.scene.model import SceneModel, kinematic_model
+from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
 pytestmark = pytest.mark.sim
 PLANE = Plane.world_y()
@@ -225,7 +225,7 @@ def recentred(stack_images, tmp_path_factory):
 
 
 def test_zarr_store_equals_the_hdf5_files_episode_by_episode(recentred):
-    from mirrorgen.zarr_store import read_episode, store_summary
+    from mirrorgen.io.zarr_store import read_episode, store_summary
 
     src, twin, store = recentred
     summary = store_summary(store)
@@ -252,8 +252,8 @@ def test_zarr_store_equals_the_hdf5_files_episode_by_episode(recentred):
 
 
 def test_recentred_twin_vectors_are_rho_times_the_originals(recentred):
-    from mirrorgen.recentre import RHO
-    from mirrorgen.zarr_store import read_episode
+    from mirrorgen.geometry.recentre import RHO
+    from mirrorgen.io.zarr_store import read_episode
 
     src, _, store = recentred
     with h5py.File(src, "r") as fs:
@@ -279,7 +279,7 @@ def test_recentred_targets_match_the_simulator_controller_goals(stack_lowdim, re
     its first goal from a kinematic snapshot of the noise-free reset posture, not from
     ``states[0]`` (a robosuite quirk, see ``validators/record.py``); every later goal is
     computed from the current pose, as ``osc_targets`` does for every step."""
-    from mirrorgen.controller_targets import osc_targets
+    from mirrorgen.geometry.controller_targets import osc_targets
     from mirrorgen.validators.record import load_model_xml, reset_to_state
 
     env = replay_env(stack_lowdim)
@@ -359,8 +359,8 @@ def test_workers_write_the_same_file_structure_and_compression(stack_images, tmp
 
 
 def test_centre_rolls_then_flips_and_writes_the_centred_source(stack_images, tmp_path):
-    from mirrorgen.centring import camera_from_model, project_points, roll_images
-    from mirrorgen.zarr_store import read_episode
+    from mirrorgen.scene.centring import camera_from_model, project_points, roll_images
+    from mirrorgen.io.zarr_store import read_episode
 
     twin, centred_src, store = tmp_path / "twin.hdf5", tmp_path / "centred.hdf5", tmp_path / "m.zarr"
     mirror_file(stack_images, twin, MirrorOptions(centre="agentview"), centred_source=centred_src,
@@ -401,7 +401,7 @@ def _with_controller(src, dst, ctype, delta, make_actions):
 
 @pytest.mark.parametrize("ctype,delta", [("OSC_POSE", False), ("OSC_POSITION", True), ("OSC_POSITION", False)])
 def test_other_action_spaces_mirror_by_their_definition(lift_lowdim, tmp_path, ctype, delta):
-    from mirrorgen.rotations import matrix_to_rotvec, rotvec_to_matrix
+    from mirrorgen.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
     def make(g):
         a, pos = g["actions"][()], g["obs/robot0_eef_pos"][()]

@@ -15,9 +15,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mirrorgen.controller_targets import osc_targets
-from mirrorgen.scene import kinematic_model
-from mirrorgen.twin import mirror_file
+from mirrorgen.geometry.controller_targets import osc_targets
+from mirrorgen.scene.model import kinematic_model
+from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim
 

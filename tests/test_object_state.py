@@ -1,4 +1,4 @@
-"""``obs/object`` layouts and their mirror (:mod:`mirrorgen.object_state`).
+"""``obs/object`` layouts and their mirror (:mod:`mirrorgen.scene.object_state`).
 
 Pure tests check the algebra (involution, unit quaternions, the relative-pose derivation for
 off-origin frames, errors). Sim tests build the *physically* mirrored robosuite state by hand
@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.object_state import (
+from mirrorgen.scene.object_state import (
     KIND_WIDTHS,
     ObjectLayout,
     known_object_layouts,
@@ -24,7 +24,7 @@ from mirrorgen.object_state import (
     load_object_layout,
     mirror_object_obs, sensor_quat_bodies,
 )
-from mirrorgen.reflection import Plane
+from mirrorgen.geometry.reflection import Plane
 
 QUAT_KINDS = ("world_quat", "eef_frame_quat")
 

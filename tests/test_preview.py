@@ -1,4 +1,4 @@
-"""`mirrorgen preview`: pictures and videos of a demo beside its twin (mirrorgen.preview).
+"""`mirrorgen preview`: pictures and videos of a demo beside its twin (mirrorgen.commands.preview).
 
 Everything runs on the shipped sample (3 Stack demos, agentview + eye-in-hand 84x84) and its
 twin made with ``mirror_file``; no simulator recording. The projection of the end-effector path
@@ -19,12 +19,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from mirrorgen.centring import camera_from_model, project_points
+from mirrorgen.scene.centring import camera_from_model, project_points
 from mirrorgen.errors import UsageError
-from mirrorgen.preview import PreviewOptions, panel_boxes, scaled_pixels, time_steps, write_preview
+from mirrorgen.commands.preview import PreviewOptions, panel_boxes, scaled_pixels, time_steps, write_preview
 from mirrorgen.samples import sample_path
-from mirrorgen.scene import kinematic_model
-from mirrorgen.twin import mirror_file
+from mirrorgen.scene.model import kinematic_model
+from mirrorgen.commands.twin import mirror_file
 
 SAMPLE = sample_path()
 CAMERAS = ("agentview", "robot0_eye_in_hand")

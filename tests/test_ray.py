@@ -93,9 +93,9 @@ def test_mirror_on_ray_gives_the_local_bytes(request, ray_address, tmp_path, nam
 
 
 def test_chunks_of_several_demos_come_back_in_order(lift_lowdim, ray_address):
-    from mirrorgen import dataset
+    from mirrorgen.io import dataset
     from mirrorgen.executor import ordered_map
-    from mirrorgen.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
+    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
 
     builder = TwinBuilder(lift_lowdim, MirrorOptions())
     with dataset.open_dataset(lift_lowdim) as f:
@@ -112,7 +112,7 @@ def test_chunks_of_several_demos_come_back_in_order(lift_lowdim, ray_address):
 
 
 def test_replay_on_ray_gives_the_local_kept_file_and_report(lift_lowdim, ray_address, tmp_path):
-    from mirrorgen.twin import mirror_file
+    from mirrorgen.commands.twin import mirror_file
 
     twin = tmp_path / "twin.hdf5"
     mirror_file(lift_lowdim, twin, progress=False)
@@ -150,10 +150,10 @@ def test_an_error_inside_a_ray_task_is_the_same_one_line(lift_lowdim, ray_addres
 
 
 def test_a_mirrorgen_version_mismatch_on_a_node_is_one_clear_error(lift_lowdim, ray_address):
-    from mirrorgen import dataset
+    from mirrorgen.io import dataset
     from mirrorgen.errors import MirrorgenError
     from mirrorgen.executor import _ray_chunk, _ray_result
-    from mirrorgen.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
+    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
 
     builder = TwinBuilder(lift_lowdim, MirrorOptions())
     with dataset.open_dataset(lift_lowdim) as f:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.robomimic_writer import RobomimicWriter
+from mirrorgen.io.robomimic_writer import RobomimicWriter
 
 from conftest import FIXTURE_SPECS, HAVE_ROBOSUITE
 

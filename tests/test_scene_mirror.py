@@ -14,11 +14,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mirrorgen.actions import mirror_osc_pose_delta
+from mirrorgen.geometry.actions import mirror_osc_pose_delta
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane
-from mirrorgen.scene import SceneModel
-from mirrorgen.states import (mirror_free_pose_wxyz, mirror_limit_slack, mirror_model_xml, mirror_states,
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.states import (mirror_free_pose_wxyz, mirror_limit_slack, mirror_model_xml, mirror_states,
                               object_symmetry_normals, quat_wxyz_to_matrix)
 
 PANDA_S = [-1, 1, -1, 1, -1, 1, -1]
@@ -136,7 +136,7 @@ def test_core_does_not_import_robosuite():
     import sys
 
     code = ("import sys; sys.modules['robosuite'] = None\n"
-            "import mirrorgen.scene, mirrorgen.states\n"
+            "import mirrorgen.scene.model, mirrorgen.scene.states\n"
             "assert 'robosuite' not in [m.split('.')[0] for m in sys.modules if sys.modules[m] is not None]")
     subprocess.run([sys.executable, "-c", code], check=True)
 

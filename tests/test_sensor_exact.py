@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mirrorgen.object_state import load_object_layout
+from mirrorgen.scene.object_state import load_object_layout
 
 pytestmark = pytest.mark.sim
 

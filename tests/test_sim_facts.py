@@ -18,10 +18,10 @@ import pytest
 pytestmark = pytest.mark.sim
 suite = pytest.importorskip("robosuite")
 
-from mirrorgen.actions import mirror_osc_pose_delta  # noqa: E402
-from mirrorgen.joints import joint_mirror_signs, mirror_joint_positions, mirror_parallel_gripper  # noqa: E402
-from mirrorgen.reflection import Plane  # noqa: E402
-from mirrorgen.rotations import quat_xyzw_to_matrix, rotation_angle_deg  # noqa: E402
+from mirrorgen.geometry.actions import mirror_osc_pose_delta  # noqa: E402
+from mirrorgen.geometry.joints import joint_mirror_signs, mirror_joint_positions, mirror_parallel_gripper  # noqa: E402
+from mirrorgen.geometry.reflection import Plane  # noqa: E402
+from mirrorgen.geometry.rotations import quat_xyzw_to_matrix, rotation_angle_deg  # noqa: E402
 
 PANDA_S = np.array([-1, 1, -1, 1, -1, 1, -1])
 STEPS = 60

@@ -14,9 +14,9 @@ import pytest
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
-from mirrorgen.reflection import Plane
-from mirrorgen.scene import SceneModel
-from mirrorgen.states import conjugate_axis, mirror_states, object_symmetry_normals
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.states import conjugate_axis, mirror_states, object_symmetry_normals
 
 pytestmark = pytest.mark.sim
 

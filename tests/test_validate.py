@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mirrorgen.twin import mirror_file
+from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim
 N_REPLAY = 10  # demos replayed per task (test time)

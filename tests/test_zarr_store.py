@@ -25,10 +25,10 @@ import numpy as np
 import pytest
 import zarr
 
-from mirrorgen import zarr_store
-from mirrorgen.atomic import TMP_MARK
+from mirrorgen.io import zarr_store
+from mirrorgen.io.atomic import TMP_MARK
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
+from mirrorgen.io.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
 
 sys.path.insert(0, str(Path(__file__).parent))
 from venvs import Unavailable, cached_env, env_python, pip, run  # noqa: E402
@@ -566,7 +566,7 @@ def test_zarr2_reads_jpeg2k_images(zarr2_env, jpeg2k_writer, tmp_path):
         import json, sys
         sys.path.insert(0, {str(REPO)!r})
         import numpy as np
-        from mirrorgen.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
+        from mirrorgen.io.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
         npz = np.load({str(data)!r})
         n = {len(episodes)}
         episodes = [{{k.split("/", 1)[1]: npz[k] for k in npz.files if k.split("/")[0] == str(i)}} for i in range(n)]
@@ -626,7 +626,7 @@ def test_zarr2_reads_the_store_mirror_writes(zarr2_env, stack_images, tmp_path):
     diffusion policy's ReplayBuffer reads it, episode by episode equal to the HDF5 files."""
     import h5py
 
-    from mirrorgen.twin import mirror_file
+    from mirrorgen.commands.twin import mirror_file
 
     twin, store = tmp_path / "twin.hdf5", tmp_path / "merged.zarr.zip"
     mirror_file(stack_images, twin, zarr_path=store, progress=False)
@@ -652,7 +652,7 @@ def test_zarr2_reads_the_store_merge_writes(zarr2_env, stack_images, tmp_path):
     ReplayBuffer reads it: one episode per demo of the merged HDF5 file, in its order, equal."""
     import h5py
 
-    from mirrorgen.twin import mirror_file
+    from mirrorgen.commands.twin import mirror_file
 
     twin, merged, store = tmp_path / "twin.hdf5", tmp_path / "merged.hdf5", tmp_path / "merged.zarr"
     mirror_file(stack_images, twin, progress=False)

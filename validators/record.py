@@ -32,7 +32,7 @@ import numpy as np
 
 from mirrorgen import __version__ as MIRRORGEN_VERSION
 from mirrorgen.errors import MirrorgenError, UsageError
-from mirrorgen.robomimic_writer import RobomimicWriter
+from mirrorgen.io.robomimic_writer import RobomimicWriter
 from mirrorgen.validators.envs import env_args_for, import_robosuite, make_env
 from mirrorgen.validators.policies import POLICIES, POLICY_VERSION, make_policy
 

@@ -16,7 +16,7 @@ A demo whose simulation breaks (MuJoCo flags it unstable: ``mjWARN_BADQACC`` and
 which MuJoCo silently resets the state; a non-finite state; any exception from ``env.step``)
 fails with ``error`` in its row, and the run goes on with the next demo in a cleanly reloaded
 (after an exception: rebuilt) environment. Finished demos are checkpointed
-(:mod:`mirrorgen.checkpoint`) so that ``resume=True`` continues an interrupted run.
+(:mod:`mirrorgen.io.checkpoint`) so that ``resume=True`` continues an interrupted run.
 """
 from __future__ import annotations
 
@@ -32,7 +32,8 @@ from typing import Any, Iterator, Sequence
 import h5py
 import numpy as np
 
-from mirrorgen import __version__, dataset
+from mirrorgen import __version__
+from mirrorgen.io import dataset
 from mirrorgen.errors import MirrorgenError, UsageError
 
 log = logging.getLogger("mirrorgen")
@@ -290,8 +291,8 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
 
 
 def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
-    from mirrorgen.scene import SceneModel
-    from mirrorgen.states import mirror_limit_slack
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_limit_slack
 
     cache = {} if cache is None else cache
     key = hash(xml)
@@ -333,7 +334,7 @@ def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str,
 def _notes(env, env_args: dict, xml0: str, plane: dict | None) -> dict[str, Any]:
     """:func:`environment_notes` of a freshly built ``env`` for the twin's first ``model_file``
     and the provenance's mirror plane (``{"normal": ..., "point": ...}``)."""
-    from mirrorgen.scene import SceneModel
+    from mirrorgen.scene.model import SceneModel
 
     scene = None
     try:
@@ -342,7 +343,7 @@ def _notes(env, env_args: dict, xml0: str, plane: dict | None) -> dict[str, Any]
         pass
     mirror_plane = None
     if isinstance(plane, dict):
-        from mirrorgen.reflection import Plane
+        from mirrorgen.geometry.reflection import Plane
 
         mirror_plane = Plane.from_normal_point(plane["normal"], plane["point"])
     return environment_notes(env, env_args, scene, mirror_plane)
@@ -421,7 +422,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     (also written to ``report_path`` as JSON).
 
     Every finished demo is checkpointed beside the primary output (``kept``, else
-    ``report_path``; :mod:`mirrorgen.checkpoint`). ``resume=True`` continues an interrupted run
+    ``report_path``; :mod:`mirrorgen.io.checkpoint`). ``resume=True`` continues an interrupted run
     from there, replaying only the demos it had not finished: KEPT then has the same arrays and
     attributes, and the report the same content, as an uninterrupted run, except the timing
     fields (:data:`TIMING_FIELDS`, each row's ``seconds``, ``settings.workers`` and ``executor``: results do not
@@ -429,10 +430,10 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     or settings changed. A run without ``resume`` discards an earlier run's checkpoint; a
     successful run removes its own.
     """
-    from mirrorgen.checkpoint import Checkpoint
+    from mirrorgen.io.checkpoint import Checkpoint
     from mirrorgen.progress import progress_bar
-    from mirrorgen.robomimic_writer import RobomimicWriter, is_image_array
-    from mirrorgen.validation import read_provenance
+    from mirrorgen.io.robomimic_writer import RobomimicWriter, is_image_array
+    from mirrorgen.commands.validate import read_provenance
     t0 = time.perf_counter()
     if success_at not in SUCCESS_AT:
         raise UsageError(f"--success-at must be one of {', '.join(SUCCESS_AT)}, got {success_at!r}")
@@ -514,7 +515,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
                 writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
                 tf = stack.enter_context(h5py.File(twin, "r"))
             elif kept_published:  # the interrupted run got as far as publishing KEPT
-                from mirrorgen.atomic import clean_stale_temporaries
+                from mirrorgen.io.atomic import clean_stale_temporaries
 
                 clean_stale_temporaries(Path(kept))
             if ckpt is not None and not resumed:
@@ -563,7 +564,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
                          render=render, workers=workers, executor=executor, cameras=cameras,
                          min_success_rate=min_success_rate, t0=t0)
         if report_path is not None:
-            from mirrorgen.atomic import atomic_output
+            from mirrorgen.io.atomic import atomic_output
 
             with atomic_output(report_path, overwrite=True) as tmp:
                 Path(tmp).write_text(json.dumps(report, indent=2, default=str))
@@ -648,7 +649,7 @@ class _Started:
 def _checkpoint_meta(twin: Path, baseline, kept, tasks: list[tuple[str, str, bool]],
                      validation: dict[str, Any]) -> dict[str, Any]:
     """What a run's results depend on; a resume is refused if any of it differs."""
-    from mirrorgen.twin import file_digest
+    from mirrorgen.commands.twin import file_digest
 
     return {
         "twin": str(twin.resolve()), "twin_digest": file_digest(twin),

@@ -42,9 +42,9 @@ import cv2
 import h5py
 import numpy as np
 
-from mirrorgen import dataset
-from mirrorgen.atomic import atomic_output
-from mirrorgen.centring import PinholeCamera, camera_from_model, project_points
+from mirrorgen.io import dataset
+from mirrorgen.io.atomic import atomic_output
+from mirrorgen.scene.centring import PinholeCamera, camera_from_model, project_points
 from mirrorgen.errors import MirrorgenError, UsageError
 
 log = logging.getLogger("mirrorgen")
@@ -171,7 +171,7 @@ def _warn(pair_notes: list[str], message: str) -> None:
 def _check_provenance(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, check_digest: bool,
                       notes: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
     """Warn (not fail) when TWIN does not say it was mirrored from SOURCE; return its plane."""
-    from mirrorgen.twin import _json_attr, file_digest
+    from mirrorgen.commands.twin import _json_attr, file_digest
 
     prov = _json_attr(ft["data"].attrs.get("mirrorgen"))
     if not isinstance(prov, dict) or not isinstance(prov.get("source_digest"), str):

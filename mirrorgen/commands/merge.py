@@ -26,7 +26,7 @@ same lengths, the same keys (shape, dtype) in every demo, and the same ``env_arg
 Demo groups are copied with HDF5's object copy (``h5py.Group.copy``): every dataset keeps
 its dtype, chunks, compression and attributes, bytes are copied without decoding, and only
 one demo is in flight at a time. The output is written beside the target and renamed into
-place (:mod:`mirrorgen.atomic`); the inputs are only ever opened read-only.
+place (:mod:`mirrorgen.io.atomic`); the inputs are only ever opened read-only.
 """
 from __future__ import annotations
 
@@ -44,11 +44,12 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mirrorgen import __version__, dataset
-from mirrorgen.atomic import atomic_output
+from mirrorgen import __version__
+from mirrorgen.io import dataset
+from mirrorgen.io.atomic import atomic_output
 from mirrorgen.errors import MirrorgenError, UsageError
 from mirrorgen.progress import progress_bar
-from mirrorgen.twin import (RECENTRED_KEYS, _copy_attrs, _creation_kwargs, _datasets, _json_attr, episode_arrays,
+from mirrorgen.commands.twin import (RECENTRED_KEYS, _copy_attrs, _creation_kwargs, _datasets, _json_attr, episode_arrays,
                             file_digest)
 
 log = logging.getLogger("mirrorgen")
@@ -150,7 +151,7 @@ def is_recentred_key(path: str) -> bool:
 
 def _recentred_original(twin_ds: h5py.Dataset) -> np.ndarray:
     """An original's re-centred vectors from its twin's: ``RHO`` on the 9 pose entries."""
-    from mirrorgen.recentre import RHO
+    from mirrorgen.geometry.recentre import RHO
 
     x = twin_ds[()]
     out = x.copy()
@@ -334,7 +335,7 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
         tmp = stack.enter_context(atomic_output(output, overwrite=options.overwrite))
         store = None
         if zarr_target is not None:
-            from mirrorgen.zarr_store import ZarrEpisodeWriter
+            from mirrorgen.io.zarr_store import ZarrEpisodeWriter
 
             # entered after the HDF5 temporary: it is finalised first, and if that fails the
             # HDF5 output is discarded too

@@ -38,8 +38,8 @@ import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.joints import joint_mirror_signs
-from mirrorgen.reflection import Plane, angle_between_planes_deg
+from mirrorgen.geometry.joints import joint_mirror_signs
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 
 __all__ = [
     "KNOWN_INIT_QPOS",
@@ -407,7 +407,7 @@ def choose_axis(axes, local_normal) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class SceneModel:
-    """Everything :mod:`mirrorgen.states` needs to mirror states and the model XML.
+    """Everything :mod:`mirrorgen.scene.states` needs to mirror states and the model XML.
 
     Build with :meth:`from_xml`. ``plane`` is the robot's sagittal plane (through the base
     body, normal = the base's y axis), the only plane the joint map mirrors across.

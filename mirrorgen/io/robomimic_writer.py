@@ -36,7 +36,7 @@ from typing import Any, Iterable, Mapping
 import h5py
 import numpy as np
 
-from mirrorgen.atomic import atomic_output
+from mirrorgen.io.atomic import atomic_output
 from mirrorgen.errors import MirrorgenError
 
 IMAGE_GZIP_LEVEL = 4

@@ -24,8 +24,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import pose_matrices
-from mirrorgen.rotations import rotvec_to_matrix
+from mirrorgen.geometry.poses import pose_matrices
+from mirrorgen.geometry.rotations import rotvec_to_matrix
 
 #: robosuite's orientation goal when the controller does not control orientation.
 POSITION_ONLY_ORIENTATION = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

@@ -25,9 +25,9 @@ from __future__ import annotations
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import _check_plane, _check_tool_flip
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import _as_array, matrix_to_rotvec, rotvec_to_matrix
+from mirrorgen.geometry.poses import _check_plane, _check_tool_flip
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import _as_array, matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = [
     "mirror_osc_pose_delta",

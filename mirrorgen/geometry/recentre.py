@@ -1,7 +1,7 @@
 """Re-centred pose representations whose mirror image is a fixed sign flip (MirrorDuo).
 
 Notation: ``P`` is the plane's 4x4 reflection, ``C = Q E Q^T`` the tool flip from
-:mod:`mirrorgen.alignment` (``E = diag(-1, 1, 1)``), ``E_h = diag(E, 1)``, ``C_h = diag(C, 1)``,
+:mod:`mirrorgen.geometry.alignment` (``E = diag(-1, 1, 1)``), ``E_h = diag(E, 1)``, ``C_h = diag(C, 1)``,
 ``Q_h = diag(Q, 1)``; poses mirror as ``X* = P X C_h``.
 
 The reference frame ``F`` (world-from-reference) has rotation ``R_ref Q`` and a translation
@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mirrorgen.alignment import Alignment, compute_alignment
+from mirrorgen.geometry.alignment import Alignment, compute_alignment
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import _as_poses, _check_plane, invert_pose_matrices
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import _as_array
+from mirrorgen.geometry.poses import _as_poses, _check_plane, invert_pose_matrices
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import _as_array
 
 __all__ = [
     "RHO",
@@ -156,7 +156,7 @@ def relative_poses(x_from, x_to, Q) -> np.ndarray:
 
 def recentred_vectors(site_poses, target_poses, ref: ReferenceFrame) -> dict[str, np.ndarray]:
     """The paper's per-step vectors from world-from-site poses ``(T, 4, 4)`` and the goals
-    ``(T, 4, 4)`` their actions command (:mod:`mirrorgen.controller_targets`):
+    ``(T, 4, 4)`` their actions command (:mod:`mirrorgen.geometry.controller_targets`):
 
     * ``pose``: the current pose in the reference frame, ``vec9(F^-1 X_t Q)``;
     * ``delta``: the target in the reference frame, ``vec9(F^-1 X_goal Q)``;

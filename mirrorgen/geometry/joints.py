@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.rotations import _as_array, _as_unit_vector
+from mirrorgen.geometry.rotations import _as_array, _as_unit_vector
 
 __all__ = [
     "joint_mirror_signs",

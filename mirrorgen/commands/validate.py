@@ -6,7 +6,7 @@ No simulator is needed. Checks, per demo:
 * ``lengths``: every dataset has ``num_samples`` rows (the rows of ``actions``);
 * ``finite``: no NaN/Inf in float datasets;
 * ``unit_quats``: ``obs|next_obs/robot0_eef_quat`` and the quaternion components of
-  ``obs/object`` (from :mod:`mirrorgen.object_state`'s layout, when the environment has one)
+  ``obs/object`` (from :mod:`mirrorgen.scene.object_state`'s layout, when the environment has one)
   have norm 1;
 * ``kinematics``: forward kinematics of ``states`` in the twin's own ``model_file`` reproduce
   ``obs/robot0_eef_pos`` (grip site) within 1 mm and ``obs/robot0_eef_quat`` (hand body)
@@ -30,7 +30,7 @@ import h5py
 import mujoco
 import numpy as np
 
-from mirrorgen import dataset
+from mirrorgen.io import dataset
 from mirrorgen.errors import MirrorgenError
 
 PROVENANCE_KEYS = ("plane", "tool_normals", "joint_signs", "q_ref", "roles", "source_digest")
@@ -120,7 +120,7 @@ class _Kinematics:
     def get(self, xml: str):
         key = hash(xml)
         if key not in self._cache:
-            from mirrorgen.scene import kinematic_model
+            from mirrorgen.scene.model import kinematic_model
 
             m = kinematic_model(xml)
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
@@ -147,7 +147,7 @@ class _Kinematics:
 
 def _object_quat_slices(env_name: str) -> list[tuple[str, slice]]:
     try:
-        from mirrorgen.object_state import load_object_layout
+        from mirrorgen.scene.object_state import load_object_layout
 
         layout = load_object_layout(env_name)
     except Exception:  # unknown environment: the object quaternions are not checked
@@ -225,7 +225,7 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
 
 
 def _options_from_provenance(prov: dict[str, Any]):
-    from mirrorgen.twin import MirrorOptions
+    from mirrorgen.commands.twin import MirrorOptions
 
     plane = prov.get("plane") or {}
     centre = prov.get("centre") or None
@@ -240,7 +240,7 @@ def _options_from_provenance(prov: dict[str, Any]):
 def _compare_with_source(twin: h5py.File, src_path: Path, prov: dict[str, Any], names: list[str],
                          findings: Findings, progress: bool) -> None:
     from mirrorgen.progress import progress_bar
-    from mirrorgen.twin import TwinBuilder, file_digest
+    from mirrorgen.commands.twin import TwinBuilder, file_digest
 
     digest = file_digest(src_path)
     if prov.get("source_digest") != digest:

@@ -1,7 +1,7 @@
 """Mirroring world-from-tool poses: ``X* = P X C``.
 
 ``P`` (the plane's 4x4 reflection) acts on the world side, the tool flip ``C`` (from
-:mod:`mirrorgen.alignment`) on the tool side, so ``X*`` is again a proper rigid transform:
+:mod:`mirrorgen.geometry.alignment`) on the tool side, so ``X*`` is again a proper rigid transform:
 position ``P(t)``, rotation ``S R C`` (det (-1)(+1)(-1) = +1). Both factors are involutions,
 so mirroring twice returns the input.
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import _as_array, _as_unit_vector, quat_xyzw_multiply
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import _as_array, _as_unit_vector, quat_xyzw_multiply
 
 __all__ = [
     "pose_matrices",

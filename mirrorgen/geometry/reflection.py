@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.rotations import _as_array, _as_unit_vector
+from mirrorgen.geometry.rotations import _as_array, _as_unit_vector
 
 __all__ = ["Plane", "angle_between_planes_deg", "plane_distance_at"]
 

@@ -72,7 +72,7 @@ import numcodecs
 import numpy as np
 import zarr
 
-from mirrorgen.atomic import TMP_MARK, atomic_output
+from mirrorgen.io.atomic import TMP_MARK, atomic_output
 from mirrorgen.errors import MirrorgenError
 
 __all__ = ["ZarrEpisodeWriter", "read_episode", "store_summary", "IMAGE_CODECS", "JPEG2K_LEVEL"]

@@ -8,7 +8,7 @@ mirror normal ``m = R_ref^T n``. Then ``S R_ref C = R_ref``.
 
 ``Q`` is a tool-frame rotation with ``Q e1 = m``, so ``C = Q E Q^T`` with ``E = diag(-1, 1, 1)``:
 in the aligned tool frame ``R Q`` the flip is always the fixed ``E``, which makes the
-re-centred representations (:mod:`mirrorgen.recentre`) mirror by a constant sign pattern.
+re-centred representations (:mod:`mirrorgen.geometry.recentre`) mirror by a constant sign pattern.
 ``Q`` is built as ``G_tool @ Pi``: ``Pi`` a canonical signed permutation sending ``e1`` to the
 tool axis ``a`` closest to the normal, and ``G_tool`` the smallest rotation taking ``a`` onto
 ``m`` exactly, so ``Q`` stays close to a permutation (near identity when the tool x axis
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.rotations import _as_rotation_matrices, _as_unit_vector, is_rotation, mean_rotation
+from mirrorgen.geometry.rotations import _as_rotation_matrices, _as_unit_vector, is_rotation, mean_rotation
 
 __all__ = ["E", "Alignment", "tool_flip_from_axis", "canonical_axis_rotation", "compute_alignment"]
 

@@ -2,8 +2,8 @@
 
 The twin has the input's schema exactly: the same groups, datasets (dtype, shape, chunks,
 compression), attributes and demo names; only values change, each by its key's role
-(:mod:`mirrorgen.roles`). Demos stream one at a time (memory bounded by the largest demo);
-the output is written beside the target and renamed into place (:mod:`mirrorgen.atomic`).
+(:mod:`mirrorgen.mirror.roles`). Demos stream one at a time (memory bounded by the largest demo);
+the output is written beside the target and renamed into place (:mod:`mirrorgen.io.atomic`).
 
 Frames (robosuite 1.4): ``robot0_eef_pos`` is the world position of the gripper's
 ``grip_site`` (the OSC controller frame); ``robot0_eef_quat`` (xyzw) the world orientation of
@@ -30,20 +30,21 @@ import h5py
 import mujoco
 import numpy as np
 
-from mirrorgen import __version__, dataset
-from mirrorgen.actions import (mirror_osc_pose_absolute, mirror_osc_pose_delta, mirror_osc_position,
+from mirrorgen import __version__
+from mirrorgen.io import dataset
+from mirrorgen.geometry.actions import (mirror_osc_pose_absolute, mirror_osc_pose_delta, mirror_osc_position,
                                mirror_osc_position_absolute)
-from mirrorgen.atomic import atomic_output
+from mirrorgen.io.atomic import atomic_output
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.joints import (mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities,
+from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities,
                               mirror_parallel_gripper)
-from mirrorgen.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
+from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.progress import progress_bar
-from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
-from mirrorgen.roles import RoleRegistry
-from mirrorgen.scene import SceneModel
-from mirrorgen.rotations import quat_xyzw_signs_like
-from mirrorgen.states import body_quats_xyzw, mirror_model_xml, mirror_states, object_symmetry_normals
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
+from mirrorgen.mirror.roles import RoleRegistry
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.geometry.rotations import quat_xyzw_signs_like
+from mirrorgen.scene.states import body_quats_xyzw, mirror_model_xml, mirror_states, object_symmetry_normals
 
 log = logging.getLogger("mirrorgen")
 
@@ -232,7 +233,7 @@ def centred(x, ctx, key):
     """``--centre``: the camera's images rolled so the demo's initial TCP is on the centre line."""
     if ctx.centre_key is None or key.rsplit("/", 1)[-1] != ctx.centre_key:
         return x
-    from mirrorgen.centring import roll_images
+    from mirrorgen.scene.centring import roll_images
 
     return roll_images(x, ctx.centre_shift)
 
@@ -338,7 +339,7 @@ def rule_world_pseudovector(x, ctx, key):
 
 
 def rule_object(x, ctx, key):
-    from mirrorgen.object_state import mirror_object_obs, sensor_quat_bodies
+    from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
 
     if ctx.object_layout is None:
         raise ctx.error(key, "the object-state layout of this environment is unknown",
@@ -378,14 +379,14 @@ def rule_unchanged(x, ctx, key):
 
 
 def rule_recentred_pose(x, ctx, key):
-    from mirrorgen.recentre import RHO
+    from mirrorgen.geometry.recentre import RHO
 
     _check_width(ctx, key, x, 9)
     return x * RHO
 
 
 def rule_recentred_action(x, ctx, key):
-    from mirrorgen.recentre import RHO
+    from mirrorgen.geometry.recentre import RHO
 
     if x.ndim != 2 or x.shape[1] < 9:
         raise ctx.error(key, f"expected (T, 9 + gripper), got {x.shape}")
@@ -407,8 +408,8 @@ RULES: dict[str, Callable[[np.ndarray, DemoContext, str], np.ndarray]] = {
 
 def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFrames) -> np.ndarray:
     """World-from-site poses from robosuite's observations (site position, hand quaternion)."""
-    from mirrorgen.poses import pose_matrices
-    from mirrorgen.rotations import quat_xyzw_to_matrix
+    from mirrorgen.geometry.poses import pose_matrices
+    from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 
     return pose_matrices(eef_pos, quat_xyzw_to_matrix(eef_quat_xyzw) @ frames.hand_to_site)
 
@@ -416,8 +417,8 @@ def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFram
 def recentred_arrays(arrays: dict[str, np.ndarray], frames: SceneFrames, ref, space: dataset.ActionSpace,
                      controller_config) -> dict[str, np.ndarray]:
     """``--recentre`` keys of one demo from its (original or mirrored) arrays."""
-    from mirrorgen.controller_targets import osc_targets
-    from mirrorgen.recentre import recentred_vectors
+    from mirrorgen.geometry.controller_targets import osc_targets
+    from mirrorgen.geometry.recentre import recentred_vectors
 
     out = {}
     for group in ("obs", "next_obs"):
@@ -581,8 +582,8 @@ class TwinBuilder:
         """``--recentre``: one reference frame for the dataset, from the initial site poses of
         all demos *and their twins*. The union is mirror-symmetric, so its mean pose is an
         exact fixed point and the alignment's flip equals the robot's own (``RHO`` is exact)."""
-        from mirrorgen.poses import mirror_pose_matrices
-        from mirrorgen.recentre import reference_frame
+        from mirrorgen.geometry.poses import mirror_pose_matrices
+        from mirrorgen.geometry.recentre import reference_frame
 
         file = str(self.src)
         poses, frames = [], None
@@ -603,7 +604,7 @@ class TwinBuilder:
         return reference_frame(both[:, :3, 3], both[:, :3, :3], frames.plane)
 
     def _load_layout(self) -> None:
-        from mirrorgen.object_state import load_object_layout
+        from mirrorgen.scene.object_state import load_object_layout
 
         try:
             self._layout = load_object_layout(self.env_args["env_name"], path=self.options.object_layout)
@@ -739,7 +740,7 @@ class TwinBuilder:
 
     def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:
         """Column roll for ``--centre CAMERA`` in this demo (from its first TCP position)."""
-        from mirrorgen.centring import camera_from_model, centring_shift
+        from mirrorgen.scene.centring import camera_from_model, centring_shift
 
         cam = self.options.centre
         key = f"{cam}_image"
@@ -911,7 +912,7 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         provenance = builder.provenance(f)
         store = None
         if zarr_path is not None:
-            from mirrorgen.zarr_store import ZarrEpisodeWriter
+            from mirrorgen.io.zarr_store import ZarrEpisodeWriter
 
             store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=options.overwrite,
                                                           image_codec=image_codec, attrs=provenance))

@@ -18,7 +18,7 @@ checkpoint holds about KEPT's size again until the run completes; images gzip le
 
 Resuming is refused (:class:`~mirrorgen.errors.UsageError`) when anything in ``meta.json``
 differs: a changed input (BLAKE2b of its bytes), settings, demo selection or versions. The
-directory is not a temporary of :mod:`mirrorgen.atomic` (its name has no ``TMP_MARK``): a
+directory is not a temporary of :mod:`mirrorgen.io.atomic` (its name has no ``TMP_MARK``): a
 kill leaves it on purpose, the next run resumes it (``--resume``) or discards it, and a
 successful run removes it. Pure I/O: no simulator here.
 """

@@ -43,9 +43,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.poses import mirror_pos_quat_xyzw
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import (quat_xyzw_multiply, quat_xyzw_signs_like, quat_xyzw_to_matrix,
+from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import (quat_xyzw_multiply, quat_xyzw_signs_like, quat_xyzw_to_matrix,
                                  quat_xyzw_w_nonnegative)
 
 __all__ = [

@@ -7,7 +7,7 @@ state), so models with activations are refused.
 The mirror acts on each block of the state (``P(x) = S x + d`` the plane's reflection):
 
 * time: unchanged;
-* arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.joints`);
+* arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.geometry.joints`);
 * parallel gripper fingers: ``(q1, q2) -> (k q2, k q1)``, velocities alike (Panda ``k = -1``:
   ``(-q2, -q1)``, the fingers slide along the hand's y axis, which at ``q_ref`` is the normal);
 * free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
@@ -39,10 +39,10 @@ import re
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
-from mirrorgen.reflection import Plane
-from mirrorgen.rotations import quat_xyzw_multiply
-from mirrorgen.scene import SceneModel, choose_axis
+from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
+from mirrorgen.geometry.reflection import Plane
+from mirrorgen.geometry.rotations import quat_xyzw_multiply
+from mirrorgen.scene.model import SceneModel, choose_axis
 
 __all__ = [
     "mirror_states",
@@ -199,7 +199,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         name, why = scene.uncovered[0]
         more = f" (and {len(scene.uncovered) - 1} more)" if len(scene.uncovered) > 1 else ""
         raise MirrorgenError(f"joint {name!r} cannot be mirrored: {why}{more}", key="states",
-                             hint="remove it from the scene, or extend mirrorgen.scene with its mirror map")
+                             hint="remove it from the scene, or extend mirrorgen.scene.model with its mirror map")
     chiral = [o for o in scene.free_objects if o.chiral]
     if chiral:
         o = chiral[0]

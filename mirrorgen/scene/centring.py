@@ -89,8 +89,8 @@ import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.reflection import Plane, angle_between_planes_deg, plane_distance_at
-from mirrorgen.rotations import _as_array
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
+from mirrorgen.geometry.rotations import _as_array
 
 __all__ = [
     "PinholeCamera",
@@ -229,7 +229,7 @@ def camera_from_model(xml_string: str, camera_name: str, height: int, width: int
     does not exist (the message lists the cameras that do) or is orthographic / specified by
     sensor intrinsics instead of ``fovy``.
     """
-    from mirrorgen.scene import kinematic_model
+    from mirrorgen.scene.model import kinematic_model
 
     model = kinematic_model(xml_string)
     cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, str(camera_name))

@@ -18,7 +18,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mirrorgen import dataset
+from mirrorgen.io import dataset
 from mirrorgen.errors import MirrorgenError
 
 ERROR, WARNING = "error", "warning"
@@ -116,7 +116,7 @@ def _controller(args: dict[str, Any], first: h5py.Group, problems: _Problems, fi
 def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, file: str) -> list[dict]:
     """The first demo's keys with their roles; keys only other demos have are added (and
     checked for rules) too, each with the first demo that holds it."""
-    from mirrorgen.roles import ROLES, RoleRegistry
+    from mirrorgen.mirror.roles import ROLES, RoleRegistry
 
     user = RoleRegistry(rules=registry.rules, drop=(), defaults=())
     dropped = RoleRegistry(rules=(), drop=registry.drop, defaults=())
@@ -165,7 +165,7 @@ def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, fil
 
 
 def _matrix_info(rot: np.ndarray) -> dict[str, Any]:
-    from mirrorgen.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
+    from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
 
     rv = matrix_to_rotvec(rot)
     angle = float(np.linalg.norm(rv))
@@ -210,7 +210,7 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
     demo with ``check_all``); problems are collected in ``"problems"`` (``severity`` error:
     mirror would fail; warning: it would run, but look). Only an unreadable file, one without
     demos or without readable ``env_args`` raises."""
-    from mirrorgen.twin import MirrorOptions, TwinBuilder
+    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder
 
     path = Path(path)
     file = str(path)
@@ -306,7 +306,7 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
         dry = {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None}
         if planned:
             from mirrorgen.progress import progress_bar
-            from mirrorgen.states import mirror_limit_slack
+            from mirrorgen.scene.states import mirror_limit_slack
 
             todo = names if check_all else names[:1]
             for name in progress_bar(todo, desc="inspect", enabled=progress and len(todo) > 1):
