@@ -31,6 +31,21 @@ class MirrorgenError(Exception):
             text += f" ({self.hint})"
         return " ".join(text.split())
 
+    def at(self, *, file: str | None = None, demo: str | None = None,
+           key: str | None = None) -> "MirrorgenError":
+        """The same error placed where the caller knows it happened: a lower layer (geometry,
+        scene) raises without a file or demo, the layer that read them adds them. Given fields
+        replace the error's own; the message, hint and exit code stay. Raise it ``from None``.
+
+        >>> MirrorgenError("bad quaternion", hint="see --rule").at(file="a.hdf5", demo="demo_0",
+        ...                                                         key="obs/x").one_line()
+        'a.hdf5: demo demo_0: key obs/x: bad quaternion (see --rule)'
+        """
+        placed = MirrorgenError(self.message, file=file or self.file, demo=demo or self.demo,
+                                key=key or self.key, hint=self.hint)
+        placed.exit_code = self.exit_code
+        return placed
+
 
 class UsageError(MirrorgenError):
     exit_code = 2

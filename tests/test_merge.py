@@ -13,7 +13,8 @@ import pytest
 
 from mirrorgen.errors import MirrorgenError, UsageError
 from mirrorgen.commands.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
-from mirrorgen.commands.twin import file_digest, mirror_file
+from mirrorgen.commands.twin import mirror_file
+from mirrorgen.io.hdf5 import file_digest
 
 sim = pytest.mark.sim
 

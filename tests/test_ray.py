@@ -95,7 +95,8 @@ def test_mirror_on_ray_gives_the_local_bytes(request, ray_address, tmp_path, nam
 def test_chunks_of_several_demos_come_back_in_order(lift_lowdim, ray_address):
     from mirrorgen.io import dataset
     from mirrorgen.executor import ordered_map
-    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
+    from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+    from mirrorgen.mirror.workers import worker_init as _worker_init, worker_mirror as _worker_mirror
 
     builder = TwinBuilder(lift_lowdim, MirrorOptions())
     with dataset.open_dataset(lift_lowdim) as f:
@@ -153,7 +154,8 @@ def test_a_mirrorgen_version_mismatch_on_a_node_is_one_clear_error(lift_lowdim, 
     from mirrorgen.io import dataset
     from mirrorgen.errors import MirrorgenError
     from mirrorgen.executor import _ray_chunk, _ray_result
-    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder, _worker_init, _worker_mirror
+    from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+    from mirrorgen.mirror.workers import worker_init as _worker_init, worker_mirror as _worker_mirror
 
     builder = TwinBuilder(lift_lowdim, MirrorOptions())
     with dataset.open_dataset(lift_lowdim) as f:

@@ -33,6 +33,7 @@ import numpy as np
 from mirrorgen import __version__ as MIRRORGEN_VERSION
 from mirrorgen.errors import MirrorgenError, UsageError
 from mirrorgen.io.robomimic_writer import RobomimicWriter
+from mirrorgen.progress import progress_bar
 from mirrorgen.validators.envs import env_args_for, import_robosuite, make_env
 from mirrorgen.validators.policies import POLICIES, POLICY_VERSION, make_policy
 
@@ -175,7 +176,7 @@ def _camera_observables(env, cameras: Sequence[str]) -> list[str]:
     return [f"{cam}_image" for cam in cameras if f"{cam}_image" in env.observation_names]
 
 
-def _set_cameras_enabled(env, names: Iterable[str], enabled: bool) -> None:
+def set_cameras_enabled(env, names: Iterable[str], enabled: bool) -> None:
     for name in names:
         env.modify_observable(observable_name=name, attribute="enabled", modifier=enabled)
 
@@ -279,7 +280,7 @@ def _rollout(env, policy, max_steps: int, post_success_steps: int):
     return np.array(states), np.array(actions, dtype=np.float64), (first is not None and success)
 
 
-def _extract(env, states: np.ndarray, cameras: Sequence[str]):
+def extract_observations(env, states: np.ndarray, cameras: Sequence[str]):
     """Observations, rewards and dones from the T+1 recorded states."""
     T = len(states) - 1
     per_state = []
@@ -299,6 +300,69 @@ def _extract(env, states: np.ndarray, cameras: Sequence[str]):
     return obs, next_obs, rewards, dones
 
 
+def extract_rendered(env, states: np.ndarray, cameras: Sequence[str]):
+    """:func:`extract_observations` with the cameras' observables enabled while it runs (they
+    stay disabled otherwise, so stepping the env does not render)."""
+    cam_obs = [f"{c}_image" for c in cameras]
+    if cam_obs:
+        set_cameras_enabled(env, cam_obs, True)
+    try:
+        return extract_observations(env, states, cameras)
+    finally:
+        if cam_obs:
+            set_cameras_enabled(env, cam_obs, False)
+
+
+def _check_record_args(out_path: Path, task: str, side: str, n_demos: int, overwrite: bool) -> None:
+    if task not in POLICIES:
+        raise UsageError(f"no scripted policy for task {task!r}", hint=f"scripted tasks: {', '.join(POLICIES)}")
+    if side not in SIDES:
+        raise UsageError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
+    if n_demos < 1:
+        raise UsageError(f"number of demos must be >= 1, got {n_demos}")
+    if out_path.exists() and not overwrite:
+        raise MirrorgenError("output already exists", file=str(out_path), hint="pass --overwrite to replace it")
+
+
+def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int):
+    """The env demos are recorded in (seeded, one-sided, cameras off), its env_args, its own
+    saved MJCF and the placement ranges."""
+    env_args = env_args_for(task, cameras, image_size)
+    # model construction draws from np.random too (e.g. Lift's cube size is sampled in
+    # [0.020, 0.022] when the MJCF is built), so seed before building the env
+    np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))
+    random.seed(int(seed))
+    # hard_reset=False: same model every episode, no per-episode model rebuild / GL context
+    env = make_env(env_args, render_cameras=bool(cameras), hard_reset=False)
+    cam_obs = _camera_observables(env, cameras)
+    missing = sorted(set(f"{c}_image" for c in cameras) - set(cam_obs))
+    if missing:
+        env.close()
+        raise UsageError(f"unknown camera(s) for {task}: {', '.join(m[:-6] for m in missing)}")
+    ranges = apply_side(env, task, side)
+    set_cameras_enabled(env, cam_obs, False)  # render only when extracting successful demos
+    return env, env_args, _load_own_model_xml(env), ranges
+
+
+def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list[str]):
+    """One seeded attempt: (actions, states, obs, next_obs, rewards, dones), or None if it failed."""
+    from robosuite.utils import RandomizationError
+
+    np.random.seed(a_seed)
+    random.seed(a_seed)
+    try:
+        env.reset()
+    except RandomizationError:  # placement sampler gave up: count as a failed attempt
+        return None
+    _align_controller_with_xml_reset(env)
+    policy = make_policy(task, env, rng=np.random.default_rng(a_seed))
+    policy.reset()
+    states, actions, ok = _rollout(env, policy, MAX_STEPS[task], post_success_steps)
+    if not ok:
+        return None
+    return (actions, states, *extract_rendered(env, states, cameras))
+
+
 def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed: int = 0,
                    cameras: Sequence[str] = (), image_size: int = 84, overwrite: bool = False,
                    max_attempts: int | None = None, progress: bool = True,
@@ -311,49 +375,20 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
     written in that case.
     """
     t_start = time.perf_counter()
-    if task not in POLICIES:
-        raise UsageError(f"no scripted policy for task {task!r}", hint=f"scripted tasks: {', '.join(POLICIES)}")
-    if side not in SIDES:
-        raise UsageError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
-    n_demos = int(n_demos)
-    if n_demos < 1:
-        raise UsageError(f"number of demos must be >= 1, got {n_demos}")
+    out_path, n_demos = Path(out_path), int(n_demos)
+    _check_record_args(out_path, task, side, n_demos, overwrite)
     cameras = [c for c in (cameras or ()) if c]
     max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 10
-    out_path = Path(out_path)
-    if out_path.exists() and not overwrite:
-        raise MirrorgenError("output already exists", file=str(out_path), hint="pass --overwrite to replace it")
-
     import_robosuite()
-    from robosuite.utils import RandomizationError
-
-    env_args = env_args_for(task, cameras, image_size)
-    # model construction draws from np.random too (e.g. Lift's cube size is sampled in
-    # [0.020, 0.022] when the MJCF is built), so seed before building the env
-    np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))
-    random.seed(int(seed))
-    # hard_reset=False: same model every episode, no per-episode model rebuild / GL context
-    env = make_env(env_args, render_cameras=bool(cameras), hard_reset=False)
-    cam_obs = _camera_observables(env, cameras)
-    missing = sorted(set(f"{c}_image" for c in cameras) - set(cam_obs))
-    if missing:
-        raise UsageError(f"unknown camera(s) for {task}: {', '.join(m[:-6] for m in missing)}")
-    ranges = apply_side(env, task, side)
-    _set_cameras_enabled(env, cam_obs, False)  # render only when extracting successful demos
-    model_xml = _load_own_model_xml(env)
-
+    env, env_args, model_xml, ranges = _recording_env(task, side, seed, cameras, image_size)
     record_meta = {
         "task": task, "seed": int(seed), "side": side, "policy": POLICIES[task].__name__,
         "policy_version": POLICY_VERSION, "mirrorgen_version": MIRRORGEN_VERSION,
         "placement": ranges, "post_success_steps": int(post_success_steps),
         "cameras": list(cameras), "image_size": int(image_size) if cameras else None,
     }
-    from mirrorgen.progress import progress_bar
-
     bar = progress_bar(desc=f"record {task}", total=n_demos, enabled=progress)
-
-    attempts = 0
-    total_steps = 0
+    attempts = total_steps = 0
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
             while len(writer.demo_names) < n_demos:
@@ -363,41 +398,23 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
                         file=str(out_path), hint="raise max_attempts")
                 a_seed = _attempt_seed(seed, attempts)
                 attempts += 1
-                np.random.seed(a_seed)
-                random.seed(a_seed)
-                try:
-                    env.reset()
-                except RandomizationError:  # placement sampler gave up: count as a failed attempt
+                demo = _attempt(env, task, a_seed, post_success_steps, cameras)
+                if demo is None:
                     continue
-                _align_controller_with_xml_reset(env)
-                policy = make_policy(task, env, rng=np.random.default_rng(a_seed))
-                policy.reset()
-                states, actions, ok = _rollout(env, policy, MAX_STEPS[task], post_success_steps)
-                if not ok:
-                    continue
-                if cam_obs:
-                    _set_cameras_enabled(env, cam_obs, True)
-                try:
-                    obs, next_obs, rewards, dones = _extract(env, states, cameras)
-                finally:
-                    if cam_obs:
-                        _set_cameras_enabled(env, cam_obs, False)
+                actions, states, obs, next_obs, rewards, dones = demo
                 writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
                                   rewards=rewards, dones=dones, model_file=model_xml,
                                   attrs={"mirrorgen_seed": a_seed})
                 total_steps += len(actions)
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
             writer.write_train_valid_masks(val_ratio=val_ratio, seed=seed)
             record_meta.update({"demos": len(writer.demo_names), "attempts": attempts})
             writer.set_data_attr("mirrorgen_record", record_meta)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
         env.close()
-    seconds = time.perf_counter() - t_start
     return {
         "path": str(out_path), "task": task, "side": side, "seed": int(seed), "cameras": list(cameras),
         "demos": n_demos, "attempts": attempts, "success_rate": n_demos / attempts if attempts else math.nan,
-        "steps": int(total_steps), "mean_steps": total_steps / n_demos, "seconds": seconds,
+        "steps": int(total_steps), "mean_steps": total_steps / n_demos, "seconds": time.perf_counter() - t_start,
     }

@@ -26,6 +26,7 @@ import json
 import logging
 import re
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -34,6 +35,11 @@ import numpy as np
 
 from mirrorgen import __version__
 from mirrorgen.io import dataset
+from mirrorgen.io.atomic import atomic_output, clean_stale_temporaries, refuse_input_as_output
+from mirrorgen.io.checkpoint import Checkpoint
+from mirrorgen.io.hdf5 import decode, read_provenance
+from mirrorgen.io.robomimic_writer import RobomimicWriter
+from mirrorgen.progress import progress_bar
 from mirrorgen.errors import MirrorgenError, UsageError
 
 log = logging.getLogger("mirrorgen")
@@ -164,10 +170,6 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
 # one demo
 # ---------------------------------------------------------------------------------------------
 
-def _decode(x):
-    return x.decode("utf-8", "replace") if isinstance(x, bytes) else x
-
-
 #: MuJoCo warnings after which it has reset the simulation (``mj_checkPos/Vel/Acc``)
 UNSTABLE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
@@ -222,7 +224,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
     (``simulation unstable at step t: ...``, ``simulator error at step t: Type: first line``, or
     the demo's data error) and ``steps`` counts the steps completed. After an exception from the
     simulator the row carries ``_env_suspect`` (popped by the worker, which rebuilds its env)."""
-    from mirrorgen.validators.record import _extract, _set_cameras_enabled, load_model_xml, reset_to_state
+    from mirrorgen.validators.record import extract_rendered, load_model_xml, reset_to_state
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"name": name, "success": False, "steps": 0, "first_success_step": None,
@@ -230,9 +232,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
                            "error": None}
     t = 0
     try:
-        xml = _decode(grp.attrs.get("model_file"))
-        if not xml:
-            raise MirrorgenError("model_file attribute missing", demo=name, key="model_file")
+        xml = dataset.model_xml(grp, demo=name)
         actions = grp["actions"][()]
         states = grp["states"][()]
         row["joint_limit_slack_min"] = _slack(xml, states, scene_cache)
@@ -264,14 +264,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
             row["reason"] = ("not successful at the last step" if success_at == "end" and succ_steps
                              else "task never succeeded")
         elif keep:
-            cam_obs = [f"{c}_image" for c in cameras]
-            if cam_obs:
-                _set_cameras_enabled(env, cam_obs, True)
-            try:
-                obs, next_obs, rewards, dones = _extract(env, np.array(rec), cameras)
-            finally:
-                if cam_obs:
-                    _set_cameras_enabled(env, cam_obs, False)
+            obs, next_obs, rewards, dones = extract_rendered(env, np.array(rec), cameras)
             row["arrays"] = {"states": np.array(rec[:-1]), "actions": actions, "obs": obs, "next_obs": next_obs,
                              "rewards": rewards, "dones": dones, "model_file": xml}
     except MirrorgenError as exc:
@@ -353,9 +346,9 @@ def _new_env(state: dict[str, Any]):
     env = build_env(state["env_args"], render=state["render"])
     cam_obs = [f"{c}_image" for c in state["cameras"]]
     if cam_obs:
-        from mirrorgen.validators.record import _set_cameras_enabled
+        from mirrorgen.validators.record import set_cameras_enabled
 
-        _set_cameras_enabled(env, cam_obs, False)  # render only when extracting kept demos
+        set_cameras_enabled(env, cam_obs, False)  # render only when extracting kept demos
     return env
 
 
@@ -412,6 +405,144 @@ def _run(tasks: list[tuple[str, str, bool]], init_args: tuple, workers: int,
 TIMING_FIELDS = ("seconds", "seconds_per_demo")
 
 
+@dataclass
+class _TwinFacts:
+    """What a replay reads from the twin before any worker starts."""
+
+    names: list[str]
+    env_args: dict[str, Any]
+    prov: dict[str, Any] | None
+    xml0: str
+    mask: dict[str, list[str]]
+    data_attrs: dict[str, Any]
+
+
+def _read_twin(twin: Path, demos: Sequence[str] | None) -> _TwinFacts:
+    with dataset.open_dataset(twin) as f:
+        names = list(demos) if demos else dataset.require_demos(f, str(twin))
+        prov = read_provenance(f)
+        if prov is None:
+            log.warning("warning: %s has no mirrorgen provenance: replaying it as a plain dataset", twin)
+        return _TwinFacts(
+            names, dataset.env_args(f, str(twin)), prov,
+            dataset.model_xml(f["data"][names[0]], required=False) or "",
+            {k: [decode(n) for n in f["mask"][k][()]] for k in f["mask"]} if "mask" in f else {},
+            {k: v for k, v in f["data"].attrs.items() if k not in ("total", "env_args", "mirrorgen")})
+
+
+def _render_cameras(env_args: dict[str, Any], render: bool) -> tuple[str, ...]:
+    """The cameras ``--render`` re-renders (none without it)."""
+    cams = env_args.get("env_kwargs", {}).get("camera_names") or []
+    cams = [cams] if isinstance(cams, str) else list(cams)
+    use_cams = bool(env_args.get("env_kwargs", {}).get("use_camera_obs", False)) and bool(cams)
+    if render and not use_cams:
+        raise UsageError("--render: the dataset's env_args have no camera observations to re-render")
+    return tuple(cams) if render else ()
+
+
+def _baseline_names(baseline, env_args: dict[str, Any], names: list[str]) -> list[str]:
+    """The twin's demos that ``--baseline`` has too (its originals, replayed side by side)."""
+    if baseline is None:
+        return []
+    with dataset.open_dataset(baseline) as b:
+        b_args = dataset.env_args(b, str(baseline))
+        if b_args.get("env_name") != env_args.get("env_name"):
+            raise MirrorgenError(f"--baseline is a {b_args.get('env_name')} dataset, the twin is "
+                                 f"{env_args.get('env_name')}", file=str(baseline))
+        have = set(dataset.demo_names(b))
+    return [n for n in names if n in have]
+
+
+def _check_replay_args(twin: Path, kept, report_path, baseline, success_at: str, resume: bool,
+                       overwrite: bool) -> Path | None:
+    """The run's settings checked; its primary output (where the checkpoint lives)."""
+    if success_at not in SUCCESS_AT:
+        raise UsageError(f"--success-at must be one of {', '.join(SUCCESS_AT)}, got {success_at!r}")
+    refuse_input_as_output([kept, report_path], [twin, baseline])
+    primary = Path(kept) if kept is not None else Path(report_path) if report_path is not None else None
+    if resume and primary is None:
+        raise UsageError("--resume needs -o KEPT.hdf5 or --report REPORT.json (the checkpoint is kept beside it)")
+    if kept is not None and Path(kept).exists() and not overwrite and not resume:
+        raise MirrorgenError("output already exists", file=str(kept), hint="pass --overwrite to replace it")
+    return primary
+
+
+class _Collector:
+    """The replay's results in task order, each taken from the checkpoint (done by an
+    interrupted run) or from the workers (checkpointed as it arrives), and written to KEPT."""
+
+    def __init__(self, n_twin: int, ckpt, done: dict, fresh, writer, tf, render: bool):
+        self.n_twin, self.ckpt, self.done, self.fresh = n_twin, ckpt, done, fresh
+        self.writer, self.tf, self.render = writer, tf, render
+        self.rows: list[dict] = []
+        self.base_rows: list[dict] = []
+        self.n_ok = 0
+
+    def take(self, i: int) -> None:
+        if i in self.done:
+            row = dict(self.done[i]["row"])
+            arrays = self.ckpt.arrays(i) if self.writer is not None and self.done[i].get("arrays") else None
+        else:
+            row = next(self.fresh)
+            arrays = row.pop("arrays", None)
+            if self.ckpt is not None:
+                row = self.ckpt.add(i, row, arrays)
+        if i >= self.n_twin:
+            self.base_rows.append(row)
+            return
+        self.rows.append(row)
+        self.n_ok += bool(row["success"])
+        if self.writer is not None and arrays is not None:
+            _write_kept(self.writer, self.tf["data"][row["name"]], row["name"], arrays, self.render)
+
+    def collect(self, n_tasks: int, progress: bool) -> None:
+        bar = progress_bar(desc="replay", total=n_tasks, enabled=progress)
+        try:
+            for i in range(n_tasks):
+                self.take(i)
+                bar.update(1)
+                bar.set_postfix(success=f"{self.n_ok / max(1, len(self.rows)):.0%}")
+        finally:
+            bar.close()
+            if self.fresh is not None:
+                self.fresh.close()  # stops the workers (also if the loop was left early)
+
+
+def _resume_or_start(outer: contextlib.ExitStack, primary, resume: bool, meta_of):
+    """The checkpoint (None without a primary output), whether it resumes a run, and its meta."""
+    if primary is None:
+        return None, False, None
+    ckpt = outer.enter_context(Checkpoint.acquire(primary))
+    meta, resumed = None, False
+    if resume:
+        meta = meta_of()
+        resumed = ckpt.resume(meta)
+        if not resumed:
+            log.info("%s: no checkpoint to resume, starting from the first demo", primary)
+    return ckpt, resumed, meta
+
+
+def _open_kept(stack: contextlib.ExitStack, kept, twin: Path, facts: _TwinFacts, validation: dict,
+               overwrite: bool, kept_published: bool):
+    """KEPT's writer and the twin open for its unchanged keys (None, None when not written)."""
+    if kept is None or kept_published:
+        if kept_published:  # the interrupted run got as far as publishing KEPT
+            clean_stale_temporaries(Path(kept))
+        return None, None
+    provenance = dict(facts.prov or {})
+    provenance["validation"] = validation
+    attrs = dict(facts.data_attrs)
+    attrs["mirrorgen"] = json.dumps(provenance)
+    writer = stack.enter_context(RobomimicWriter(kept, facts.env_args, overwrite=overwrite, data_attrs=attrs))
+    return writer, stack.enter_context(h5py.File(twin, "r"))
+
+
+def _write_report(report_path, report: dict[str, Any]) -> None:
+    if report_path is not None:
+        with atomic_output(report_path, overwrite=True) as tmp:
+            Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+
+
 def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
                 render: bool = False, baseline: str | Path | None = None, success_at: str = "any",
                 workers: int = 1, progress: bool = True, overwrite: bool = False,
@@ -430,69 +561,22 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     or settings changed. A run without ``resume`` discards an earlier run's checkpoint; a
     successful run removes its own.
     """
-    from mirrorgen.io.checkpoint import Checkpoint
-    from mirrorgen.progress import progress_bar
-    from mirrorgen.io.robomimic_writer import RobomimicWriter, is_image_array
-    from mirrorgen.commands.validate import read_provenance
     t0 = time.perf_counter()
-    if success_at not in SUCCESS_AT:
-        raise UsageError(f"--success-at must be one of {', '.join(SUCCESS_AT)}, got {success_at!r}")
     twin = Path(twin)
-    for target in (kept, report_path):
-        if target is not None and Path(target).resolve() in (twin.resolve(),
-                                                             Path(baseline).resolve() if baseline else None):
-            raise MirrorgenError("output is an input: mirrorgen never writes to its input", file=str(target))
-    primary = Path(kept) if kept is not None else Path(report_path) if report_path is not None else None
-    if resume and primary is None:
-        raise UsageError("--resume needs -o KEPT.hdf5 or --report REPORT.json (the checkpoint is kept beside it)")
-    if kept is not None and Path(kept).exists() and not overwrite and not resume:
-        raise MirrorgenError("output already exists", file=str(kept), hint="pass --overwrite to replace it")
-    with dataset.open_dataset(twin) as f:
-        names = list(demos) if demos is not None else dataset.demo_names(f)
-        if not names:
-            raise MirrorgenError("no demo_<i> groups under data/", file=str(twin))
-        env_args = dataset.env_args(f, str(twin))
-        prov = read_provenance(f)
-        if prov is None:
-            log.warning("warning: %s has no mirrorgen provenance: replaying it as a plain dataset", twin)
-        xml0 = _decode(f["data"][names[0]].attrs.get("model_file")) or ""
-        mask = {k: [_decode(n) for n in f["mask"][k][()]] for k in f["mask"]} if "mask" in f else {}
-        data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("total", "env_args", "mirrorgen")}
-    cams = env_args.get("env_kwargs", {}).get("camera_names") or []
-    cams = [cams] if isinstance(cams, str) else list(cams)
-    use_cams = bool(env_args.get("env_kwargs", {}).get("use_camera_obs", False)) and bool(cams)
-    if render and not use_cams:
-        raise UsageError("--render: the dataset's env_args have no camera observations to re-render")
-    cameras = tuple(cams) if render else ()
-    base_names: list[str] = []
-    if baseline is not None:
-        with dataset.open_dataset(baseline) as b:
-            b_args = dataset.env_args(b, str(baseline))
-            if b_args.get("env_name") != env_args.get("env_name"):
-                raise MirrorgenError(f"--baseline is a {b_args.get('env_name')} dataset, the twin is "
-                                     f"{env_args.get('env_name')}", file=str(baseline))
-            have = set(dataset.demo_names(b))
-            base_names = [n for n in names if n in have]
-
+    primary = _check_replay_args(twin, kept, report_path, baseline, success_at, resume, overwrite)
+    facts = _read_twin(twin, demos)
+    names, env_args = facts.names, facts.env_args
+    cameras = _render_cameras(env_args, render)
     tasks = [(str(twin), n, kept is not None) for n in names]
-    tasks += [(str(baseline), n, False) for n in base_names]
+    tasks += [(str(baseline), n, False) for n in _baseline_names(baseline, env_args, names)]
     validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
                   "cameras": list(cameras), "robosuite_version": _robosuite_version(),
                   "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
-    rows: list[dict] = []
-    base_rows: list[dict] = []
-    n_ok = 0
-    plane = prov.get("plane") if prov and isinstance(prov.get("plane"), dict) else None
-    init_args = (env_args, render, cameras, success_at, xml0, plane)
+    plane = facts.prov.get("plane") if facts.prov and isinstance(facts.prov.get("plane"), dict) else None
+    init_args = (env_args, render, cameras, success_at, facts.xml0, plane)
     with contextlib.ExitStack() as outer:
-        ckpt = outer.enter_context(Checkpoint.acquire(primary)) if primary is not None else None
-        meta = None
-        resumed = False
-        if resume:  # resume needs a primary output, so ckpt is not None
-            meta = _checkpoint_meta(twin, baseline, kept, tasks, validation)
-            resumed = ckpt.resume(meta)
-            if not resumed:
-                log.info("%s: no checkpoint to resume, starting from the first demo", primary)
+        ckpt, resumed, meta = _resume_or_start(
+            outer, primary, resume, lambda: _checkpoint_meta(twin, baseline, kept, tasks, validation))
         # after the checks above, so that a refused resume or an existing output fail at once
         done = ckpt.done if resumed else {}
         todo = [t for i, t in enumerate(tasks) if i not in done]
@@ -504,20 +588,9 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
             outer.callback(fresh.close)  # stops the workers if anything below fails
         if ckpt is not None and meta is None:
             meta = _checkpoint_meta(twin, baseline, kept, tasks, validation)
-        kept_published = resumed and kept is not None and ckpt.published(kept)
         with contextlib.ExitStack() as stack:
-            writer = None
-            if kept is not None and not kept_published:
-                provenance = dict(prov or {})
-                provenance["validation"] = validation
-                attrs = dict(data_attrs)
-                attrs["mirrorgen"] = json.dumps(provenance)
-                writer = stack.enter_context(RobomimicWriter(kept, env_args, overwrite=overwrite, data_attrs=attrs))
-                tf = stack.enter_context(h5py.File(twin, "r"))
-            elif kept_published:  # the interrupted run got as far as publishing KEPT
-                from mirrorgen.io.atomic import clean_stale_temporaries
-
-                clean_stale_temporaries(Path(kept))
+            writer, tf = _open_kept(stack, kept, twin, facts, validation, overwrite,
+                                    resumed and kept is not None and ckpt.published(kept))
             if ckpt is not None and not resumed:
                 if ckpt.has_results():
                     log.warning("warning: discarding the checkpoint of an interrupted run of %s "
@@ -529,45 +602,19 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
             notes = fresh.first() if fresh is not None else _probe_notes(*init_args)
             if notes.get("version"):
                 log.warning("warning: %s", notes["version"])
-            bar = progress_bar(desc="replay", total=len(tasks), enabled=progress)
-            try:
-                for i in range(len(tasks)):
-                    if i in done:
-                        row = dict(done[i]["row"])
-                        arrays = ckpt.arrays(i) if writer is not None and done[i].get("arrays") else None
-                    else:
-                        row = next(fresh)
-                        arrays = row.pop("arrays", None)
-                        if ckpt is not None:
-                            row = ckpt.add(i, row, arrays)
-                    if i < len(names):
-                        rows.append(row)
-                        n_ok += bool(row["success"])
-                        if writer is not None and arrays is not None:
-                            _write_kept(writer, tf["data"][row["name"]], row["name"], arrays, render, is_image_array)
-                    else:
-                        base_rows.append(row)
-                    bar.update(1)
-                    bar.set_postfix(success=f"{n_ok / max(1, len(rows)):.0%}")
-            finally:
-                bar.close()
-                if fresh is not None:
-                    fresh.close()  # stops the workers (also if the loop was left early)
-            kept_names = [r["name"] for r in rows if r["success"]] if kept is not None else []
+            results = _Collector(len(names), ckpt, done, fresh, writer, tf, render)
+            results.collect(len(tasks), progress)
+            kept_names = [r["name"] for r in results.rows if r["success"]] if kept is not None else []
             if writer is not None:
-                for key, members in mask.items():
+                for key, members in facts.mask.items():
                     writer.write_mask(key, [n for n in members if n in kept_names])
         # KEPT is published (renamed into place) here
         if writer is not None and ckpt is not None:
             ckpt.mark_published(kept)
-        report = _report(twin, kept, rows, base_rows, kept_names, notes, baseline=baseline, success_at=success_at,
-                         render=render, workers=workers, executor=executor, cameras=cameras,
-                         min_success_rate=min_success_rate, t0=t0)
-        if report_path is not None:
-            from mirrorgen.io.atomic import atomic_output
-
-            with atomic_output(report_path, overwrite=True) as tmp:
-                Path(tmp).write_text(json.dumps(report, indent=2, default=str))
+        report = _report(twin, kept, results.rows, results.base_rows, kept_names, notes, baseline=baseline,
+                         success_at=success_at, render=render, workers=workers, executor=executor,
+                         cameras=cameras, min_success_rate=min_success_rate, t0=t0)
+        _write_report(report_path, report)
         if ckpt is not None:
             ckpt.remove()
     return report
@@ -649,7 +696,7 @@ class _Started:
 def _checkpoint_meta(twin: Path, baseline, kept, tasks: list[tuple[str, str, bool]],
                      validation: dict[str, Any]) -> dict[str, Any]:
     """What a run's results depend on; a resume is refused if any of it differs."""
-    from mirrorgen.commands.twin import file_digest
+    from mirrorgen.io.hdf5 import file_digest
 
     return {
         "twin": str(twin.resolve()), "twin_digest": file_digest(twin),
@@ -694,7 +741,7 @@ def _report(twin: Path, kept, rows: list[dict], base_rows: list[dict], kept_name
     return report
 
 
-def _write_kept(writer, tgrp: h5py.Group, name: str, arrays: dict, render: bool, is_image_array) -> None:
+def _write_kept(writer, tgrp: h5py.Group, name: str, arrays: dict, render: bool) -> None:
     obs, next_obs = dict(arrays["obs"]), dict(arrays["next_obs"])
     for group, target in (("obs", obs), ("next_obs", next_obs)):
         if group not in tgrp:

@@ -1,7 +1,7 @@
 """What is in a dataset and what `mirrorgen mirror` would do with it, as plain data
 (for `mirrorgen inspect` tables and ``--json``).
 
-Everything mirror-specific comes from the mirror's own code (:class:`mirrorgen.twin.TwinBuilder`:
+Everything mirror-specific comes from the mirror's own code (:class:`mirrorgen.mirror.builder.TwinBuilder`:
 its role registry, ``plan``, ``frames_for`` with the same plane and camera resolution, the
 ``--recentre`` reference frame, and a dry run of ``mirror_demo``), so inspect shows exactly
 what mirror would do with the same ``--rule/--drop/--camera/--normal/--point`` settings. Where
@@ -11,6 +11,7 @@ Nothing is written.
 from __future__ import annotations
 
 import dataclasses
+import json
 import importlib.metadata
 from pathlib import Path
 from typing import Any
@@ -18,8 +19,14 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mirrorgen.io import dataset
 from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
+from mirrorgen.io import dataset
+from mirrorgen.io.hdf5 import decode
+from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.mirror.roles import ROLES, RoleRegistry
+from mirrorgen.progress import progress_bar
+from mirrorgen.scene.states import mirror_limit_slack
 
 ERROR, WARNING = "error", "warning"
 
@@ -62,8 +69,7 @@ def _recorded_version(f: h5py.File, args: dict[str, Any]) -> tuple[str | None, s
     for where, value in (("env_args['env_version']", args.get("env_version")),
                          ("data.attrs['robosuite_version']", f["data"].attrs.get("robosuite_version")),
                          ("data.attrs['env_version']", f["data"].attrs.get("env_version"))):
-        if isinstance(value, bytes):
-            value = value.decode("utf-8", "replace")
+        value = decode(value)
         if value is not None and str(value).strip():
             return str(value), where
     return None, None
@@ -71,11 +77,7 @@ def _recorded_version(f: h5py.File, args: dict[str, Any]) -> tuple[str | None, s
 
 def _mirrorgen_provenance(f: h5py.File) -> dict[str, Any] | None:
     """What mirrorgen wrote this file as (twin, merge, kept replay, centred source), if it did."""
-    import json
-
-    raw = f["data"].attrs.get("mirrorgen")
-    if isinstance(raw, bytes):
-        raw = raw.decode("utf-8", "replace")
+    raw = decode(f["data"].attrs.get("mirrorgen"))
     try:
         prov = json.loads(raw) if isinstance(raw, str) else None
     except ValueError:
@@ -116,8 +118,6 @@ def _controller(args: dict[str, Any], first: h5py.Group, problems: _Problems, fi
 def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, file: str) -> list[dict]:
     """The first demo's keys with their roles; keys only other demos have are added (and
     checked for rules) too, each with the first demo that holds it."""
-    from mirrorgen.mirror.roles import ROLES, RoleRegistry
-
     user = RoleRegistry(rules=registry.rules, drop=(), defaults=())
     dropped = RoleRegistry(rules=(), drop=registry.drop, defaults=())
     rows: dict[str, dict] = {}
@@ -155,7 +155,7 @@ def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, fil
             elif role == "drop":
                 rule = "left out of the twin"
             else:
-                rule = ROLES.get(role, "")
+                rule = ROLES[role].description if role in ROLES else ""
             rows[k.path] = {"path": k.path, "shape": list(k.shape), "dtype": k.dtype, "role": role,
                             "rule_source": source, "rule": rule, "demo": name}
     if differ:
@@ -165,8 +165,6 @@ def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, fil
 
 
 def _matrix_info(rot: np.ndarray) -> dict[str, Any]:
-    from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
-
     rv = matrix_to_rotvec(rot)
     angle = float(np.linalg.norm(rv))
     axis = (rv / angle).tolist() if angle > 1e-12 else [0.0, 0.0, 1.0]
@@ -203,172 +201,171 @@ def _scene_info(frames, options) -> dict[str, Any]:
     }
 
 
+def _plan(planner, f: h5py.File, problems: _Problems, file: str) -> bool:
+    """Mirror's own plan of the file; whether it succeeded."""
+    try:
+        planner.plan(f)
+        return True
+    except MirrorgenError as exc:
+        problems.error(exc)
+    except Exception as exc:  # noqa: BLE001 - inspect reports, it does not crash
+        problems.error(_unexpected(exc, f"{file}: plan"))
+    return False
+
+
+def _scene(planner, first: h5py.Group, name: str, options, problems: _Problems, file: str):
+    """The first demo's scene as mirror resolves it (plane, camera, objects), or None."""
+    xml = dataset.model_xml(first, required=False)
+    if xml is None:
+        problems.add(ERROR, f"{file}: demo {name}: key model_file: attribute missing or empty (mirror needs "
+                            "the scene to mirror states and to find the plane)")
+        return None
+    try:
+        scene_info = _scene_info(planner.frames_for(xml, name), options)
+    except MirrorgenError as exc:
+        problems.error(exc)
+        return None
+    except Exception as exc:  # noqa: BLE001
+        problems.error(_unexpected(exc, f"{file}: demo {name}: key model_file"))
+        return None
+    check = scene_info["camera"]
+    if check.get("status") == "disagrees":
+        problems.add(WARNING, f"{file}: the {check['camera']} image flip reflects about a plane "
+                              f"{check['angle_deg']:.2f} deg / {check['distance_mm']:.1f} mm from the mirror "
+                              "plane: flipped images would not be the mirror of the scene (see --centre)")
+    elif check.get("status") not in ("agrees", None):
+        problems.add(WARNING, f"{file}: --camera {check['camera']}: not in model_file, the image flip cannot "
+                              "be checked against the plane (cameras: "
+                              f"{', '.join(scene_info['cameras_in_model']) or 'none'})")
+    for o in scene_info["objects"]:
+        if o["chiral"]:
+            problems.add(WARNING, f"{file}: object {o['body']} has no mirror symmetry (chiral): its twin is "
+                                  "its reflection's closest proper pose")
+    return scene_info
+
+
+def _reference(planner, f: h5py.File, options, problems: _Problems, file: str) -> dict[str, Any] | None:
+    """The ``--recentre`` reference frame mirror would use."""
+    try:
+        ref = planner.reference if planner.reference is not None else planner.reference_frame(f)
+        return {"F": np.round(ref.F, 9).tolist(), "Q": _matrix_info(ref.Q), "C": np.round(ref.C, 9).tolist(),
+                "position_mm": np.round(ref.F[:3, 3] * 1000, 3).tolist(),
+                "orientation": _matrix_info(ref.F[:3, :3]),
+                "frame": "grip site (OSC control frame), aligned by Q; mean initial pose of all demos "
+                         "and their twins, position on the mirror plane"}
+    except MirrorgenError as exc:
+        if options.recentre:
+            problems.error(exc)
+        return {"unavailable": exc.one_line()}
+    except Exception as exc:  # noqa: BLE001
+        problems.error(_unexpected(exc, f"{file}: --recentre reference"))
+    return None
+
+
+def _dry_run_demo(planner, grp: h5py.Group, name: str, dry: dict[str, Any], problems: _Problems,
+                  file: str) -> None:
+    """Mirror one demo in memory; the tightest joint-limit slack of its twin."""
+    try:
+        planner.mirror_demo(grp, name)
+    except Exception as exc:  # noqa: BLE001
+        dry["failed"].append(name)
+        problems.error(exc if isinstance(exc, MirrorgenError) else _unexpected(exc, f"{file}: demo {name}"))
+        return
+    if "states" not in grp:
+        return
+    scene = planner.frames_for(dataset.model_xml(grp, file=file, demo=name), name).scene
+    try:
+        s = mirror_limit_slack(grp["states"][()], scene)
+    except MirrorgenError as exc:
+        problems.error(exc)
+        return
+    if s.size and np.isfinite(s).any():
+        t, j = np.unravel_index(int(np.argmin(s)), s.shape)
+        v = float(s[t, j])
+        if dry["slack_min_rad"] is None or v < dry["slack_min_rad"]:
+            dry.update(slack_min_rad=round(v, 6), slack_joint=scene.arm_joints[j].name, slack_demo=name,
+                       slack_step=int(t))
+
+
+def _dry_run(planner, f: h5py.File, names: list[str], check_all: bool, progress: bool, problems: _Problems,
+             file: str) -> dict[str, Any]:
+    """Mirror the first demo (every demo with ``check_all``) in memory; nothing is written."""
+    dry = {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None}
+    todo = names if check_all else names[:1]
+    for name in progress_bar(todo, desc="inspect", enabled=progress and len(todo) > 1):
+        dry["demos"].append(name)
+        _dry_run_demo(planner, f["data"][name], name, dry, problems, file)
+    if dry["slack_min_rad"] is not None and dry["slack_min_rad"] <= 0:
+        problems.add(WARNING, f"{file}: demo {dry['slack_demo']}: joint {dry['slack_joint']} leaves its "
+                              f"mirror-safe range at step {dry['slack_step']} "
+                              f"({dry['slack_min_rad']:.3f} rad): the twin cannot follow it exactly there")
+    return dry
+
+
+def _lengths(f: h5py.File, names: list[str], problems: _Problems, file: str) -> np.ndarray:
+    lengths = np.array([dataset.num_samples(f, n, file) for n in names])
+    total = f["data"].attrs.get("total")
+    if total is not None and np.asarray(total).size == 1 and int(np.asarray(total)) != int(lengths.sum()):
+        problems.add(WARNING, f"{file}: data.attrs['total'] = {int(np.asarray(total))} but the demos hold "
+                              f"{int(lengths.sum())} samples")
+    return lengths
+
+
+def _facts(f: h5py.File, names: list[str], builder, problems: _Problems, file: str) -> dict[str, Any]:
+    """What the file holds, before asking the mirror: lengths, controller, keys, masks, versions."""
+    args = dataset.env_args(f, file)
+    first = f["data"][names[0]]
+    if not isinstance(first, h5py.Group):
+        raise MirrorgenError("demo is not a group", file=file, demo=names[0])
+    lengths = _lengths(f, names, problems, file)
+    controller, space = _controller(args, first, problems, file)
+    keys = _key_rows(f, names, builder.registry, problems, file)
+    masks = {}
+    if isinstance(f.get("mask"), h5py.Group):
+        masks = {k: int(len(v)) for k, v in f["mask"].items() if isinstance(v, h5py.Dataset) and v.ndim == 1}
+    recorded, recorded_from = _recorded_version(f, args)
+    installed = installed_version("robosuite")
+    if recorded and installed and recorded != installed:
+        problems.add(WARNING, f"{file}: recorded with robosuite {recorded}, installed {installed} "
+                              "(validate --replay runs in the installed one)")
+    return {
+        "env_name": args.get("env_name"), "robosuite_recorded": recorded, "robosuite_recorded_from": recorded_from,
+        "robosuite_installed": installed, "controller": controller, "action_space": space,
+        "demos": len(names), "demo_lengths": {n: int(t) for n, t in zip(names, lengths)},
+        "samples": int(lengths.sum()), "length_min": int(lengths.min()), "length_mean": float(lengths.mean()),
+        "length_max": int(lengths.max()),
+        "cameras": sorted({k["path"].split("/")[-1][: -len("_image")] for k in keys if k["path"].endswith("_image")}),
+        "masks": masks, "mirrorgen": _mirrorgen_provenance(f), "keys": keys,
+    }
+
+
 def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
                     progress: bool = False) -> dict[str, Any]:
     """Describe ``path`` and what ``mirror`` would do with it under ``options``
-    (:class:`mirrorgen.twin.MirrorOptions`). The mirror is dry-run on the first demo (every
-    demo with ``check_all``); problems are collected in ``"problems"`` (``severity`` error:
-    mirror would fail; warning: it would run, but look). Only an unreadable file, one without
-    demos or without readable ``env_args`` raises."""
-    from mirrorgen.commands.twin import MirrorOptions, TwinBuilder
-
+    (:class:`mirrorgen.mirror.builder.MirrorOptions`). The mirror is dry-run on the first demo
+    (every demo with ``check_all``); problems are collected in ``"problems"`` (``severity``
+    error: mirror would fail; warning: it would run, but look). Only an unreadable file, one
+    without demos or without readable ``env_args`` raises."""
     path = Path(path)
     file = str(path)
     options = options or MirrorOptions()
     problems = _Problems()
     builder = TwinBuilder(path, options)  # a bad --rule is the user's to fix: raises
     with dataset.open_dataset(path) as f:
-        names = dataset.demo_names(f)
-        if not names:
-            raise MirrorgenError("no demo_<i> groups under data/", file=file)
-        args = dataset.env_args(f, file)
-        first = f["data"][names[0]]
-        if not isinstance(first, h5py.Group):
-            raise MirrorgenError("demo is not a group", file=file, demo=names[0])
-
-        lengths = np.array([dataset.num_samples(f, n, file) for n in names])
-        total = f["data"].attrs.get("total")
-        if total is not None and np.asarray(total).size == 1 and int(np.asarray(total)) != int(lengths.sum()):
-            problems.add(WARNING, f"{file}: data.attrs['total'] = {int(np.asarray(total))} but the demos hold "
-                                  f"{int(lengths.sum())} samples")
-        controller, space = _controller(args, first, problems, file)
-        keys = _key_rows(f, names, builder.registry, problems, file)
-        masks = {}
-        if isinstance(f.get("mask"), h5py.Group):
-            masks = {k: int(len(v)) for k, v in f["mask"].items() if isinstance(v, h5py.Dataset) and v.ndim == 1}
-        cameras = sorted({k["path"].split("/")[-1][: -len("_image")] for k in keys if k["path"].endswith("_image")})
-        made_by = _mirrorgen_provenance(f)
-        recorded, recorded_from = _recorded_version(f, args)
-        installed = installed_version("robosuite")
-        if recorded and installed and recorded != installed:
-            problems.add(WARNING, f"{file}: recorded with robosuite {recorded}, installed {installed} "
-                                  "(validate --replay runs in the installed one)")
-
+        names = dataset.require_demos(f, file)
+        facts = _facts(f, names, builder, problems, file)
         # the mirror's own plan, with keys that have no rule left out so it can check the rest
-        unknown = tuple(k["path"] for k in keys if k["role"] is None)
+        unknown = tuple(k["path"] for k in facts["keys"] if k["role"] is None)
         planner = TwinBuilder(path, dataclasses.replace(options, drop=tuple(options.drop) + unknown))
-        planned = False
-        try:
-            planner.plan(f)
-            planned = True
-        except MirrorgenError as exc:
-            problems.error(exc)
-        except Exception as exc:  # noqa: BLE001 - inspect reports, it does not crash
-            problems.error(_unexpected(exc, f"{file}: plan"))
-
-        scene_info, frames = None, None
-        xml = first.attrs.get("model_file")
-        if isinstance(xml, bytes):
-            xml = xml.decode("utf-8", "replace")
-        if not isinstance(xml, str) or not xml.strip():
-            problems.add(ERROR, f"{file}: demo {names[0]}: key model_file: attribute missing or empty (mirror needs "
-                                "the scene to mirror states and to find the plane)")
-        else:
-            try:
-                frames = planner.frames_for(xml, names[0])
-                scene_info = _scene_info(frames, options)
-            except MirrorgenError as exc:
-                problems.error(exc)
-            except Exception as exc:  # noqa: BLE001
-                problems.error(_unexpected(exc, f"{file}: demo {names[0]}: key model_file"))
-        if scene_info is not None:
-            check = scene_info["camera"]
-            if check.get("status") == "disagrees":
-                problems.add(WARNING, f"{file}: the {check['camera']} image flip reflects about a plane "
-                                      f"{check['angle_deg']:.2f} deg / {check['distance_mm']:.1f} mm from the mirror "
-                                      "plane: flipped images would not be the mirror of the scene (see --centre)")
-            elif check.get("status") not in ("agrees", None):
-                problems.add(WARNING, f"{file}: --camera {check['camera']}: not in model_file, the image flip cannot "
-                                      "be checked against the plane (cameras: "
-                                      f"{', '.join(scene_info['cameras_in_model']) or 'none'})")
-            for o in scene_info["objects"]:
-                if o["chiral"]:
-                    problems.add(WARNING, f"{file}: object {o['body']} has no mirror symmetry (chiral): its twin is "
-                                          "its reflection's closest proper pose")
-
-        reference = None
-        if planned:
-            try:
-                ref = planner.reference if planner.reference is not None else planner._reference_frame(f)
-                reference = {"F": np.round(ref.F, 9).tolist(), "Q": _matrix_info(ref.Q),
-                             "C": np.round(ref.C, 9).tolist(),
-                             "position_mm": np.round(ref.F[:3, 3] * 1000, 3).tolist(),
-                             "orientation": _matrix_info(ref.F[:3, :3]),
-                             "frame": "grip site (OSC control frame), aligned by Q; mean initial pose of all demos "
-                                      "and their twins, position on the mirror plane"}
-            except MirrorgenError as exc:
-                if options.recentre:
-                    problems.error(exc)
-                reference = {"unavailable": exc.one_line()}
-            except Exception as exc:  # noqa: BLE001
-                problems.error(_unexpected(exc, f"{file}: --recentre reference"))
-
-        dry = {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None}
-        if planned:
-            from mirrorgen.progress import progress_bar
-            from mirrorgen.scene.states import mirror_limit_slack
-
-            todo = names if check_all else names[:1]
-            for name in progress_bar(todo, desc="inspect", enabled=progress and len(todo) > 1):
-                grp = f["data"][name]
-                dry["demos"].append(name)
-                try:
-                    planner.mirror_demo(grp, name)
-                except MirrorgenError as exc:
-                    dry["failed"].append(name)
-                    problems.error(exc)
-                    continue
-                except Exception as exc:  # noqa: BLE001
-                    dry["failed"].append(name)
-                    problems.error(_unexpected(exc, f"{file}: demo {name}"))
-                    continue
-                if "states" in grp:
-                    xml_d = grp.attrs.get("model_file")
-                    scene = planner.frames_for(xml_d.decode() if isinstance(xml_d, bytes) else xml_d, name).scene
-                    try:
-                        s = mirror_limit_slack(grp["states"][()], scene)
-                    except MirrorgenError as exc:
-                        problems.error(exc)
-                        continue
-                    if s.size and np.isfinite(s).any():
-                        t, j = np.unravel_index(int(np.argmin(s)), s.shape)
-                        v = float(s[t, j])
-                        if dry["slack_min_rad"] is None or v < dry["slack_min_rad"]:
-                            dry.update(slack_min_rad=round(v, 6), slack_joint=scene.arm_joints[j].name,
-                                       slack_demo=name, slack_step=int(t))
-            if dry["slack_min_rad"] is not None and dry["slack_min_rad"] <= 0:
-                problems.add(WARNING, f"{file}: demo {dry['slack_demo']}: joint {dry['slack_joint']} leaves its "
-                                      f"mirror-safe range at step {dry['slack_step']} "
-                                      f"({dry['slack_min_rad']:.3f} rad): the twin cannot follow it exactly there")
-
+        planned = _plan(planner, f, problems, file)
+        scene_info = _scene(planner, f["data"][names[0]], names[0], options, problems, file)
+        reference = _reference(planner, f, options, problems, file) if planned else None
+        dry = (_dry_run(planner, f, names, check_all, progress, problems, file) if planned else
+               {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None})
         size = path.stat().st_size
     settings = {"camera": options.camera, "normal": options.normal, "point": options.point,
                 "rules": list(options.rules), "drop": list(options.drop), "recentre": options.recentre,
                 "centre": options.centre, "object_layout": options.object_layout}
-    errors = [p for p in problems if p["severity"] == ERROR]
-    return {
-        "file": file,
-        "size_bytes": size,
-        "env_name": args.get("env_name"),
-        "robosuite_recorded": recorded,
-        "robosuite_recorded_from": recorded_from,
-        "robosuite_installed": installed,
-        "controller": controller,
-        "action_space": space,
-        "demos": len(names),
-        "demo_lengths": {n: int(t) for n, t in zip(names, lengths)},
-        "samples": int(lengths.sum()),
-        "length_min": int(lengths.min()),
-        "length_mean": float(lengths.mean()),
-        "length_max": int(lengths.max()),
-        "cameras": cameras,
-        "masks": masks,
-        "mirrorgen": made_by,
-        "keys": keys,
-        "settings": settings,
-        "scene": scene_info,
-        "recentre_reference": reference,
-        "dry_run": dry,
-        "would_mirror": not errors,
-        "problems": list(problems),
-    }
+    return {"file": file, "size_bytes": size, **facts, "settings": settings, "scene": scene_info,
+            "recentre_reference": reference, "dry_run": dry,
+            "would_mirror": not any(p["severity"] == ERROR for p in problems), "problems": list(problems)}

@@ -33,7 +33,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -45,12 +44,14 @@ import h5py
 import numpy as np
 
 from mirrorgen import __version__
-from mirrorgen.io import dataset
-from mirrorgen.io.atomic import atomic_output
 from mirrorgen.errors import MirrorgenError, UsageError
+from mirrorgen.geometry.recentre import RHO
+from mirrorgen.io import dataset
+from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
+from mirrorgen.io.dataset import is_recentred_key
+from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, file_digest, json_attr
+from mirrorgen.io.zarr_store import ZarrEpisodeWriter, episode_arrays
 from mirrorgen.progress import progress_bar
-from mirrorgen.commands.twin import (RECENTRED_KEYS, _copy_attrs, _creation_kwargs, _datasets, _json_attr, episode_arrays,
-                            file_digest)
 
 log = logging.getLogger("mirrorgen")
 
@@ -110,14 +111,6 @@ class MergeOptions:
 # checks
 # ---------------------------------------------------------------------------------------------
 
-def _same_path(a: Path, b: Path) -> bool:
-    if a.resolve() == b.resolve():
-        return True
-    with contextlib.suppress(OSError):
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    return False
-
-
 def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
     """Dotted path of the first place two JSON values differ (``None`` if equal)."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -140,32 +133,26 @@ def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
 
 def _demo_layout(grp: h5py.Group, skip_recentred: bool = False) -> dict[str, tuple[tuple[int, ...], str]]:
     """Every dataset of a demo group: path -> (shape, dtype), metadata only."""
-    return {path: (tuple(ds.shape), ds.dtype.str) for path, ds in _datasets(grp)
+    return {path: (tuple(ds.shape), ds.dtype.str) for path, ds in datasets(grp)
             if not (skip_recentred and is_recentred_key(path))}
-
-
-def is_recentred_key(path: str) -> bool:
-    """A key ``mirror --recentre`` adds (``obs/`` and ``next_obs/`` poses, both action forms)."""
-    return path.rsplit("/", 1)[-1] in {k.rsplit("/", 1)[-1] for k in RECENTRED_KEYS}
 
 
 def _recentred_original(twin_ds: h5py.Dataset) -> np.ndarray:
     """An original's re-centred vectors from its twin's: ``RHO`` on the 9 pose entries."""
-    from mirrorgen.geometry.recentre import RHO
-
     x = twin_ds[()]
     out = x.copy()
     out[:, :9] = x[:, :9] * RHO.astype(x.dtype)
     return out
 
 
-def _check_data_entries(f: h5py.File, names: list[str], file: str) -> None:
-    if not names:
-        raise MirrorgenError("no demo_<i> groups under data/", file=file)
+def _check_data_entries(f: h5py.File, file: str) -> list[str]:
+    """The demo names, checking that data/ holds demos and nothing else."""
+    names = dataset.require_demos(f, file)
     extra = [k for k in f["data"].keys() if k not in set(names)]
     if extra:
         raise MirrorgenError(f"unexpected entries under data/: {extra[:5]}", file=file, key=f"data/{extra[0]}",
                              hint="merge expects robomimic files with only demo_<i> groups under data/")
+    return names
 
 
 def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
@@ -175,14 +162,13 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
     Raises a one-line :class:`MirrorgenError` naming the first mismatch.
     """
     s_file, t_file = str(source), str(twin)
-    names = dataset.demo_names(fs)
-    _check_data_entries(fs, names, s_file)
-    prov = _json_attr(ft["data"].attrs.get("mirrorgen"))
+    names = _check_data_entries(fs, s_file)
+    prov = json_attr(ft["data"].attrs.get("mirrorgen"))
     if isinstance(prov, dict) and prov.get("kind") == "merge":
         raise MirrorgenError("is a merged file (mirrorgen merge output), not a twin", file=t_file, key="mirrorgen",
                              hint="pass the output of mirrorgen mirror as TWIN")
     if not isinstance(prov, dict) or not isinstance(prov.get("source_digest"), str):
-        has_own = isinstance(_json_attr(fs["data"].attrs.get("mirrorgen")), dict)
+        has_own = isinstance(json_attr(fs["data"].attrs.get("mirrorgen")), dict)
         hint = ("SOURCE has one: are SOURCE and TWIN swapped?" if has_own
                 else f"make the twin with: mirrorgen mirror {source.name} TWIN.hdf5")
         raise MirrorgenError("is not a mirrorgen twin: no data.attrs['mirrorgen'] with a source_digest",
@@ -198,8 +184,7 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
                 f"({_short_digest(prov['source_digest'])}), {source.name} is {_short_digest(digest)}",
                 file=t_file, key="mirrorgen.source_digest",
                 hint="if SOURCE is a rewritten copy (e.g. h5repack) of the twin's source, pass --no-check")
-    t_names = dataset.demo_names(ft)
-    _check_data_entries(ft, t_names, t_file)
+    t_names = _check_data_entries(ft, t_file)
     if t_names != names:
         only_s = [n for n in names if n not in set(t_names)]
         only_t = [n for n in t_names if n not in set(names)]
@@ -257,12 +242,130 @@ def _write_mask(mask: h5py.Group, key: str, names: list[str], attrs_from: h5py.D
     width = max([len(n) for n in names] + [1])
     ds = mask.create_dataset(key, data=np.array([n.encode("ascii") for n in names], dtype=f"S{width}"))
     if attrs_from is not None:
-        _copy_attrs(attrs_from, ds)
+        copy_attrs(attrs_from, ds)
 
 
 # ---------------------------------------------------------------------------------------------
 # the merge
 # ---------------------------------------------------------------------------------------------
+
+def _check_filter_keys_unique(options: MergeOptions) -> None:
+    seen: set[str] = set()
+    for fk in options.filter_keys:
+        if fk.name in seen:
+            raise UsageError(f"--filter-key {fk.name!r} given twice")
+        seen.add(fk.name)
+
+
+def _check_filter_keys(options: MergeOptions, s_masks: dict[str, list[str]], n: int) -> None:
+    """``--filter-key`` names are new and their counts fit the file."""
+    for fk in options.filter_keys:
+        if fk.name in s_masks or fk.name in HALF_MASKS:
+            raise UsageError(f"--filter-key {fk.name!r}: a mask of that name already exists "
+                             f"({', '.join(sorted([*s_masks, *HALF_MASKS]))})")
+        if fk.originals > n or fk.mirrored > n:
+            raise UsageError(f"--filter-key {fk.name}={fk.originals},{fk.mirrored}: the file has only {n} "
+                             f"originals and {n} twins")
+
+
+def _source_masks(fs: h5py.File, ft: h5py.File, names: list[str], source: Path, twin: Path) -> dict[str, list[str]]:
+    """SOURCE's masks (used for both halves), refusing names merge writes itself."""
+    s_masks = _read_masks(fs, names, str(source))
+    if _read_masks(ft, names, str(twin)) != s_masks:
+        log.warning("warning: %s's masks differ from %s's; %s's masks are used for both halves",
+                    twin.name, source.name, source.name)
+    for key in HALF_MASKS:
+        if key in s_masks:
+            raise MirrorgenError(f"already has a mask named {key!r}, which merge writes itself", file=str(source),
+                                 key=f"mask/{key}", hint="rename or delete that mask (is SOURCE already merged?)")
+    return s_masks
+
+
+@dataclass
+class _Plan:
+    """The merge decided before writing: names in and out, masks, what was checked."""
+
+    names: list[str]
+    s_masks: dict[str, list[str]]
+    checked: dict[str, Any]
+
+    def __post_init__(self):
+        self.index = {old: i for i, old in enumerate(self.names)}
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def original_name(self, old: str) -> str:
+        return f"demo_{self.index[old]}"
+
+    def mirrored_name(self, old: str) -> str:
+        return f"demo_{self.n + self.index[old]}"
+
+
+def _provenance(plan: _Plan, fs: h5py.File, source: Path, twin: Path, options: MergeOptions) -> dict[str, Any]:
+    n = plan.n
+    return {
+        "kind": "merge",
+        "mirrorgen_version": __version__,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        # nested, not top-level like a twin's, so a merged file never passes for a twin
+        "inputs": {"source": {"file": source.name, "digest": plan.checked["source_digest"],
+                              "digest_checked": options.check_digest},
+                   "twin": {"file": twin.name}},
+        "layout": {"original": ["demo_0", f"demo_{n - 1}"], "mirrored": [f"demo_{n}", f"demo_{2 * n - 1}"],
+                   "order": "source order (integer demo index); twins in the same order"},
+        "masks": sorted([*plan.s_masks, *HALF_MASKS, *(fk.name for fk in options.filter_keys)]),
+        "filter_keys": {fk.name: fk.as_json() for fk in options.filter_keys},
+        "twin_mirrorgen": plan.checked["provenance"],
+        "source_mirrorgen": json_attr(fs["data"].attrs.get("mirrorgen")),
+    }
+
+
+def _copy_demo(data: h5py.Group, f: h5py.File, ft: h5py.File, old: str, new: str, origin: str,
+               recentred: bool) -> h5py.Group:
+    """``f``'s demo ``old`` as ``data/<new>``, with its origin attrs (and, for an original of a
+    ``--recentre`` twin, the re-centred keys from its twin's)."""
+    f.copy(f["data"][old], data, name=new)
+    grp = data[new]
+    if origin == ORIGINAL and recentred:
+        for path, ds in datasets(ft["data"][old]):
+            if is_recentred_key(path):
+                grp.create_dataset(path, data=_recentred_original(ds), **creation_kwargs(ds))
+    grp.attrs[ORIGIN_ATTR] = origin
+    grp.attrs[SOURCE_DEMO_ATTR] = old
+    if "num_samples" not in grp.attrs:
+        grp.attrs["num_samples"] = int(grp["actions"].shape[0])
+    return grp
+
+
+def _write_masks(out: h5py.File, fs: h5py.File, plan: _Plan, options: MergeOptions) -> dict[str, int]:
+    """Every mask of the merged file; its size by name."""
+    names = plan.names
+    originals = [plan.original_name(m) for m in names]
+    twins = [plan.mirrored_name(m) for m in names]
+    mask = out.create_group("mask", track_order=True)
+    for key, members in plan.s_masks.items():
+        both = [plan.original_name(m) for m in members] + [plan.mirrored_name(m) for m in members]
+        _write_mask(mask, key, both, attrs_from=fs["mask"][key])
+    _write_mask(mask, ORIGINAL, originals)
+    _write_mask(mask, MIRRORED, twins)
+    for fk in options.filter_keys:
+        _write_mask(mask, fk.name, originals[: fk.originals] + twins[: fk.mirrored])
+    return {key: int(mask[key].shape[0]) for key in mask}
+
+
+def _open_outputs(stack: contextlib.ExitStack, output: Path, zarr_target: Path | None, options: MergeOptions,
+                  image_codec: str, provenance: dict[str, Any]):
+    tmp = stack.enter_context(atomic_output(output, overwrite=options.overwrite))
+    store = None
+    if zarr_target is not None:
+        # entered after the HDF5 temporary: it is finalised first, and if that fails the
+        # HDF5 output is discarded too
+        store = stack.enter_context(ZarrEpisodeWriter(zarr_target, overwrite=options.overwrite,
+                                                      image_codec=image_codec, attrs=provenance))
+    return stack.enter_context(h5py.File(tmp, "w", track_order=True)), store
+
 
 def merge_files(source: str | Path, twin: str | Path, output: str | Path, options: MergeOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
@@ -276,110 +379,35 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
     options = options or MergeOptions()
     source, twin, output = Path(source), Path(twin), Path(output)
     zarr_target = Path(zarr_path) if zarr_path is not None else None
-    for target in (output, zarr_target):
-        if target is None:
-            continue
-        for inp in (source, twin):
-            if _same_path(target, inp):
-                raise MirrorgenError("output is an input: mirrorgen never writes to its inputs", file=str(target))
-    if zarr_target is not None and _same_path(zarr_target, output):
-        raise MirrorgenError("the zarr store and the HDF5 output are the same path", file=str(zarr_target))
-    seen: set[str] = set()
-    for fk in options.filter_keys:
-        if fk.name in seen:
-            raise UsageError(f"--filter-key {fk.name!r} given twice")
-        seen.add(fk.name)
-
+    refuse_input_as_output([output, zarr_target], [source, twin])
+    _check_filter_keys_unique(options)
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
         fs = stack.enter_context(dataset.open_dataset(source))
         ft = stack.enter_context(dataset.open_dataset(twin))
         checked = verify_twin(fs, ft, source, twin, check_digest=options.check_digest)
         names = dataset.demo_names(fs)
-        n = len(names)
-        s_masks = _read_masks(fs, names, str(source))
-        t_masks = _read_masks(ft, names, str(twin))
-        if t_masks != s_masks:
-            log.warning("warning: %s's masks differ from %s's; %s's masks are used for both halves",
-                        twin.name, source.name, source.name)
-        for key in HALF_MASKS:
-            if key in s_masks:
-                raise MirrorgenError(f"already has a mask named {key!r}, which merge writes itself", file=str(source),
-                                     key=f"mask/{key}", hint="rename or delete that mask (is SOURCE already merged?)")
-        for fk in options.filter_keys:
-            if fk.name in s_masks or fk.name in HALF_MASKS:
-                raise UsageError(f"--filter-key {fk.name!r}: a mask of that name already exists "
-                                 f"({', '.join(sorted([*s_masks, *HALF_MASKS]))})")
-            if fk.originals > n or fk.mirrored > n:
-                raise UsageError(f"--filter-key {fk.name}={fk.originals},{fk.mirrored}: the file has only {n} "
-                                 f"originals and {n} twins")
-
-        original_name = {old: f"demo_{i}" for i, old in enumerate(names)}
-        mirrored_name = {old: f"demo_{n + i}" for i, old in enumerate(names)}
-        provenance = {
-            "kind": "merge",
-            "mirrorgen_version": __version__,
-            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            # nested, not top-level like a twin's, so a merged file never passes for a twin
-            "inputs": {"source": {"file": source.name, "digest": checked["source_digest"],
-                                  "digest_checked": options.check_digest},
-                       "twin": {"file": twin.name}},
-            "layout": {"original": ["demo_0", f"demo_{n - 1}"], "mirrored": [f"demo_{n}", f"demo_{2 * n - 1}"],
-                       "order": "source order (integer demo index); twins in the same order"},
-            "masks": sorted([*s_masks, *HALF_MASKS, *(fk.name for fk in options.filter_keys)]),
-            "filter_keys": {fk.name: fk.as_json() for fk in options.filter_keys},
-            "twin_mirrorgen": checked["provenance"],
-            "source_mirrorgen": _json_attr(fs["data"].attrs.get("mirrorgen")),
-        }
-
-        tmp = stack.enter_context(atomic_output(output, overwrite=options.overwrite))
-        store = None
-        if zarr_target is not None:
-            from mirrorgen.io.zarr_store import ZarrEpisodeWriter
-
-            # entered after the HDF5 temporary: it is finalised first, and if that fails the
-            # HDF5 output is discarded too
-            store = stack.enter_context(ZarrEpisodeWriter(zarr_target, overwrite=options.overwrite,
-                                                          image_codec=image_codec, attrs=provenance))
-        out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
-        _copy_attrs(fs, out)
+        plan = _Plan(names, _source_masks(fs, ft, names, source, twin), checked)
+        _check_filter_keys(options, plan.s_masks, plan.n)
+        provenance = _provenance(plan, fs, source, twin, options)
+        out, store = _open_outputs(stack, output, zarr_target, options, image_codec, provenance)
+        copy_attrs(fs, out)
         data = out.create_group("data", track_order=True)
         total = 0
-        jobs = [(fs, old, original_name[old], ORIGINAL) for old in names]
-        jobs += [(ft, old, mirrored_name[old], MIRRORED) for old in names]
+        jobs = [(fs, old, plan.original_name(old), ORIGINAL) for old in names]
+        jobs += [(ft, old, plan.mirrored_name(old), MIRRORED) for old in names]
         for f, old, new, origin in progress_bar(jobs, desc="merge", enabled=progress):
-            f.copy(f["data"][old], data, name=new)
-            grp = data[new]
-            if origin == ORIGINAL and checked["recentred"]:
-                for path, ds in _datasets(ft["data"][old]):
-                    if is_recentred_key(path):
-                        grp.create_dataset(path, data=_recentred_original(ds), **_creation_kwargs(ds))
-            grp.attrs[ORIGIN_ATTR] = origin
-            grp.attrs[SOURCE_DEMO_ATTR] = old
-            if "num_samples" not in grp.attrs:
-                grp.attrs["num_samples"] = int(grp["actions"].shape[0])
+            grp = _copy_demo(data, f, ft, old, new, origin, checked["recentred"])
             total += int(grp.attrs["num_samples"])
             if store is not None:
-                lazy = {path: ds for path, ds in _datasets(grp)}
+                lazy = {path: ds for path, ds in datasets(grp)}
                 store.add_episode({k: v[()] for k, v in episode_arrays(lazy).items()},
                                   mirrored=origin == MIRRORED, source=old)
-
-        mask = out.create_group("mask", track_order=True)
-        mask_sizes: dict[str, int] = {}
-        for key, members in s_masks.items():
-            both = [original_name[m] for m in members] + [mirrored_name[m] for m in members]
-            _write_mask(mask, key, both, attrs_from=fs["mask"][key])
-        _write_mask(mask, ORIGINAL, list(original_name.values()))
-        _write_mask(mask, MIRRORED, list(mirrored_name.values()))
-        for fk in options.filter_keys:
-            _write_mask(mask, fk.name, [original_name[m] for m in names[: fk.originals]]
-                        + [mirrored_name[m] for m in names[: fk.mirrored]])
-        for key in mask:
-            mask_sizes[key] = int(mask[key].shape[0])
-
-        _copy_attrs(fs["data"], data, skip=("mirrorgen", "total"))
+        mask_sizes = _write_masks(out, fs, plan, options)
+        copy_attrs(fs["data"], data, skip=("mirrorgen", "total"))
         data.attrs["total"] = total
         data.attrs["mirrorgen"] = json.dumps(provenance)
+    n = plan.n
     return {"source": str(source), "twin": str(twin), "output": str(output), "originals": n, "mirrored": n,
             "demos": 2 * n, "steps": total, "masks": mask_sizes, "source_digest_checked": options.check_digest,
             "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None}

@@ -43,7 +43,8 @@ import h5py
 import numpy as np
 
 from mirrorgen.io import dataset
-from mirrorgen.io.atomic import atomic_output
+from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
+from mirrorgen.io.hdf5 import file_digest, json_attr
 from mirrorgen.scene.centring import PinholeCamera, camera_from_model, project_points
 from mirrorgen.errors import MirrorgenError, UsageError
 
@@ -171,11 +172,9 @@ def _warn(pair_notes: list[str], message: str) -> None:
 def _check_provenance(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, check_digest: bool,
                       notes: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
     """Warn (not fail) when TWIN does not say it was mirrored from SOURCE; return its plane."""
-    from mirrorgen.commands.twin import _json_attr, file_digest
-
-    prov = _json_attr(ft["data"].attrs.get("mirrorgen"))
+    prov = json_attr(ft["data"].attrs.get("mirrorgen"))
     if not isinstance(prov, dict) or not isinstance(prov.get("source_digest"), str):
-        swapped = isinstance(_json_attr(fs["data"].attrs.get("mirrorgen")), dict)
+        swapped = isinstance(json_attr(fs["data"].attrs.get("mirrorgen")), dict)
         _warn(notes, f"{twin}: no mirrorgen provenance (data.attrs['mirrorgen']), so it is not known to be a twin "
                      f"of {source.name}" + ("; SOURCE has one: are SOURCE and TWIN swapped?" if swapped else ""))
         return None
@@ -193,13 +192,6 @@ def _check_provenance(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, ch
         return np.asarray(plane["normal"], float).reshape(3), np.asarray(plane["point"], float).reshape(3)
     except (TypeError, KeyError, ValueError):
         return None
-
-
-def _model_file(grp: h5py.Group) -> str | None:
-    xml = grp.attrs.get("model_file")
-    if isinstance(xml, bytes):
-        xml = xml.decode("utf-8", "replace")
-    return xml if isinstance(xml, str) and xml.strip() else None
 
 
 def _image_keys(grp: h5py.Group, file: Path, demo: str) -> dict[str, h5py.Dataset]:
@@ -284,7 +276,7 @@ def _open_pair(source: Path, twin: Path, options: PreviewOptions) -> Iterator[_P
             _warn(notes, f"{source.name}: demo {demo} has no camera images (obs/*_image): the preview is the "
                          "end-effector plot only")
         cameras = []
-        xml_s, xml_t = _model_file(src), _model_file(tw)
+        xml_s, xml_t = dataset.model_xml(src, required=False), dataset.model_xml(tw, required=False)
         for key in s_imgs:
             _, h, w, _ = s_imgs[key].shape
             cam = _Camera(key[len("obs/"):-len("_image")], key, h, w, max(1, round(options.panel_size / h)))
@@ -309,7 +301,7 @@ def _projectors(cam: _Camera, xml_s: str | None, xml_t: str | None, source: Path
             if "is not in the model" in exc.message:
                 _warn(notes, f"{path.name}: demo {demo}: camera {cam.name!r} is not in model_file: no path drawn")
                 return None
-            raise MirrorgenError(exc.message, file=str(path), demo=demo, key="model_file", hint=exc.hint) from None
+            raise exc.at(file=str(path), demo=demo, key="model_file") from None
     if not out[0].world_fixed:
         return None
     return out[0], out[1]
@@ -717,9 +709,7 @@ def write_preview(source: str | os.PathLike, twin: str | os.PathLike, output: st
         raise UsageError(f"--fps must be in (0, 240], got {options.fps}")
     if options.panel_size < 16 or options.panel_size > 2048:
         raise UsageError(f"--panel-size must be in 16..2048, got {options.panel_size}")
-    for p in (source, twin):
-        if output.exists() and p.exists() and output.resolve() == p.resolve():
-            raise MirrorgenError("output is an input: mirrorgen never writes to its input", file=str(output))
+    refuse_input_as_output([output], [source, twin])
     if kind == "video" and suffix == ".mp4" and not _mp4_works():
         fallback = output.with_suffix(".avi")
         log.warning("warning: this OpenCV build cannot encode MPEG-4 (mp4v); writing %s (MJPG) instead", fallback)

@@ -20,7 +20,6 @@ arrays to 1e-6, integer/image arrays exactly, and the same ``model_file``).
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +29,13 @@ import h5py
 import mujoco
 import numpy as np
 
-from mirrorgen.io import dataset
 from mirrorgen.errors import MirrorgenError
+from mirrorgen.io import dataset
+from mirrorgen.io.hdf5 import datasets, decode, file_digest, read_provenance
+from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.progress import progress_bar
+from mirrorgen.scene.model import kinematic_model
+from mirrorgen.scene.object_state import load_object_layout
 
 PROVENANCE_KEYS = ("plane", "tool_normals", "joint_signs", "q_ref", "roles", "source_digest")
 GRIP_SITE = "gripper0_grip_site"
@@ -81,29 +85,6 @@ class Findings:
         self.failures.append({"check": check, "demo": demo, "key": key, "message": message})
 
 
-def _decode(x):
-    return x.decode("utf-8", "replace") if isinstance(x, bytes) else x
-
-
-def read_provenance(f: h5py.File) -> dict[str, Any] | None:
-    raw = _decode(f["data"].attrs.get("mirrorgen"))
-    if raw is None:
-        return None
-    try:
-        prov = json.loads(raw)
-    except (TypeError, ValueError):
-        return None
-    return prov if isinstance(prov, dict) else None
-
-
-def _datasets(grp: h5py.Group, prefix: str = ""):
-    for name, obj in grp.items():
-        if isinstance(obj, h5py.Dataset):
-            yield prefix + name, obj
-        elif isinstance(obj, h5py.Group):
-            yield from _datasets(obj, prefix + name + "/")
-
-
 def _quat_angle_deg(q_wxyz: np.ndarray, p_xyzw: np.ndarray) -> np.ndarray:
     p_wxyz = p_xyzw[:, [3, 0, 1, 2]]
     dot = np.abs(np.sum(q_wxyz * p_wxyz, axis=1)) / (
@@ -120,8 +101,6 @@ class _Kinematics:
     def get(self, xml: str):
         key = hash(xml)
         if key not in self._cache:
-            from mirrorgen.scene.model import kinematic_model
-
             m = kinematic_model(xml)
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
             bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
@@ -147,26 +126,21 @@ class _Kinematics:
 
 def _object_quat_slices(env_name: str) -> list[tuple[str, slice]]:
     try:
-        from mirrorgen.scene.object_state import load_object_layout
-
         layout = load_object_layout(env_name)
     except Exception:  # unknown environment: the object quaternions are not checked
         return []
     return [(c.name, c.slice) for c in layout.components if c.kind in _QUAT_KINDS and c.width == 4]
 
 
-def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics,
-                quat_slices: list[tuple[str, slice]]) -> None:
-    if "actions" not in grp:
-        findings.fail("lengths", "demo has no actions", name, "actions")
-        return
+def _check_rows(grp: h5py.Group, name: str, findings: Findings) -> tuple[dict[str, np.ndarray], bool]:
+    """``lengths`` and ``finite``; the demo's float arrays, and whether its lengths agree."""
     T = int(grp["actions"].shape[0])
     bad_len = None
     if "num_samples" in grp.attrs and int(grp.attrs["num_samples"]) != T:
         bad_len = ("num_samples", f"num_samples = {int(grp.attrs['num_samples'])} but actions has {T} rows")
     arrays: dict[str, np.ndarray] = {}
     bad_finite = None
-    for path, ds in _datasets(grp):
+    for path, ds in datasets(grp):
         if bad_len is None and (ds.ndim == 0 or ds.shape[0] != T):
             bad_len = (path, f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {T}")
         if ds.dtype.kind == "f":
@@ -174,15 +148,16 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
             arrays[path] = x
             if bad_finite is None and not np.all(np.isfinite(x)):
                 bad_finite = (path, f"non-finite value at step {int(np.argwhere(~np.isfinite(x))[0][0])}")
-    if bad_len:
-        findings.fail("lengths", bad_len[1], name, bad_len[0])
-    else:
-        findings.ok("lengths")
-    if bad_finite:
-        findings.fail("finite", bad_finite[1], name, bad_finite[0])
-    else:
-        findings.ok("finite")
-    # unit quaternions
+    for check, bad in (("lengths", bad_len), ("finite", bad_finite)):
+        if bad:
+            findings.fail(check, bad[1], name, bad[0])
+        else:
+            findings.ok(check)
+    return arrays, bad_len is None
+
+
+def _check_unit_quats(arrays: dict[str, np.ndarray], name: str, findings: Findings,
+                      quat_slices: list[tuple[str, slice]]) -> None:
     worst, where = 0.0, None
     for group in ("obs", "next_obs"):
         candidates = [(f"{group}/robot0_eef_quat", slice(0, 4))]
@@ -199,12 +174,12 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
                       max_norm_error=worst)
     else:
         findings.ok("unit_quats", max_norm_error=worst)
-    # forward kinematics
-    xml = _decode(grp.attrs.get("model_file"))
-    states = arrays.get("states")
-    pos_obs, quat_obs = arrays.get("obs/robot0_eef_pos"), arrays.get("obs/robot0_eef_quat")
-    if not xml or states is None or pos_obs is None or quat_obs is None or bad_len:
-        return
+
+
+def _check_kinematics(xml: str, arrays: dict[str, np.ndarray], name: str, findings: Findings,
+                      kin: _Kinematics) -> None:
+    """Forward kinematics of ``states`` against the eef observations, signs included."""
+    states, pos_obs, quat_obs = (arrays.get(k) for k in ("states", "obs/robot0_eef_pos", "obs/robot0_eef_quat"))
     try:
         pos, quat = kin.eef(xml, states)
     except MirrorgenError as exc:
@@ -224,9 +199,20 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
         findings.ok("kinematics", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=0)
 
 
-def _options_from_provenance(prov: dict[str, Any]):
-    from mirrorgen.commands.twin import MirrorOptions
+def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics,
+                quat_slices: list[tuple[str, slice]]) -> None:
+    if "actions" not in grp:
+        findings.fail("lengths", "demo has no actions", name, "actions")
+        return
+    arrays, lengths_agree = _check_rows(grp, name, findings)
+    _check_unit_quats(arrays, name, findings, quat_slices)
+    xml = dataset.model_xml(grp, required=False)
+    needed = ("states", "obs/robot0_eef_pos", "obs/robot0_eef_quat")
+    if xml and lengths_agree and all(arrays.get(k) is not None for k in needed):
+        _check_kinematics(xml, arrays, name, findings, kin)
 
+
+def _options_from_provenance(prov: dict[str, Any]):
     plane = prov.get("plane") or {}
     centre = prov.get("centre") or None
     return MirrorOptions(normal=tuple(plane["normal"]) if "normal" in plane else None,
@@ -239,9 +225,6 @@ def _options_from_provenance(prov: dict[str, Any]):
 
 def _compare_with_source(twin: h5py.File, src_path: Path, prov: dict[str, Any], names: list[str],
                          findings: Findings, progress: bool) -> None:
-    from mirrorgen.progress import progress_bar
-    from mirrorgen.commands.twin import TwinBuilder, file_digest
-
     digest = file_digest(src_path)
     if prov.get("source_digest") != digest:
         findings.fail("source_digest", f"the twin was made from {prov.get('source_digest')}, "
@@ -257,32 +240,37 @@ def _compare_with_source(twin: h5py.File, src_path: Path, prov: dict[str, Any], 
             findings.fail("relations", f"demo names differ from the source's (e.g. {missing[:3]})")
         for name in progress_bar([n for n in names if n in src_names], desc="validate", enabled=progress):
             arrays, attrs = builder.mirror_demo(src["data"][name], name)
-            grp = twin["data"][name]
-            worst, bad = 0.0, None
-            for path, expected in arrays.items():
-                if path not in grp:
-                    bad = bad or (path, "missing in the twin")
-                    continue
-                got = grp[path][()]
-                if got.shape != expected.shape:
-                    bad = bad or (path, f"shape {got.shape}, re-mirrored source gives {expected.shape}")
-                    continue
-                if expected.dtype.kind == "f":
-                    err = float(np.max(np.abs(got.astype(np.float64) - expected))) if got.size else 0.0
-                    worst = max(worst, err)
-                    if not err <= FLOAT_TOL:
-                        bad = bad or (path, f"differs from the re-mirrored source by {err:.3g}")
-                elif not np.array_equal(got, expected):
-                    bad = bad or (path, "differs from the re-mirrored source (exact comparison)")
-            extra = [p for p, _ in _datasets(grp) if p not in arrays]
-            if extra and bad is None:
-                bad = (extra[0], "not produced by mirroring the source")
-            if bad is None and _decode(grp.attrs.get("model_file")) != attrs.get("model_file"):
-                bad = ("model_file", "differs from the mirrored source model_file")
-            if bad:
-                findings.fail("relations", bad[1], name, bad[0], max_abs_error=worst)
-            else:
-                findings.ok("relations", max_abs_error=worst)
+            _compare_demo(twin["data"][name], name, arrays, attrs, findings)
+
+
+def _compare_demo(grp: h5py.Group, name: str, arrays: dict[str, np.ndarray], attrs: dict[str, Any],
+                  findings: Findings) -> None:
+    """``relations``: the twin's demo against the re-mirrored source demo."""
+    worst, bad = 0.0, None
+    for path, expected in arrays.items():
+        if path not in grp:
+            bad = bad or (path, "missing in the twin")
+            continue
+        got = grp[path][()]
+        if got.shape != expected.shape:
+            bad = bad or (path, f"shape {got.shape}, re-mirrored source gives {expected.shape}")
+            continue
+        if expected.dtype.kind == "f":
+            err = float(np.max(np.abs(got.astype(np.float64) - expected))) if got.size else 0.0
+            worst = max(worst, err)
+            if not err <= FLOAT_TOL:
+                bad = bad or (path, f"differs from the re-mirrored source by {err:.3g}")
+        elif not np.array_equal(got, expected):
+            bad = bad or (path, "differs from the re-mirrored source (exact comparison)")
+    extra = [p for p, _ in datasets(grp) if p not in arrays]
+    if extra and bad is None:
+        bad = (extra[0], "not produced by mirroring the source")
+    if bad is None and decode(grp.attrs.get("model_file")) != attrs.get("model_file"):
+        bad = ("model_file", "differs from the mirrored source model_file")
+    if bad:
+        findings.fail("relations", bad[1], name, bad[0], max_abs_error=worst)
+    else:
+        findings.ok("relations", max_abs_error=worst)
 
 
 def validate_file(twin_path: str | Path, source: str | Path | None = None, *,
@@ -293,9 +281,7 @@ def validate_file(twin_path: str | Path, source: str | Path | None = None, *,
     twin_path = Path(twin_path)
     findings = Findings()
     with dataset.open_dataset(twin_path) as f:
-        names = dataset.demo_names(f)
-        if not names:
-            raise MirrorgenError("no demo_<i> groups under data/", file=str(twin_path))
+        names = dataset.require_demos(f, str(twin_path))
         prov = read_provenance(f)
         if prov is None:
             raise ValidationFailed("not a mirrorgen twin: data.attrs['mirrorgen'] (provenance JSON) is missing "
@@ -308,8 +294,6 @@ def validate_file(twin_path: str | Path, source: str | Path | None = None, *,
         args = dataset.env_args(f, str(twin_path))
         quat_slices = _object_quat_slices(args["env_name"])
         kin = _Kinematics()
-        from mirrorgen.progress import progress_bar
-
         for name in progress_bar(names, desc="check", enabled=progress):
             _check_demo(f["data"][name], name, findings, kin, quat_slices)
         if source is not None:

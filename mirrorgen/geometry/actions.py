@@ -25,9 +25,9 @@ from __future__ import annotations
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.poses import _check_plane, _check_tool_flip
+from mirrorgen.geometry.poses import check_plane, check_tool_flip
 from mirrorgen.geometry.reflection import Plane
-from mirrorgen.geometry.rotations import _as_array, matrix_to_rotvec, rotvec_to_matrix
+from mirrorgen.geometry.rotations import as_array, matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = [
     "mirror_osc_pose_delta",
@@ -38,7 +38,7 @@ __all__ = [
 
 
 def _as_actions(actions, arm_dims: int, what: str) -> np.ndarray:
-    a = _as_array(actions, (), "actions")
+    a = as_array(actions, (), "actions")
     if a.ndim not in (1, 2) or a.shape[-1] < arm_dims:
         raise MirrorgenError(f"{what} actions must have shape (T, {arm_dims}+gripper) or "
                              f"({arm_dims}+gripper,), got {a.shape}", key="actions")
@@ -49,7 +49,7 @@ def _as_householder(linear) -> np.ndarray:
     """``S`` from a Plane or a (3, 3) matrix, which must be a symmetric reflection (S S = I, det -1)."""
     if isinstance(linear, Plane):
         return linear.linear
-    s = _as_array(linear, (3, 3), "S")
+    s = as_array(linear, (3, 3), "S")
     if s.ndim != 2:
         raise MirrorgenError(f"S must be a single (3, 3) matrix, got shape {s.shape}", key="S")
     if (not np.allclose(s, s.T, atol=1e-9) or not np.allclose(s @ s, np.eye(3), atol=1e-6)
@@ -82,8 +82,8 @@ def mirror_osc_pose_absolute(actions, plane: Plane, C) -> np.ndarray:
     in [0, pi].
     """
     a = _as_actions(actions, 6, "OSC_POSE")
-    plane = _check_plane(plane)
-    c = _check_tool_flip(C)
+    plane = check_plane(plane)
+    c = check_tool_flip(C)
     out = a.copy()
     out[..., 0:3] = plane.reflect_points(a[..., 0:3])
     rot = rotvec_to_matrix(a[..., 3:6])
@@ -103,7 +103,7 @@ def mirror_osc_position(actions, S) -> np.ndarray:
 def mirror_osc_position_absolute(actions, plane: Plane) -> np.ndarray:
     """OSC_POSITION absolute actions ``(T, 3+g)`` = [world target position, gripper]: ``P(p)``."""
     a = _as_actions(actions, 3, "OSC_POSITION")
-    plane = _check_plane(plane)
+    plane = check_plane(plane)
     out = a.copy()
     out[..., 0:3] = plane.reflect_points(a[..., 0:3])
     return out

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.rotations import _as_rotation_matrices, _as_unit_vector, is_rotation, mean_rotation
+from mirrorgen.geometry.rotations import as_rotation_matrices, as_unit_vector, is_rotation, mean_rotation
 
 __all__ = ["E", "Alignment", "tool_flip_from_axis", "canonical_axis_rotation", "compute_alignment"]
 
@@ -74,7 +74,7 @@ class Alignment:
 
 def tool_flip_from_axis(m) -> np.ndarray:
     """``C = I - 2 m m^T`` for a tool-frame axis ``m`` (normalised): the tool-side reflection."""
-    u = _as_unit_vector(m, "m")
+    u = as_unit_vector(m, "m")
     return np.eye(3) - 2.0 * np.outer(u, u)
 
 
@@ -113,13 +113,13 @@ def compute_alignment(initial_rotations, normal) -> Alignment:
     ``mean_i(R_i a)`` makes the smallest angle with ``n`` (ties resolve to the lower index).
     A single rotation ``(3, 3)`` is accepted (then ``R_ref`` is that rotation).
     """
-    rots = _as_rotation_matrices(initial_rotations, "initial_rotations").reshape(-1, 3, 3)
+    rots = as_rotation_matrices(initial_rotations, "initial_rotations").reshape(-1, 3, 3)
     if rots.shape[0] == 0:
         raise MirrorgenError("initial_rotations is empty", key="initial_rotations")
     if not np.all(is_rotation(rots, atol=1e-5)):
         raise MirrorgenError("initial_rotations are not all proper rotations (orthonormal, det +1)",
                              key="initial_rotations")
-    n = _as_unit_vector(normal, "normal")
+    n = as_unit_vector(normal, "normal")
 
     r_ref = mean_rotation(rots)
     m = r_ref.T @ n

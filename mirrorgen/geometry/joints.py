@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.rotations import _as_array, _as_unit_vector
+from mirrorgen.geometry.rotations import as_array, as_unit_vector
 
 __all__ = [
     "joint_mirror_signs",
@@ -35,10 +35,10 @@ def joint_mirror_signs(axes_world, normal, atol: float = 0.05) -> np.ndarray:
     ``|u x n| <= atol`` (s = +1); both are sines of the misalignment angle. Any other axis
     means the robot is not mirror-symmetric there, which no sign can fix.
     """
-    axes = _as_array(axes_world, (3,), "axes_world")
+    axes = as_array(axes_world, (3,), "axes_world")
     if axes.ndim != 2:
         raise MirrorgenError(f"axes_world must have shape (J, 3), got {axes.shape}", key="axes_world")
-    n = _as_unit_vector(normal, "normal")
+    n = as_unit_vector(normal, "normal")
     norms = np.linalg.norm(axes, axis=-1)
     if axes.shape[0] and np.min(norms) < 1e-12:
         j = int(np.argmin(norms))
@@ -72,7 +72,7 @@ def _as_signs(s, joints: int | None = None) -> np.ndarray:
 
 
 def _as_joint_array(x, name: str) -> np.ndarray:
-    a = _as_array(x, (), name)
+    a = as_array(x, (), name)
     if a.ndim not in (1, 2):
         raise MirrorgenError(f"{name} must have shape (T, J) or (J,), got {a.shape}", key=name)
     return a
@@ -85,7 +85,7 @@ def mirror_joint_positions(q, q_ref, s) -> np.ndarray:
     along the normal come back bit-for-bit. Angles are not wrapped.
     """
     q = _as_joint_array(q, "q")
-    ref = _as_array(q_ref, (q.shape[-1],), "q_ref")
+    ref = as_array(q_ref, (q.shape[-1],), "q_ref")
     flip = _as_signs(s, q.shape[-1]) < 0
     return np.where(flip, 2.0 * ref - q, q)
 
@@ -107,7 +107,7 @@ def mirror_joint_cos_sin(cos, sin, q_ref, s):
     sn = _as_joint_array(sin, "sin")
     if sn.shape != c.shape:
         raise MirrorgenError(f"cos {c.shape} and sin {sn.shape} shapes differ", key="sin")
-    ref = _as_array(q_ref, (c.shape[-1],), "q_ref")
+    ref = as_array(q_ref, (c.shape[-1],), "q_ref")
     flip = _as_signs(s, c.shape[-1]) < 0
     c2, s2 = np.cos(2.0 * ref), np.sin(2.0 * ref)
     cos_star = np.where(flip, c2 * c + s2 * sn, c)
@@ -122,7 +122,7 @@ def mirror_parallel_gripper(qpos) -> np.ndarray:
     negative of joint 1 in a symmetric grip) the mirror swaps the fingers and reverses their
     direction; a symmetric grip maps to itself.
     """
-    g = _as_array(qpos, (2,), "qpos")
+    g = as_array(qpos, (2,), "qpos")
     if g.ndim not in (1, 2):
         raise MirrorgenError(f"qpos must have shape (T, 2) or (2,), got {g.shape}", key="qpos")
     return -g[..., ::-1].copy()

@@ -17,7 +17,7 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.reflection import Plane
-from mirrorgen.geometry.rotations import _as_array, _as_unit_vector, quat_xyzw_multiply
+from mirrorgen.geometry.rotations import as_array, as_unit_vector, quat_xyzw_multiply
 
 __all__ = [
     "pose_matrices",
@@ -29,16 +29,17 @@ __all__ = [
 ]
 
 
-def _check_plane(plane) -> Plane:
+def check_plane(plane) -> Plane:
+    """``plane`` itself, refusing anything but a :class:`~mirrorgen.geometry.reflection.Plane`."""
     if not isinstance(plane, Plane):
-        raise MirrorgenError(f"plane must be a mirrorgen.reflection.Plane, got {type(plane).__name__}",
+        raise MirrorgenError(f"plane must be a mirrorgen.geometry.reflection.Plane, got {type(plane).__name__}",
                              key="plane")
     return plane
 
 
-def _check_tool_flip(c) -> np.ndarray:
+def check_tool_flip(c) -> np.ndarray:
     """A tool flip must be a reflection (orthogonal, det -1); catches passing Q for C."""
-    c = _as_array(c, (3, 3), "C")
+    c = as_array(c, (3, 3), "C")
     if c.ndim != 2:
         raise MirrorgenError(f"C must be a single (3, 3) matrix, got shape {c.shape}", key="C")
     if not np.allclose(c.T @ c, np.eye(3), atol=1e-6) or abs(np.linalg.det(c) + 1.0) > 1e-6:
@@ -49,8 +50,8 @@ def _check_tool_flip(c) -> np.ndarray:
 
 def pose_matrices(pos, rot) -> np.ndarray:
     """Homogeneous ``(..., 4, 4)`` poses from positions ``(..., 3)`` and rotations ``(..., 3, 3)``."""
-    p = _as_array(pos, (3,), "pos")
-    r = _as_array(rot, (3, 3), "rot")
+    p = as_array(pos, (3,), "pos")
+    r = as_array(rot, (3, 3), "rot")
     if p.shape[:-1] != r.shape[:-2]:
         raise MirrorgenError(f"pos {p.shape} and rot {r.shape} have different batch shapes", key="pos")
     x = np.zeros(p.shape[:-1] + (4, 4))
@@ -60,8 +61,9 @@ def pose_matrices(pos, rot) -> np.ndarray:
     return x
 
 
-def _as_poses(x, name: str = "X") -> np.ndarray:
-    x = _as_array(x, (4, 4), name)
+def as_poses(x, name: str = "X") -> np.ndarray:
+    """``(..., 4, 4)`` float64 homogeneous poses (last row ``[0, 0, 0, 1]``)."""
+    x = as_array(x, (4, 4), name)
     bottom = x[..., 3, :]
     if not np.allclose(bottom, [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise MirrorgenError(f"{name} is not homogeneous: last row must be [0, 0, 0, 1]", key=name)
@@ -70,13 +72,13 @@ def _as_poses(x, name: str = "X") -> np.ndarray:
 
 def split_pose_matrices(x):
     """``(..., 4, 4)`` poses -> (positions ``(..., 3)``, rotations ``(..., 3, 3)``)."""
-    x = _as_poses(x)
+    x = as_poses(x)
     return x[..., :3, 3].copy(), x[..., :3, :3].copy()
 
 
 def invert_pose_matrices(x) -> np.ndarray:
     """Inverse of rigid ``(..., 4, 4)`` poses via ``[R^T, -R^T t]`` (A-from-B -> B-from-A)."""
-    x = _as_poses(x)
+    x = as_poses(x)
     rt = np.swapaxes(x[..., :3, :3], -1, -2)
     out = np.zeros_like(x)
     out[..., :3, :3] = rt
@@ -87,9 +89,9 @@ def invert_pose_matrices(x) -> np.ndarray:
 
 def mirror_pose_matrices(x, plane: Plane, C) -> np.ndarray:
     """``P X C`` for world-from-tool poses ``(..., 4, 4)``; ``C`` is the (3, 3) tool flip."""
-    x = _as_poses(x)
-    plane = _check_plane(plane)
-    c = _check_tool_flip(C)
+    x = as_poses(x)
+    plane = check_plane(plane)
+    c = check_tool_flip(C)
     out = x.copy()
     out[..., :3, :3] = plane.linear @ x[..., :3, :3] @ c
     out[..., :3, 3] = plane.reflect_points(x[..., :3, 3])
@@ -101,10 +103,10 @@ def mirror_positions_rotations(pos, rot, plane: Plane, C):
 
     Returns ``(P(pos), S rot C)``.
     """
-    p = _as_array(pos, (3,), "pos")
-    r = _as_array(rot, (3, 3), "rot")
-    plane = _check_plane(plane)
-    c = _check_tool_flip(C)
+    p = as_array(pos, (3,), "pos")
+    r = as_array(rot, (3, 3), "rot")
+    plane = check_plane(plane)
+    c = check_tool_flip(C)
     return plane.reflect_points(p), plane.linear @ r @ c
 
 
@@ -116,10 +118,10 @@ def mirror_pos_quat_xyzw(pos, quat_xyzw, plane: Plane, tool_normal):
     quaternion map is linear, sign-continuous over time and an exact involution (``q`` comes
     back as ``q``, not ``-q``). Quaternions are not renormalised.
     """
-    p = _as_array(pos, (3,), "pos")
-    q = _as_array(quat_xyzw, (4,), "quat_xyzw")
-    plane = _check_plane(plane)
-    m = _as_unit_vector(tool_normal, "tool_normal")
+    p = as_array(pos, (3,), "pos")
+    q = as_array(quat_xyzw, (4,), "quat_xyzw")
+    plane = check_plane(plane)
+    m = as_unit_vector(tool_normal, "tool_normal")
     qn = np.concatenate([plane.normal, [0.0]])
     qm = np.concatenate([m, [0.0]])
     q_star = quat_xyzw_multiply(quat_xyzw_multiply(qn, q), qm)

@@ -24,9 +24,9 @@ import numpy as np
 
 from mirrorgen.geometry.alignment import Alignment, compute_alignment
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.poses import _as_poses, _check_plane, invert_pose_matrices
+from mirrorgen.geometry.poses import as_poses, check_plane, invert_pose_matrices
 from mirrorgen.geometry.reflection import Plane
-from mirrorgen.geometry.rotations import _as_array
+from mirrorgen.geometry.rotations import as_array
 
 __all__ = [
     "RHO",
@@ -56,7 +56,7 @@ def _homogeneous_rotation(r: np.ndarray) -> np.ndarray:
 
 def pose_to_vec9(x) -> np.ndarray:
     """``(..., 4, 4)`` poses -> ``(..., 9)`` vectors ``[t, r1, r2]`` (first two rotation columns)."""
-    x = _as_poses(x)
+    x = as_poses(x)
     return np.concatenate([x[..., :3, 3], x[..., :3, 0], x[..., :3, 1]], axis=-1)
 
 
@@ -66,7 +66,7 @@ def vec9_to_pose(v) -> np.ndarray:
     Network outputs are not orthonormal; Gram-Schmidt keeps ``r1``'s direction and the
     ``r1, r2`` plane, so ``vec9_to_pose(pose_to_vec9(X)) == X`` for rigid ``X``.
     """
-    v = _as_array(v, (9,), "v")
+    v = as_array(v, (9,), "v")
     t, a1, a2 = v[..., 0:3], v[..., 3:6], v[..., 6:9]
     n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
     if np.any(n1 < 1e-12):
@@ -87,7 +87,7 @@ def vec9_to_pose(v) -> np.ndarray:
 
 def mirror_vec9(v) -> np.ndarray:
     """Mirror a ``(..., 9)`` re-centred or relative pose vector: ``RHO * v``."""
-    return RHO * _as_array(v, (9,), "v")
+    return RHO * as_array(v, (9,), "v")
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,9 +115,9 @@ def reference_frame(initial_pos, initial_rot, plane: Plane) -> ReferenceFrame:
     plane would be reflected to the other side, and the mirrored demos would then be
     re-centred on a different origin than the originals, breaking ``RHO``.
     """
-    plane = _check_plane(plane)
-    pos = _as_array(initial_pos, (3,), "initial_pos").reshape(-1, 3)
-    rot = _as_array(initial_rot, (3, 3), "initial_rot").reshape(-1, 3, 3)
+    plane = check_plane(plane)
+    pos = as_array(initial_pos, (3,), "initial_pos").reshape(-1, 3)
+    rot = as_array(initial_rot, (3, 3), "initial_rot").reshape(-1, 3, 3)
     if pos.shape[0] == 0 or pos.shape[0] != rot.shape[0]:
         raise MirrorgenError(f"need the same nonzero number of initial positions ({pos.shape[0]}) "
                              f"and rotations ({rot.shape[0]})", key="initial_pos")
@@ -133,7 +133,7 @@ def delta_poses(x, ref: ReferenceFrame) -> np.ndarray:
     """World-from-tool poses ``(..., 4, 4)`` -> ``F^-1 X Q``: the aligned tool frame in the
     reference frame. Mirrors as ``D* = E_h D E_h``.
     """
-    x = _as_poses(x)
+    x = as_poses(x)
     if not isinstance(ref, ReferenceFrame):
         raise MirrorgenError("ref must be a ReferenceFrame (see reference_frame)", key="ref")
     return invert_pose_matrices(ref.F) @ x @ _homogeneous_rotation(ref.Q)
@@ -145,9 +145,9 @@ def relative_poses(x_from, x_to, Q) -> np.ndarray:
     Both are world-from-tool ``(..., 4, 4)`` and broadcast (e.g. one ``X_from`` against a
     trajectory of ``X_to``). Mirrors as ``E_h (.) E_h``.
     """
-    a = _as_poses(x_from, "X_from")
-    b = _as_poses(x_to, "X_to")
-    q = _as_array(Q, (3, 3), "Q")
+    a = as_poses(x_from, "X_from")
+    b = as_poses(x_to, "X_to")
+    q = as_array(Q, (3, 3), "Q")
     if q.ndim != 2:
         raise MirrorgenError(f"Q must be a single (3, 3) rotation, got shape {q.shape}", key="Q")
     qh = _homogeneous_rotation(q)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.rotations import _as_array, _as_unit_vector
+from mirrorgen.geometry.rotations import as_array, as_unit_vector
 
 __all__ = ["Plane", "angle_between_planes_deg", "plane_distance_at"]
 
@@ -29,8 +29,8 @@ class Plane:
     point: np.ndarray
 
     def __post_init__(self):
-        n = _as_unit_vector(self.normal, "normal")
-        p = _as_array(self.point, (3,), "point")
+        n = as_unit_vector(self.normal, "normal")
+        p = as_array(self.point, (3,), "point")
         if p.ndim != 1:
             raise MirrorgenError(f"point must be a single 3-vector, got shape {p.shape}", key="point")
         n.setflags(write=False)
@@ -69,23 +69,23 @@ class Plane:
 
     def signed_distance(self, points) -> np.ndarray:
         """``n . (p - p0)`` for ``(..., 3)`` world points -> ``(...)``."""
-        p = _as_array(points, (3,), "points")
+        p = as_array(points, (3,), "points")
         return (p - self.point) @ self.normal
 
     def reflect_points(self, points) -> np.ndarray:
         """``S p + d`` for ``(..., 3)`` world points (computed as ``p - 2 dist n``)."""
-        p = _as_array(points, (3,), "points")
+        p = as_array(points, (3,), "points")
         dist = (p - self.point) @ self.normal
         return p - 2.0 * dist[..., None] * self.normal
 
     def reflect_vectors(self, vectors) -> np.ndarray:
         """``S v`` for ``(..., 3)`` free vectors (directions, displacements, velocities)."""
-        v = _as_array(vectors, (3,), "vectors")
+        v = as_array(vectors, (3,), "vectors")
         return v - 2.0 * (v @ self.normal)[..., None] * self.normal
 
     def project_points(self, points) -> np.ndarray:
         """Orthogonal projection of ``(..., 3)`` world points onto the plane (fixed by P)."""
-        p = _as_array(points, (3,), "points")
+        p = as_array(points, (3,), "points")
         dist = (p - self.point) @ self.normal
         return p - dist[..., None] * self.normal
 
@@ -109,7 +109,7 @@ def plane_distance_at(a: Plane, b: Plane, point) -> np.ndarray:
     and the larger distance of that projection to the other plane is returned. For
     parallel planes this is their separation everywhere.
     """
-    p = _as_array(point, (3,), "point")
+    p = as_array(point, (3,), "point")
     on_a = a.project_points(p)
     on_b = b.project_points(p)
     return np.maximum(np.abs(b.signed_distance(on_a)), np.abs(a.signed_distance(on_b)))

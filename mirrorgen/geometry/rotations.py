@@ -34,10 +34,11 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------
-# Input checks shared by the geometry modules (private to the package).
+# Input checks shared by the geometry modules: each returns a float64 copy or raises a
+# one-line MirrorgenError naming the argument.
 # --------------------------------------------------------------------------------------
 
-def _as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) -> np.ndarray:
+def as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) -> np.ndarray:
     """Float64 copy of ``x`` whose trailing dimensions must equal ``tail``; finite values only."""
     try:
         a = np.array(x, dtype=np.float64)
@@ -53,9 +54,9 @@ def _as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) -
     return a
 
 
-def _as_unit_vector(x, name: str, *, eps: float = 1e-12) -> np.ndarray:
+def as_unit_vector(x, name: str, *, eps: float = 1e-12) -> np.ndarray:
     """A single (3,) vector scaled to unit length; zero vectors are rejected."""
-    v = _as_array(x, (3,), name)
+    v = as_array(x, (3,), name)
     if v.ndim != 1:
         raise MirrorgenError(f"{name} must be a single 3-vector, got shape {v.shape}", key=name)
     norm = float(np.linalg.norm(v))
@@ -64,8 +65,9 @@ def _as_unit_vector(x, name: str, *, eps: float = 1e-12) -> np.ndarray:
     return v / norm
 
 
-def _as_rotation_matrices(x, name: str) -> np.ndarray:
-    return _as_array(x, (3, 3), name)
+def as_rotation_matrices(x, name: str) -> np.ndarray:
+    """``(..., 3, 3)`` float64 matrices (not checked to be rotations: see :func:`is_rotation`)."""
+    return as_array(x, (3, 3), name)
 
 
 # --------------------------------------------------------------------------------------
@@ -78,7 +80,7 @@ def quat_xyzw_to_matrix(quat_xyzw) -> np.ndarray:
     Inputs are normalised (robosuite stores float32 quaternions, slightly off unit length);
     a zero quaternion is an error rather than a silent identity.
     """
-    q = _as_array(quat_xyzw, (4,), "quat_xyzw")
+    q = as_array(quat_xyzw, (4,), "quat_xyzw")
     lead = q.shape[:-1]
     flat = q.reshape(-1, 4)
     if flat.size and np.min(np.linalg.norm(flat, axis=-1)) < 1e-12:
@@ -95,7 +97,7 @@ def matrix_to_quat_xyzw(rot, *, canonical: bool = False) -> np.ndarray:
     For time series prefer mirroring quaternions directly
     (:func:`mirrorgen.poses.mirror_pos_quat_xyzw`), which keeps sign continuity.
     """
-    r = _as_rotation_matrices(rot, "rot")
+    r = as_rotation_matrices(rot, "rot")
     lead = r.shape[:-2]
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
@@ -105,7 +107,7 @@ def matrix_to_quat_xyzw(rot, *, canonical: bool = False) -> np.ndarray:
 
 def rotvec_to_matrix(rotvec) -> np.ndarray:
     """``(..., 3)`` axis-angle vectors (radians) -> ``(..., 3, 3)`` rotation matrices."""
-    v = _as_array(rotvec, (3,), "rotvec")
+    v = as_array(rotvec, (3,), "rotvec")
     lead = v.shape[:-1]
     flat = v.reshape(-1, 3)
     if flat.shape[0] == 0:
@@ -120,7 +122,7 @@ def matrix_to_rotvec(rot) -> np.ndarray:
     matrix logarithm's ``sin(theta)`` denominator vanishes). At exactly pi, ``w`` and ``-w``
     are the same rotation and either may be returned.
     """
-    r = _as_rotation_matrices(rot, "rot")
+    r = as_rotation_matrices(rot, "rot")
     lead = r.shape[:-2]
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
@@ -135,8 +137,8 @@ def quat_xyzw_multiply(a_xyzw, b_xyzw) -> np.ndarray:
     canonicalisation touches the result: mirroring relies on the exact algebraic product.
     The rotation of ``a ⊗ b`` is ``R(a) @ R(b)``.
     """
-    a = _as_array(a_xyzw, (4,), "a_xyzw")
-    b = _as_array(b_xyzw, (4,), "b_xyzw")
+    a = as_array(a_xyzw, (4,), "a_xyzw")
+    b = as_array(b_xyzw, (4,), "b_xyzw")
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack([
@@ -200,7 +202,7 @@ def mean_rotation(rot) -> np.ndarray:
     ``R -> S R C`` — which is what makes the mirrored dataset share its reference frame.
     A single ``(3, 3)`` rotation is returned as-is (projected onto SO(3)).
     """
-    r = _as_rotation_matrices(rot, "rot")
+    r = as_rotation_matrices(rot, "rot")
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         raise MirrorgenError("mean_rotation needs at least one rotation", key="rot")
@@ -212,7 +214,7 @@ def is_rotation(rot, atol: float = 1e-9):
 
     Returns a boolean array of the leading shape (a numpy bool for a single matrix).
     """
-    r = _as_rotation_matrices(rot, "rot")
+    r = as_rotation_matrices(rot, "rot")
     eye = np.eye(3)
     gram = np.swapaxes(r, -1, -2) @ r
     ortho = np.all(np.abs(gram - eye) <= atol, axis=(-1, -2))
@@ -226,7 +228,7 @@ def project_to_so3(rot) -> np.ndarray:
     Useful to clean accumulated float error or float32 storage before exact identities are
     checked; the determinant fix keeps the result proper even for reflections.
     """
-    r = _as_rotation_matrices(rot, "rot")
+    r = as_rotation_matrices(rot, "rot")
     u, _, vt = np.linalg.svd(r)
     d = np.sign(np.linalg.det(u @ vt))
     d = np.where(d == 0, 1.0, d)
@@ -241,8 +243,8 @@ def rotation_angle_deg(rot_a, rot_b) -> np.ndarray:
     Uses ``atan2(|sin|, cos)`` of the relative rotation ``Ra^T Rb``, accurate at 0 and at 180
     degrees where ``acos((tr - 1) / 2)`` is not.
     """
-    a = _as_rotation_matrices(rot_a, "rot_a")
-    b = _as_rotation_matrices(rot_b, "rot_b")
+    a = as_rotation_matrices(rot_a, "rot_a")
+    b = as_rotation_matrices(rot_b, "rot_b")
     rel = np.swapaxes(a, -1, -2) @ b
     cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
     skew = rel - np.swapaxes(rel, -1, -2)

@@ -92,7 +92,7 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
                                      hint="free some space or write somewhere else") from None
             raise
         if not directory:
-            os.chmod(tmp, 0o666 & ~_umask())
+            os.chmod(tmp, 0o666 & ~current_umask())
         _publish(tmp, target, overwrite=overwrite, directory=directory)
     except BaseException:
         if directory:
@@ -169,7 +169,30 @@ def _publish(tmp: Path, target: Path, *, overwrite: bool, directory: bool) -> No
     _remove(tmp)
 
 
-def _umask() -> int:
+def same_path(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (the same path, or a hard or symbolic link to it)."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    with contextlib.suppress(OSError):
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    return False
+
+
+def refuse_input_as_output(outputs, inputs) -> None:
+    """A one-line error when an output (None entries skipped) is one of the inputs, or two
+    outputs are one path: mirrorgen never writes to its inputs."""
+    outs = [Path(o) for o in outputs if o is not None]
+    ins = [Path(i) for i in inputs if i is not None]
+    for k, target in enumerate(outs):
+        if any(same_path(target, inp) for inp in ins):
+            raise MirrorgenError("output is an input: mirrorgen never writes to its inputs", file=str(target))
+        if any(same_path(target, other) for other in outs[:k]):
+            raise MirrorgenError("two outputs are the same path", file=str(target))
+
+
+def current_umask() -> int:
+    """The process's umask (read without changing it for longer than the call)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask

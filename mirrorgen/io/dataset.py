@@ -73,6 +73,41 @@ def demo_names(f: h5py.File) -> list[str]:
     return [n for _, n in sorted(names)]
 
 
+def require_demos(f: h5py.File, file: str | None = None) -> list[str]:
+    """:func:`demo_names`, refusing a file that has none (every command needs at least one)."""
+    names = demo_names(f)
+    if not names:
+        raise MirrorgenError("no demo_<i> groups under data/", file=file or f.filename)
+    return names
+
+
+def model_xml(grp: h5py.Group, *, file: str | None = None, demo: str | None = None,
+              required: bool = True) -> str | None:
+    """The demo's ``model_file`` attribute (its MJCF) as text. Missing or empty: a one-line
+    error naming the demo, or None with ``required=False``."""
+    xml = grp.attrs.get("model_file")
+    if isinstance(xml, bytes):
+        xml = xml.decode("utf-8", "replace")
+    if isinstance(xml, str) and xml.strip():
+        return xml
+    if required:
+        raise MirrorgenError("model_file attribute missing or empty", file=file, demo=demo, key="model_file")
+    return None
+
+
+#: keys ``mirror --recentre`` adds (HDF5 path in a demo group -> zarr key)
+RECENTRED_KEYS = {
+    "obs/robot0_eef_pose_recentred": "robot0_eef_pose_recentred",
+    "actions_recentred_delta": "action_recentred_delta",
+    "actions_recentred_relative": "action_recentred_relative",
+}
+
+
+def is_recentred_key(path: str) -> bool:
+    """A key ``mirror --recentre`` adds (``obs/`` and ``next_obs/`` poses, both action forms)."""
+    return path.rsplit("/", 1)[-1] in {k.rsplit("/", 1)[-1] for k in RECENTRED_KEYS}
+
+
 def env_args(f: h5py.File, file: str | None = None) -> dict[str, Any]:
     raw = f["data"].attrs.get("env_args")
     if raw is None:

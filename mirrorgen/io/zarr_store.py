@@ -72,7 +72,8 @@ import numcodecs
 import numpy as np
 import zarr
 
-from mirrorgen.io.atomic import TMP_MARK, atomic_output
+from mirrorgen.io.dataset import RECENTRED_KEYS
+from mirrorgen.io.atomic import TMP_MARK, atomic_output, current_umask
 from mirrorgen.errors import MirrorgenError
 
 __all__ = ["ZarrEpisodeWriter", "read_episode", "store_summary", "IMAGE_CODECS", "JPEG2K_LEVEL"]
@@ -83,6 +84,16 @@ JPEG2K_LEVEL = 50
 LOWDIM_CHUNK_BYTES = 1 << 20
 #: Fixed timestamp of every zip entry (the zip epoch), for reproducible zip stores.
 ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def episode_arrays(arrays: Mapping[str, Any]) -> dict[str, Any]:
+    """A demo's arrays (by HDF5 path) as one episode of the store: ``obs/<key>`` -> ``<key>``,
+    ``actions`` -> ``action`` (diffusion policy's names), the ``--recentre`` keys by
+    :data:`~mirrorgen.io.dataset.RECENTRED_KEYS`; next_obs, states and the rest stay in HDF5."""
+    out = {"action": arrays["actions"]}
+    out.update({k[len("obs/"):]: v for k, v in arrays.items() if k.startswith("obs/")})
+    out.update({RECENTRED_KEYS[k]: v for k, v in arrays.items() if k.startswith("actions_recentred")})
+    return out
 
 
 def _image_blosc() -> numcodecs.Blosc:
@@ -396,7 +407,7 @@ class ZarrEpisodeWriter:
             if self.zip:
                 _zip_directory(self._dir, self._zip_tmp)
             else:
-                os.chmod(self._dir, 0o777 & ~_umask())  # mkdtemp made it private
+                os.chmod(self._dir, 0o777 & ~current_umask())  # mkdtemp made it private
         except BaseException as exc:
             self.abort(exc)
             raise
@@ -418,12 +429,6 @@ class ZarrEpisodeWriter:
             compressors=None, filters=None, order="C", config={"write_empty_chunks": True})
         if values.shape[0]:
             array[:] = values
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _zip_directory(src: Path, dest: Path) -> None:

@@ -1,4 +1,4 @@
-"""The role registry: which mirror rule every dataset key gets.
+"""The role registry: which mirror rule every dataset key gets, and what each rule does.
 
 A *role* names a rule (``image``: horizontal flip, ``eef_pos``: affine reflection, ...). Every
 dataset inside a demo group must resolve to a role; a key with none is an error naming the
@@ -11,32 +11,71 @@ from __future__ import annotations
 
 import fnmatch
 from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
 
 from mirrorgen.errors import MirrorgenError, UsageError
+from mirrorgen.mirror import rules
 
-#: role -> what it does (shown by `mirrorgen inspect` and in error messages).
-ROLES: dict[str, str] = {
-    "image": "flip horizontally (every camera, eye-in-hand too; depth and segmentation alike)",
-    "eef_pos": "world position of the controller site: reflect across the plane",
-    "eef_quat": "world orientation (xyzw) of the hand body: q* = n (x) q (x) m_hand",
-    "site_pose": "4x4 world pose of the controller site (MimicGen eef/target pose): P X C_site",
-    "object_pose": "4x4 world pose of a scene object: P X C_obj with the object's own symmetry",
-    "gripper_qpos": "parallel-finger positions: (q1, q2) -> (-q2, -q1)",
-    "gripper_qvel": "parallel-finger velocities: (v1, v2) -> (-v2, -v1)",
-    "joint_pos": "arm joints: q* = q_ref + s (q - q_ref), signs s from the kinematic tree",
-    "joint_pos_cos": "cos of the mirrored arm joints (computed with the matching _sin key)",
-    "joint_pos_sin": "sin of the mirrored arm joints (computed with the matching _cos key)",
-    "joint_vel": "arm joint velocities: s qd",
-    "world_point": "a world-frame point: reflect across the plane",
-    "world_vector": "a world-frame displacement/velocity: S v",
-    "world_pseudovector": "a world-frame angular velocity/axis: -S w",
-    "object": "robosuite object-state vector: each component by its meaning (layout table)",
-    "actions": "controller actions per env_args (OSC_POSE delta/absolute, OSC_POSITION); gripper unchanged",
-    "states": "flattened MuJoCo state: joints by the joint map, objects reflected with their symmetry",
-    "recentred_pose": "re-centred 9-D pose [t, r1, r2] (MirrorDuo): RHO * v",
-    "recentred_action": "re-centred 10-D action (9-D pose + gripper): RHO * v, gripper unchanged",
-    "unchanged": "copied as is (rewards, dones, gripper actions, task signals): mirror-invariant",
-}
+
+@dataclass(frozen=True)
+class Role:
+    """A role: its name, what its rule does (shown by ``mirrorgen inspect`` and in error
+    messages), and the rule, ``rule(x, ctx, key) -> mirrored x`` (:mod:`mirrorgen.mirror.rules`)."""
+
+    name: str
+    description: str
+    rule: Callable[[np.ndarray, Any, str], np.ndarray]
+
+
+def _table(*roles: Role) -> dict[str, Role]:
+    return {r.name: r for r in roles}
+
+
+#: Every role, in one table: name -> :class:`Role` (its description and its rule).
+ROLES: dict[str, Role] = _table(
+    Role("image", "flip horizontally (every camera, eye-in-hand too; depth and segmentation alike)",
+         rules.rule_image),
+    Role("eef_pos", "world position of the controller site: reflect across the plane",
+         rules.rule_world_point),
+    Role("eef_quat", "world orientation (xyzw) of the hand body: q* = n (x) q (x) m_hand",
+         rules.rule_eef_quat),
+    Role("site_pose", "4x4 world pose of the controller site (MimicGen eef/target pose): P X C_site",
+         rules.rule_site_pose),
+    Role("object_pose", "4x4 world pose of a scene object: P X C_obj with the object's own symmetry",
+         rules.rule_object_pose),
+    Role("gripper_qpos", "parallel-finger positions: (q1, q2) -> (-q2, -q1)",
+         rules.rule_gripper),
+    Role("gripper_qvel", "parallel-finger velocities: (v1, v2) -> (-v2, -v1)",
+         rules.rule_gripper),
+    Role("joint_pos", "arm joints: q* = q_ref + s (q - q_ref), signs s from the kinematic tree",
+         rules.rule_joint_pos),
+    Role("joint_pos_cos", "cos of the mirrored arm joints (computed with the matching _sin key)",
+         rules.rule_joint_cos),
+    Role("joint_pos_sin", "sin of the mirrored arm joints (computed with the matching _cos key)",
+         rules.rule_joint_sin),
+    Role("joint_vel", "arm joint velocities: s qd",
+         rules.rule_joint_vel),
+    Role("world_point", "a world-frame point: reflect across the plane",
+         rules.rule_world_point),
+    Role("world_vector", "a world-frame displacement/velocity: S v",
+         rules.rule_world_vector),
+    Role("world_pseudovector", "a world-frame angular velocity/axis: -S w",
+         rules.rule_world_pseudovector),
+    Role("object", "robosuite object-state vector: each component by its meaning (layout table)",
+         rules.rule_object),
+    Role("actions", "controller actions per env_args (OSC_POSE delta/absolute, OSC_POSITION); gripper unchanged",
+         rules.rule_actions),
+    Role("states", "flattened MuJoCo state: joints by the joint map, objects reflected with their symmetry",
+         rules.rule_states),
+    Role("recentred_pose", "re-centred 9-D pose [t, r1, r2] (MirrorDuo): RHO * v",
+         rules.rule_recentred_pose),
+    Role("recentred_action", "re-centred 10-D action (9-D pose + gripper): RHO * v, gripper unchanged",
+         rules.rule_recentred_action),
+    Role("unchanged", "copied as is (rewards, dones, gripper actions, task signals): mirror-invariant",
+         rules.rule_unchanged),
+)
 
 #: (pattern, role), first match wins. Patterns are fnmatch globs on the path in a demo group.
 DEFAULT_RULES: tuple[tuple[str, str], ...] = (

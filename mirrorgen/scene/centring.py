@@ -10,7 +10,7 @@ projects onto the image's vertical centre line; the flip of the rolled image the
 about the plane of a *re-centred* (virtually rotated) camera, which passes through the TCP.
 
 No robosuite import: cameras are read from a dataset's ``model_file`` XML through
-:func:`mirrorgen.scene.kinematic_model`.
+:func:`mirrorgen.scene.model.kinematic_model`.
 
 Conventions
 -----------
@@ -90,7 +90,8 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
-from mirrorgen.geometry.rotations import _as_array
+from mirrorgen.geometry.rotations import as_array
+from mirrorgen.scene.model import kinematic_model, mj_name
 
 __all__ = [
     "PinholeCamera",
@@ -133,8 +134,8 @@ class PinholeCamera:
     world_fixed: bool = True
 
     def __post_init__(self):
-        p = _as_array(self.position, (3,), "position")
-        r = _as_array(self.rotation, (3, 3), "rotation")
+        p = as_array(self.position, (3,), "position")
+        r = as_array(self.rotation, (3, 3), "rotation")
         if p.ndim != 1 or r.ndim != 2:
             raise MirrorgenError("camera position must be (3,) and rotation (3, 3)", key="camera")
         if not np.allclose(r.T @ r, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
@@ -194,12 +195,13 @@ class PinholeCamera:
 _CAM_FIXED = int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
 
 
-def _name(model, obj, i) -> str:
-    return mujoco.mj_id2name(model, obj, int(i)) or f"#{int(i)}"
+def _label(model, obj, i) -> str:
+    """A MuJoCo object's name, or ``#i`` for an unnamed one (for messages)."""
+    return mj_name(model, obj, i) or f"#{int(i)}"
 
 
 def _camera_names(model) -> list[str]:
-    return [_name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+    return [_label(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
 
 
 def _moves_with(model, cid: int) -> str | None:
@@ -208,12 +210,12 @@ def _moves_with(model, cid: int) -> str | None:
     body = int(model.cam_bodyid[cid])
     if mode != _CAM_FIXED:
         mode_name = mujoco.mjtCamLight(mode).name.replace("mjCAMLIGHT_", "").lower()
-        return f"it uses mode {mode_name!r} (follows body {_name(model, mujoco.mjtObj.mjOBJ_BODY, body)!r})"
+        return f"it uses mode {mode_name!r} (follows body {_label(model, mujoco.mjtObj.mjOBJ_BODY, body)!r})"
     b = body
     while b > 0:
         if int(model.body_jntnum[b]) > 0 or int(model.body_mocapid[b]) >= 0:
-            return (f"it is mounted on body {_name(model, mujoco.mjtObj.mjOBJ_BODY, body)!r}, which moves "
-                    f"(joint or mocap on {_name(model, mujoco.mjtObj.mjOBJ_BODY, b)!r})")
+            return (f"it is mounted on body {_label(model, mujoco.mjtObj.mjOBJ_BODY, body)!r}, which moves "
+                    f"(joint or mocap on {_label(model, mujoco.mjtObj.mjOBJ_BODY, b)!r})")
         b = int(model.body_parentid[b])
     return None
 
@@ -222,15 +224,13 @@ def camera_from_model(xml_string: str, camera_name: str, height: int, width: int
                       qpos=None) -> PinholeCamera:
     """The pinhole model of camera ``camera_name`` in a robomimic ``model_file`` XML.
 
-    The XML is compiled without its asset files (:func:`mirrorgen.scene.kinematic_model`).
+    The XML is compiled without its asset files (:func:`mirrorgen.scene.model.kinematic_model`).
     World-fixed cameras do not depend on the configuration; a camera on a moving body (an
     eye-in-hand camera) is returned at ``qpos`` (default: the model's ``qpos0``) with
     ``world_fixed=False``. Raises :class:`MirrorgenError` (key ``model_file``) if the camera
     does not exist (the message lists the cameras that do) or is orthographic / specified by
     sensor intrinsics instead of ``fovy``.
     """
-    from mirrorgen.scene.model import kinematic_model
-
     model = kinematic_model(xml_string)
     cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, str(camera_name))
     if cid < 0:
@@ -254,7 +254,7 @@ def camera_from_model(xml_string: str, camera_name: str, height: int, width: int
     mujoco.mj_kinematics(model, data)
     mujoco.mj_comPos(model, data)
     mujoco.mj_camlight(model, data)
-    body = _name(model, mujoco.mjtObj.mjOBJ_BODY, model.cam_bodyid[cid])
+    body = _label(model, mujoco.mjtObj.mjOBJ_BODY, model.cam_bodyid[cid])
     return PinholeCamera(
         name=str(camera_name),
         position=data.cam_xpos[cid].copy(),
@@ -280,7 +280,7 @@ def _require_world_fixed(camera: PinholeCamera) -> None:
 # ---------------------------------------------------------------------------------------
 
 def _camera_coords(camera: PinholeCamera, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    p = _as_array(points, (3,), "points")
+    p = as_array(points, (3,), "points")
     local = (p - camera.position) @ camera.rotation  # camera-frame coordinates (x right, y up, z back)
     return local[..., 0], local[..., 1], -local[..., 2]
 
@@ -305,7 +305,7 @@ def project_points(camera: PinholeCamera, points_world) -> np.ndarray:
 
 def pixel_rays(camera: PinholeCamera, uv) -> np.ndarray:
     """Unit world directions ``(..., 3)`` of the rays through upright pixels ``uv`` ``(..., 2)``."""
-    uv = _as_array(uv, (2,), "uv")
+    uv = as_array(uv, (2,), "uv")
     cx, cy = camera.principal_point
     f = camera.focal_px
     x = (uv[..., 0] - cx) / f
@@ -336,7 +336,7 @@ def centring_shift(camera: PinholeCamera, tcp_world) -> int:
     image.
     """
     _require_world_fixed(camera)
-    tcp = _as_array(tcp_world, (3,), "tcp_world")
+    tcp = as_array(tcp_world, (3,), "tcp_world")
     if tcp.ndim != 1:
         raise MirrorgenError(f"tcp_world must be a single 3-vector, got shape {tcp.shape}", key="tcp_world")
     u, v = project_points(camera, tcp)

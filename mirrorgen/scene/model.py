@@ -301,7 +301,8 @@ def _mesh_names_by_geom(xml_string: str) -> dict[str, str]:
 # Geometry helpers
 # ---------------------------------------------------------------------------------------
 
-def _name(model, obj, i) -> str | None:
+def mj_name(model, obj, i) -> str | None:
+    """The name of MuJoCo object ``i`` of type ``obj`` (``mjtObj``), or None if it has none."""
     return mujoco.mj_id2name(model, obj, int(i))
 
 
@@ -536,7 +537,7 @@ class SceneModel:
 
         robot_ids = set()
         for b in range(1, model.nbody):
-            nm = _name(model, B, top_of(b)) or ""
+            nm = mj_name(model, B, top_of(b)) or ""
             if (in_subtree(b, root_id) or nm.startswith(robot_prefix) or nm.startswith(gripper_prefix)
                     or (mount_prefix and nm.startswith(mount_prefix))):
                 robot_ids.add(b)
@@ -549,7 +550,7 @@ class SceneModel:
         arm_ids, grip_ids, uncovered = [], [], []
         free_ids = []
         for j in range(model.njnt):
-            name = _name(model, J, j) or f"<unnamed joint {j}>"
+            name = mj_name(model, J, j) or f"<unnamed joint {j}>"
             b = int(model.jnt_bodyid[j])
             kind = joint_kind[int(model.jnt_type[j])]
             if b in robot_ids:
@@ -564,7 +565,7 @@ class SceneModel:
             elif kind == "free" and parent[b] == 0:
                 free_ids.append(j)
             else:
-                body = _name(model, B, b) or f"<body {b}>"
+                body = mj_name(model, B, b) or f"<body {b}>"
                 uncovered.append((name, f"{kind} joint of scene body {body!r}: articulated scene objects "
                                         "are not mirrored (only free-joint objects and fixed bodies are)"))
 
@@ -577,7 +578,7 @@ class SceneModel:
             q_ref = KNOWN_INIT_QPOS[robot_name]
         q_ref = np.array(q_ref, dtype=np.float64).reshape(-1)
         if q_ref.shape[0] != len(arm_ids):
-            names = [_name(model, J, j) for j in arm_ids]
+            names = [mj_name(model, J, j) for j in arm_ids]
             raise MirrorgenError(f"q_ref has {q_ref.shape[0]} values but the robot has {len(arm_ids)} "
                                  f"arm joints ({', '.join(map(str, names))})", key="q_ref")
         q_ref.setflags(write=False)
@@ -606,7 +607,7 @@ class SceneModel:
                 mr = None
                 if rng is not None:
                     mr = rng if s > 0 else (2 * float(qr) - rng[1], 2 * float(qr) - rng[0])
-                joints.append(ArmJoint(_name(model, J, j), joint_kind[int(model.jnt_type[j])], int(j),
+                joints.append(ArmJoint(mj_name(model, J, j), joint_kind[int(model.jnt_type[j])], int(j),
                                        int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]),
                                        _ro(data.xaxis[j]), _ro(data.xanchor[j]), int(s), rng, mr))
             arm_joints = tuple(joints)
@@ -626,14 +627,14 @@ class SceneModel:
             if len(grip_ids) == 2 and slide and along:
                 a1, a2 = data.xaxis[grip_ids[0]], data.xaxis[grip_ids[1]]
                 gripper = GripperJoints(
-                    (_name(model, J, grip_ids[0]), _name(model, J, grip_ids[1])),
+                    (mj_name(model, J, grip_ids[0]), mj_name(model, J, grip_ids[1])),
                     (int(model.jnt_qposadr[grip_ids[0]]), int(model.jnt_qposadr[grip_ids[1]])),
                     (int(model.jnt_dofadr[grip_ids[0]]), int(model.jnt_dofadr[grip_ids[1]])),
                     int(-np.sign(float(a1 @ a2))))
             else:
                 why = ("gripper is not a parallel pair of slide joints along the mirror normal at q_ref "
                        f"({len(grip_ids)} joints); its joint map is not known")
-                uncovered.extend((_name(model, J, j), why) for j in grip_ids)
+                uncovered.extend((mj_name(model, J, j), why) for j in grip_ids)
 
         grip_site = f"{gripper_prefix}grip_site"
         sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, grip_site)
@@ -655,7 +656,7 @@ class SceneModel:
                 collision = bool(model.geom_contype[g] or model.geom_conaffinity[g])
                 if symmetry_geoms == "collision" and not collision:
                     continue
-                gname = _name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                gname = mj_name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
                 gtype = _GEOM_TYPE_NAMES.get(int(model.geom_type[g]), "unknown")
                 mesh = None
                 if gtype == "box" and np.allclose(model.geom_size[g], _PLACEHOLDER, rtol=0, atol=1e-12):
@@ -692,7 +693,7 @@ class SceneModel:
             b = int(model.jnt_bodyid[j])
             geoms = geoms_of(b)
             axes, pref, why = axes_for(b, geoms)
-            free_objects.append(FreeObject(body=_name(model, B, b) or f"<body {b}>", joint=_name(model, J, j) or "",
+            free_objects.append(FreeObject(body=mj_name(model, B, b) or f"<body {b}>", joint=mj_name(model, J, j) or "",
                                            body_id=b, qpos_adr=int(model.jnt_qposadr[j]),
                                            qvel_adr=int(model.jnt_dofadr[j]), geoms=tuple(geoms),
                                            symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
@@ -703,7 +704,7 @@ class SceneModel:
         for b in range(1, model.nbody):
             if parent[b] != 0 or b in robot_ids or b in jointed_tops:
                 continue
-            name = _name(model, B, b)
+            name = mj_name(model, B, b)
             local = geoms_of(b)
             r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
             world_geoms = [g.transformed(r_b, p_b) for g in local]
@@ -794,7 +795,7 @@ class SceneModel:
         if plane is None:
             return self.plane
         if not isinstance(plane, Plane):
-            raise MirrorgenError(f"plane must be a mirrorgen.reflection.Plane, got {type(plane).__name__}",
+            raise MirrorgenError(f"plane must be a mirrorgen.geometry.reflection.Plane, got {type(plane).__name__}",
                                  key="plane")
         ang = np.radians(angle_between_planes_deg(plane, self.plane))
         dist = abs(float(plane.signed_distance(self.plane.point)))

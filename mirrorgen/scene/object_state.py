@@ -421,7 +421,7 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
     if not isinstance(layout, ObjectLayout):
         raise _err(f"layout must be an ObjectLayout, got {type(layout).__name__}")
     if not isinstance(plane, Plane):
-        raise _err(f"plane must be a mirrorgen.reflection.Plane, got {type(plane).__name__}")
+        raise _err(f"plane must be a mirrorgen.geometry.reflection.Plane, got {type(plane).__name__}")
     x_in = np.asarray(obj)
     if x_in.ndim < 1:
         raise _err("obs/object must be an array (T, D)")

@@ -1,0 +1,330 @@
+"""Mirror a file demo by demo: :class:`TwinBuilder` plans the whole file, then mirrors demos.
+
+``plan()`` checks everything it can before anything is written (schema, links, a role for
+every key, the object layout, the ``--recentre`` reference frame); ``mirror_demo()`` then
+reads one demo, applies each key's rule and returns the twin's arrays and attributes. Memory
+is bounded by the largest demo.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mirrorgen import __version__
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.controller_targets import osc_targets
+from mirrorgen.geometry.poses import mirror_pose_matrices, pose_matrices
+from mirrorgen.geometry.recentre import recentred_vectors, reference_frame
+from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
+from mirrorgen.io import dataset
+from mirrorgen.io.dataset import RECENTRED_KEYS
+from mirrorgen.io.hdf5 import check_links, check_loadable, datasets, file_digest, json_attr
+from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
+from mirrorgen.mirror.roles import ROLES, RoleRegistry
+from mirrorgen.mirror.rules import centred
+from mirrorgen.scene.centring import camera_from_model, centring_shift
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.object_state import load_object_layout
+from mirrorgen.scene.states import mirror_model_xml, object_symmetry_normals
+
+
+@dataclass
+class MirrorOptions:
+    """What the user chose (CLI flags / config file)."""
+
+    normal: tuple[float, float, float] | None = None
+    point: tuple[float, float, float] | None = None
+    camera: str = "agentview"
+    rules: tuple[str, ...] = ()
+    drop: tuple[str, ...] = ()
+    overwrite: bool = False
+    object_layout: str | None = None
+    recentre: bool = False
+    centre: str | None = None  # camera whose images are rolled so the initial TCP is centred
+
+
+def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFrames) -> np.ndarray:
+    """World-from-site poses from robosuite's observations (site position, hand quaternion)."""
+    return pose_matrices(eef_pos, quat_xyzw_to_matrix(eef_quat_xyzw) @ frames.hand_to_site)
+
+
+def recentred_arrays(arrays: dict[str, np.ndarray], frames: SceneFrames, ref, space: dataset.ActionSpace,
+                     controller_config) -> dict[str, np.ndarray]:
+    """``--recentre`` keys of one demo from its (original or mirrored) arrays."""
+    out = {}
+    for group in ("obs", "next_obs"):
+        if f"{group}/robot0_eef_pos" in arrays:
+            X = site_poses(arrays[f"{group}/robot0_eef_pos"], arrays[f"{group}/robot0_eef_quat"], frames)
+            if group == "obs":
+                X_obs = X
+            out[f"{group}/robot0_eef_pose_recentred"] = recentred_vectors(X, X, ref)["pose"]
+    actions = arrays["actions"]
+    targets = osc_targets(X_obs[:, :3, 3], X_obs[:, :3, :3], actions, controller_config)
+    v = recentred_vectors(X_obs, targets, ref)
+    grip = actions[:, space.arm_dims:]
+    out["actions_recentred_delta"] = np.concatenate([v["delta"], grip], axis=1)
+    out["actions_recentred_relative"] = np.concatenate([v["relative"], grip], axis=1)
+    return out
+
+
+class DemoReader:
+    """A demo's datasets, each read whole once and checked (numbers, ``T`` rows, loadable, finite)."""
+
+    def __init__(self, grp: h5py.Group, file: str, demo: str, T: int):
+        self.grp, self.file, self.demo, self.T = grp, file, demo, T
+        self.cache: dict[str, np.ndarray] = {}
+
+    def __call__(self, path: str) -> np.ndarray:
+        if path not in self.cache:
+            self.cache[path] = self._load(path)
+        return self.cache[path]
+
+    def _error(self, path: str, message: str, hint: str | None = None) -> MirrorgenError:
+        return MirrorgenError(message, file=self.file, demo=self.demo, key=path, hint=hint)
+
+    def _load(self, path: str) -> np.ndarray:
+        ds = self.grp.get(path)  # one lookup (h5py object lookups are a measurable per-key cost)
+        if not isinstance(ds, h5py.Dataset):
+            raise self._error(path, "needed by its sibling key but missing")
+        if ds.dtype.kind not in "fiub":
+            raise self._error(path, f"unsupported dtype {ds.dtype} (expected numbers)")
+        if ds.ndim == 0 or ds.shape[0] != self.T:
+            raise self._error(path, f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {self.T}",
+                              hint="lengths of a demo's keys must agree")
+        check_loadable(ds, self.file, self.demo, path)
+        try:
+            x = ds[()]
+        except MemoryError:
+            raise self._error(path, f"too large to load ({ds.size * ds.dtype.itemsize / 2**30:.1f} GiB)") from None
+        if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+            step = int(np.argwhere(~np.isfinite(x))[0][0])
+            raise self._error(path, f"non-finite value (NaN/Inf) at step {step}")
+        return x
+
+
+class TwinBuilder:
+    """Mirror one file demo by demo. ``plan()`` checks everything it can before any writing."""
+
+    def __init__(self, src: str | Path, options: MirrorOptions):
+        self.src = Path(src)
+        self.file = str(self.src)
+        self.options = options
+        self.registry = RoleRegistry.from_options(options.rules, options.drop)
+        self._scenes: dict[str, SceneFrames] = {}
+        self._layout = None
+        self.reference = None
+
+    # -- planning ----------------------------------------------------------------------------
+    def plan(self, f: h5py.File, *, reference=None) -> dict[str, Any]:
+        """Check the whole file's schema and roles; ``reference`` skips recomputing the
+        ``--recentre`` frame (workers get the parent's)."""
+        names = dataset.require_demos(f, self.file)
+        self.env_args = dataset.env_args(f, self.file)
+        self.space = dataset.action_space(self.env_args, self.file)
+        self._check_top_level(f, names)
+        roles: dict[str, str] = {}
+        for name in names:
+            roles.update(self._plan_demo(f["data"][name], name))
+        self.names, self.roles = names, roles
+        if "object" in roles.values():
+            self._load_layout()
+        if self.options.recentre:
+            self.reference = reference if reference is not None else self.reference_frame(f)
+        return {"demos": len(names), "roles": roles}
+
+    def _check_top_level(self, f: h5py.File, names: list[str]) -> None:
+        for top in f.keys():
+            if top not in ("data", "mask"):
+                raise MirrorgenError(f"unexpected top-level entry {top!r}", file=self.file, key=top,
+                                     hint="mirrorgen mirrors robomimic files (data/, mask/)")
+        extra = [k for k in f["data"].keys() if k not in names]
+        if extra:
+            raise MirrorgenError(f"unexpected entries under data/: {extra[:5]}", file=self.file,
+                                 key=f"data/{extra[0]}")
+
+    def _plan_demo(self, grp, name: str) -> dict[str, str]:
+        """One demo's checks before writing; the role of each of its keys."""
+        file = self.file
+        if not isinstance(grp, h5py.Group):
+            raise MirrorgenError("demo is not a group", file=file, demo=name)
+        check_links(grp, file, name)
+        dataset.actions_rows(grp, file=file, demo=name)
+        if not isinstance(grp.get("obs"), h5py.Group):
+            raise MirrorgenError("demo has no obs group", file=file, demo=name, key="obs",
+                                 hint="robomimic demos keep their observations in obs/")
+        if "model_file" not in grp.attrs and "states" in grp:
+            raise MirrorgenError("demo has states but no model_file attribute", file=file, demo=name,
+                                 key="model_file", hint="re-record it, or --drop states")
+        return {path: self.registry.require(path, file=file, demo=name) for path, _ in datasets(grp)}
+
+    def planned(self) -> dict[str, Any]:
+        """The checked plan, for workers (:meth:`adopt`)."""
+        return {"names": self.names, "roles": self.roles, "env_args": self.env_args, "space": self.space,
+                "reference": self.reference}
+
+    def adopt(self, f: h5py.File, planned: dict[str, Any]) -> None:
+        """Take the parent's plan instead of :meth:`plan`, which reads every demo's metadata
+        again (O(demos) in every worker). The demo names are still checked, so a worker that
+        sees a different file (a Ray node) fails cleanly."""
+        if dataset.demo_names(f) != planned["names"]:
+            raise MirrorgenError("a worker sees other demos in the input than the driver (the file changed, or "
+                                 "differs on this node)", file=self.file)
+        self.names, self.roles = planned["names"], planned["roles"]
+        self.env_args, self.space, self.reference = planned["env_args"], planned["space"], planned["reference"]
+        if "object" in self.roles.values():
+            self._load_layout()
+
+    def reference_frame(self, f: h5py.File):
+        """``--recentre``: one reference frame for the dataset, from the initial site poses of
+        all demos *and their twins*. The union is mirror-symmetric, so its mean pose is an
+        exact fixed point and the alignment's flip equals the robot's own (``RHO`` is exact)."""
+        poses, frames = [], None
+        for name in self.names:
+            grp = f["data"][name]
+            for key in ("obs/robot0_eef_pos", "obs/robot0_eef_quat"):
+                if key not in grp:
+                    raise MirrorgenError("--recentre needs the end-effector observations", file=self.file,
+                                         demo=name, key=key)
+            frames = self.frames_for(dataset.model_xml(grp, file=self.file, demo=name), name)
+            poses.append(site_poses(grp["obs/robot0_eef_pos"][0][None], grp["obs/robot0_eef_quat"][0][None],
+                                    frames)[0])
+        X = np.array(poses)
+        both = np.concatenate([X, mirror_pose_matrices(X, frames.plane, frames.site_flip)])
+        return reference_frame(both[:, :3, 3], both[:, :3, :3], frames.plane)
+
+    def _load_layout(self) -> None:
+        try:
+            self._layout = load_object_layout(self.env_args["env_name"], path=self.options.object_layout)
+        except MirrorgenError as exc:
+            raise exc.at(file=self.file, key="obs/object") from None
+
+    def frames_for(self, xml: str, demo: str) -> SceneFrames:
+        """The frames of the scene ``xml`` (analysed once per distinct ``model_file``)."""
+        key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
+        if key not in self._scenes:
+            try:
+                scene = SceneModel.from_xml(xml)
+                plane = resolve_plane(scene, self.options.normal, self.options.point)
+                self._scenes[key] = frames_at_reference(scene, plane, self.options.camera)
+            except MirrorgenError as exc:
+                raise exc.at(file=self.file, demo=demo, key="model_file") from None
+        return self._scenes[key]
+
+    def provenance(self, f: h5py.File) -> dict[str, Any]:
+        """What the twin records about how it was made (``data.attrs["mirrorgen"]``)."""
+        name = self.names[0]
+        first = self.frames_for(dataset.model_xml(f["data"][name], file=self.file, demo=name), name)
+        opts, ref = self.options, self.reference
+        return {
+            "mirrorgen_version": __version__,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "source_file": self.src.name,
+            "source_digest": file_digest(self.src),
+            "source_mirrorgen": json_attr(f["data"].attrs.get("mirrorgen")),
+            "plane": {"normal": first.plane.normal.tolist(), "point": first.plane.point.tolist()},
+            "camera_check": first.camera_check,
+            "tool_normals": {"grip_site": first.site_normal.tolist(), "hand": first.hand_normal.tolist()},
+            "joint_signs": first.scene.joint_signs.tolist(),
+            "q_ref": np.asarray(first.scene.q_ref).tolist(),
+            "action_space": self.space.name,
+            "rules": list(opts.rules), "dropped": list(opts.drop),
+            "roles": dict(sorted(self.roles.items())),
+            "chiral_objects": list(first.scene.chiral_objects),
+            "centre": None if not opts.centre else {
+                "camera": opts.centre, "shift_attr": "mirrorgen_centre_shift",
+                "rule": "images rolled by the per-demo shift (initial TCP on the centre column), strip filled "
+                        "with 0, then flipped"},
+            "recentre": None if ref is None else {
+                "F": ref.F.tolist(), "Q": ref.Q.tolist(), "C": ref.C.tolist(),
+                "frame": "grip site (OSC control frame); reference from the initial poses of all demos and twins",
+                "keys": list(RECENTRED_KEYS)},
+        }
+
+    # -- one demo ----------------------------------------------------------------------------
+    def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Mirrored arrays by path, and the demo's mirrored attrs."""
+        out, attrs, _, _ = self._mirror(grp, name)
+        return out, attrs
+
+    def mirror_demo_with_original(self, grp: h5py.Group, name: str):
+        """Like :meth:`mirror_demo`, plus the source demo's arrays with the same keys (centred
+        and re-centred as the twin's) for the zarr store and ``--centred-source``. The source
+        arrays are the ones already read and checked for the mirror, not read again."""
+        out, attrs, ctx, read = self._mirror(grp, name)
+        original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
+        if self.reference is not None:
+            original.update(self.recentred(original, ctx.frames))
+        return out, attrs, original
+
+    def _demo_length(self, grp: h5py.Group, name: str) -> int:
+        T = dataset.actions_rows(grp, file=self.file, demo=name)
+        if "num_samples" in grp.attrs and (n := dataset.int_attr(grp, "num_samples", file=self.file,
+                                                                 demo=name)) != T:
+            raise MirrorgenError(f"num_samples = {n} but actions has {T} rows", file=self.file, demo=name,
+                                 key="num_samples")
+        return T
+
+    def _context(self, grp: h5py.Group, name: str, xml: str, read: DemoReader) -> DemoContext:
+        """The demo's :class:`DemoContext`: frames, states, object normals, ``--centre`` shift."""
+        frames = self.frames_for(xml, name)
+        states = read("states") if "states" in grp else None
+        try:
+            normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
+        except MirrorgenError as exc:
+            raise exc.at(file=self.file, demo=name, key="states") from None
+        ctx = DemoContext(self.file, name, frames, self.space, states, normals, read, self._layout)
+        if self.options.centre:
+            ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
+        return ctx
+
+    def _mirror(self, grp: h5py.Group, name: str):
+        read = DemoReader(grp, self.file, name, self._demo_length(grp, name))
+        xml = dataset.model_xml(grp, file=self.file, demo=name)
+        ctx = self._context(grp, name, xml, read)
+        out: dict[str, np.ndarray] = {}
+        for path, ds in datasets(grp):
+            role = self.roles.get(path) or self.registry.require(path, file=self.file, demo=name)
+            if role == "drop":
+                continue
+            x = read(path)
+            if x.dtype.kind == "b" and role != "unchanged":
+                raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=self.file,
+                                     demo=name, key=path, hint=f"--rule {path}=unchanged if they really are flags")
+            out[path] = np.asarray(ROLES[role].rule(x, ctx, path)).astype(ds.dtype, copy=False)
+        if self.reference is not None:
+            out.update(self.recentred(out, ctx.frames))
+        attrs = dict(grp.attrs)
+        attrs["model_file"] = self._mirror_xml(xml, ctx.frames, name)
+        if self.options.centre:
+            attrs["mirrorgen_centre_shift"] = int(ctx.centre_shift)
+        return out, attrs, ctx, read
+
+    def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:
+        """Column roll for ``--centre CAMERA`` in this demo (from its first TCP position)."""
+        cam = self.options.centre
+        key = f"{cam}_image"
+        if f"obs/{key}" not in grp:
+            raise MirrorgenError(f"--centre {cam}: the demo has no obs/{key}", file=self.file, demo=name,
+                                 key=f"obs/{key}")
+        h, w = grp[f"obs/{key}"].shape[1:3]
+        try:
+            camera = camera_from_model(xml, cam, int(h), int(w))
+            return key, centring_shift(camera, read("obs/robot0_eef_pos")[0])
+        except MirrorgenError as exc:
+            raise exc.at(file=self.file, demo=name, key="model_file") from None
+
+    def recentred(self, arrays: dict[str, np.ndarray], frames: SceneFrames) -> dict[str, np.ndarray]:
+        cfg = self.env_args.get("env_kwargs", {}).get("controller_configs", {})
+        return recentred_arrays(arrays, frames, self.reference, self.space, cfg)
+
+    def _mirror_xml(self, xml: str, frames: SceneFrames, demo: str) -> str:
+        try:
+            return mirror_model_xml(xml, frames.scene, frames.plane)
+        except MirrorgenError as exc:
+            raise exc.at(file=self.file, demo=demo, key="model_file") from None

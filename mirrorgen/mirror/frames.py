@@ -1,0 +1,159 @@
+"""What the rules read: per-scene frames (one per ``model_file``) and the per-demo context.
+
+Frames (robosuite 1.4): ``robot0_eef_pos`` is the world position of the gripper's
+``grip_site`` (the OSC controller frame); ``robot0_eef_quat`` (xyzw) the world orientation of
+the hand body, a constant rotation away from the site. Their tool-frame flips ``C`` come from
+the robot's own mirror symmetry at its reference configuration: ``m = R(q_ref)^T n`` for each
+frame, which is exactly what the mirrored simulator shows (the joint map is a symmetry of the
+kinematics).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
+from mirrorgen.io.dataset import ActionSpace
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.states import body_quats_xyzw, mirror_states
+
+HAND_BODY = "robot0_right_hand"
+
+
+@dataclass
+class SceneFrames:
+    """Per-model_file facts: the scene, the plane, and each frame's tool-frame normal."""
+
+    scene: SceneModel
+    plane: Plane
+    site_normal: np.ndarray   # grip site frame, m = R_site(q_ref)^T n
+    hand_normal: np.ndarray   # hand body frame, m = R_hand(q_ref)^T n
+    hand_to_site: np.ndarray  # (3, 3) rotation of the grip site in the hand frame (constant)
+    camera_check: dict[str, Any] = field(default_factory=dict)
+    hand_sign: float = 1.0    # xquat_hand(q*) = hand_sign * (n ⊗ xquat_hand(q) ⊗ m_hand), for every q
+
+    @property
+    def site_flip(self) -> np.ndarray:
+        """``C_site = I - 2 m m^T``, the grip site's tool flip."""
+        m = self.site_normal
+        return np.eye(3) - 2 * np.outer(m, m)
+
+
+def resolve_plane(scene: SceneModel, normal=None, point=None) -> Plane:
+    """The robot's own sagittal plane, with ``--normal`` / ``--point`` replacing its parts."""
+    if normal is None and point is None:
+        return scene.plane
+    return Plane.from_normal_point(normal if normal is not None else scene.plane.normal,
+                                   point if point is not None else scene.plane.point)
+
+
+def _kinematics_at_reference(scene: SceneModel) -> mujoco.MjData:
+    """MuJoCo data with the arm at ``q_ref`` (kinematics, camera poses)."""
+    m = scene.model
+    d = mujoco.MjData(m)
+    for i, j in enumerate(scene.arm_joints):
+        d.qpos[j.qpos_adr] = scene.q_ref[i]
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_camlight(m, d)
+    return d
+
+
+def camera_check(scene: SceneModel, d: mujoco.MjData, plane: Plane, camera: str) -> dict[str, Any]:
+    """Whether ``camera``'s image flip (about the plane of its image x-axis) is the mirror across
+    ``plane``: angle and distance at the grip site, ``agrees`` within 1 degree and 1 cm."""
+    m = scene.model
+    check: dict[str, Any] = {"camera": camera}
+    cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cid < 0:
+        check["status"] = f"camera {camera!r} not in model_file"
+        return check
+    xmat = d.cam_xmat[cid].reshape(3, 3)
+    cam_plane = Plane.from_normal_point(xmat[:, 0], d.cam_xpos[cid])  # image x-axis is the normal
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, scene.grip_site)
+    at = d.site_xpos[sid].copy()
+    angle = float(angle_between_planes_deg(cam_plane, plane))
+    dist = float(np.max(plane_distance_at(cam_plane, plane, at)))
+    check.update(angle_deg=round(angle, 4), distance_mm=round(dist * 1000, 3),
+                 status="agrees" if angle <= 1.0 and dist <= 0.01 else "disagrees")
+    return check
+
+
+def frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFrames:
+    """The scene's :class:`SceneFrames`, read at the robot's reference configuration."""
+    m, d = scene.model, _kinematics_at_reference(scene)
+    hid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
+    hand = d.xmat[hid].reshape(3, 3).T @ plane.normal if hid >= 0 else None
+    site = scene.tool_normal
+    if site is None or hand is None:
+        raise MirrorgenError(f"the model has no {'gripper0_grip_site' if site is None else HAND_BODY}",
+                             key="model_file", hint="mirrorgen needs robosuite's single-arm naming")
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, scene.grip_site)
+    hand_to_site = d.xmat[hid].reshape(3, 3).T @ d.site_xmat[sid].reshape(3, 3)
+    q_hand = np.roll(d.xquat[hid], -1)  # xyzw; q_ref is its own mirror image
+    formula = mirror_pos_quat_xyzw(np.zeros((1, 3)), q_hand[None], plane, hand)[1][0]
+    sign = 1.0 if float(formula @ q_hand) >= 0.0 else -1.0
+    return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site,
+                       camera_check(scene, d, plane, camera), sign)
+
+
+@dataclass
+class DemoContext:
+    """Everything a role rule needs for one demo."""
+
+    file: str
+    demo: str
+    frames: SceneFrames
+    space: ActionSpace
+    states: np.ndarray | None
+    object_normals: dict[str, np.ndarray]
+    sibling: Callable[[str], np.ndarray]
+    object_layout: Any = None
+    centre_key: str | None = None   # image key name (e.g. "frontview_image") rolled before the flip
+    centre_shift: int = 0
+    _mirrored: np.ndarray | None = field(default=None, repr=False)
+    _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def plane(self) -> Plane:
+        return self.frames.plane
+
+    def error(self, key: str, message: str, hint: str | None = None) -> MirrorgenError:
+        return MirrorgenError(message, file=self.file, demo=self.demo, key=key, hint=hint)
+
+    def place(self, exc: MirrorgenError, key: str) -> MirrorgenError:
+        """``exc`` placed at this demo's ``key``."""
+        return exc.at(file=self.file, demo=self.demo, key=key)
+
+    def mirrored_states(self) -> np.ndarray:
+        """The twin's MuJoCo states (computed once per demo; ``states`` and the sensor signs
+        of the quaternion keys both come from them)."""
+        if self._mirrored is None:
+            try:
+                self._mirrored = mirror_states(self.states, self.frames.scene, self.plane)
+            except MirrorgenError as exc:
+                raise self.place(exc, "states") from None
+        return self._mirrored
+
+    def simulated_quats_xyzw(self, key: str, body: str) -> np.ndarray | None:
+        """``(T, 4)`` xyzw: MuJoCo's ``xquat`` of ``body`` in the twin's own states for the rows
+        of ``key`` (``obs/``: ``states[t]``; ``next_obs/``: ``states[t + 1]``, the last row
+        unknown, NaN). None when the demo has no states."""
+        if self.states is None:
+            return None
+        if body not in self._xquat:
+            scene = self.frames.scene
+            bodies = {HAND_BODY, body, *(o.body for o in scene.free_objects)}
+            try:
+                self._xquat.update(body_quats_xyzw(self.mirrored_states(), scene, sorted(bodies)))
+            except MirrorgenError as exc:
+                raise self.place(exc, key) from None
+        q = self._xquat[body]
+        if key.startswith("next_obs/"):
+            return np.concatenate([q[1:], np.full((1, 4), np.nan)])
+        return q

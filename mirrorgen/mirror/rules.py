@@ -1,0 +1,207 @@
+"""The mirror rules: one function per role, ``rule(x, ctx, key) -> mirrored x``.
+
+Each rule checks the shape it needs and raises a one-line error naming the demo and key
+(:meth:`DemoContext.error`); :mod:`mirrorgen.mirror.roles` pairs every role with its rule and
+its description.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.actions import (mirror_osc_pose_absolute, mirror_osc_pose_delta, mirror_osc_position,
+                                        mirror_osc_position_absolute)
+from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities,
+                                       mirror_parallel_gripper)
+from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
+from mirrorgen.geometry.recentre import RHO
+from mirrorgen.geometry.rotations import quat_xyzw_signs_like
+from mirrorgen.mirror.frames import HAND_BODY, DemoContext
+from mirrorgen.scene.centring import roll_images
+from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
+
+QUAT_TOL = 1e-3
+
+
+def check_width(ctx: DemoContext, key: str, x: np.ndarray, width: int) -> None:
+    """``x`` must be ``(T, width)``."""
+    if x.ndim != 2 or x.shape[1] != width:
+        raise ctx.error(key, f"expected shape (T, {width}), got {x.shape}")
+
+
+def _unit_quats(ctx: DemoContext, key: str, q: np.ndarray) -> None:
+    norms = np.linalg.norm(q.reshape(-1, 4), axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > QUAT_TOL)
+    if bad.size:
+        raise ctx.error(key, f"quaternion at step {int(bad[0])} has norm {norms[bad[0]]:.4f}, expected 1",
+                        hint="the file is corrupt or the key is not a quaternion (use --rule/--drop)")
+
+
+def _check_poses(ctx: DemoContext, key: str, x: np.ndarray) -> None:
+    if x.shape[1:] != (4, 4):
+        raise ctx.error(key, f"expected (T, 4, 4) poses, got {x.shape}")
+
+
+def _arm(ctx: DemoContext, key: str, x: np.ndarray):
+    """``q_ref`` and the joint signs, after checking ``x`` has one column per arm joint."""
+    s = ctx.frames.scene
+    check_width(ctx, key, x, len(s.joint_signs))
+    return s.q_ref, s.joint_signs
+
+
+def flip_width(x: np.ndarray) -> np.ndarray:
+    """``x[:, :, ::-1]`` as a new contiguous array. uint8 (T, H, W, C<=4) images go through
+    OpenCV's row flip of the (T*H, W, C) rows, which gives the same bytes faster than numpy's
+    strided copy of 3-byte pixels (docs/performance.md).
+
+    >>> flip_width(np.arange(6, dtype=np.uint8).reshape(1, 1, 6, 1))[0, 0, :, 0].tolist()
+    [5, 4, 3, 2, 1, 0]
+    """
+    if x.dtype == np.uint8 and x.ndim == 4 and 1 <= x.shape[3] <= 4 and x.size and x.flags.c_contiguous:
+        import cv2
+
+        T, H, W, C = x.shape
+        return cv2.flip(x.reshape(T * H, W, C), 1).reshape(T, H, W, C)
+    return np.ascontiguousarray(x[:, :, ::-1])
+
+
+def centred(x: np.ndarray, ctx: DemoContext, key: str) -> np.ndarray:
+    """``--centre``: the camera's images rolled so the demo's initial TCP is on the centre line."""
+    if ctx.centre_key is None or key.rsplit("/", 1)[-1] != ctx.centre_key:
+        return x
+    return roll_images(x, ctx.centre_shift)
+
+
+def rule_image(x, ctx, key):
+    if x.ndim < 3:
+        raise ctx.error(key, f"image role needs (T, H, W[, C]) arrays, got shape {x.shape}")
+    return flip_width(centred(x, ctx, key))
+
+
+def rule_world_point(x, ctx, key):
+    check_width(ctx, key, x, 3)
+    return ctx.plane.reflect_points(x)
+
+
+def rule_eef_quat(x, ctx, key):
+    """The hand body's ``xquat`` (xyzw) in the twin: the mirrored rotation with the sign MuJoCo's
+    forward kinematics of the twin's state gives (without states: the sign that holds for
+    every configuration, found at the reference one)."""
+    check_width(ctx, key, x, 4)
+    _unit_quats(ctx, key, x)
+    q = mirror_pos_quat_xyzw(np.zeros((len(x), 3)), x, ctx.plane, ctx.frames.hand_normal)[1]
+    ref = ctx.simulated_quats_xyzw(key, HAND_BODY)
+    if ref is None:
+        return q * ctx.frames.hand_sign
+    return quat_xyzw_signs_like(q, ref)
+
+
+def rule_site_pose(x, ctx, key):
+    _check_poses(ctx, key, x)
+    return mirror_pose_matrices(x, ctx.plane, ctx.frames.site_flip)
+
+
+def rule_object_pose(x, ctx, key):
+    _check_poses(ctx, key, x)
+    m = ctx.object_normals[_match_object(ctx, key, x[0, :3, 3])]
+    return mirror_pose_matrices(x, ctx.plane, np.eye(3) - 2 * np.outer(m, m))
+
+
+def _match_object(ctx: DemoContext, key: str, pos0: np.ndarray) -> str:
+    """The free object whose start position (from states[0]) is this pose's start position."""
+    if ctx.states is None:
+        raise ctx.error(key, "object poses need the demo's states to identify the object")
+    best, dist = None, np.inf
+    for o in ctx.frames.scene.free_objects:
+        dd = float(np.linalg.norm(ctx.states[0, 1 + o.qpos_adr: 4 + o.qpos_adr] - pos0))
+        if dd < dist:
+            best, dist = o.body, dd
+    if best is None or dist > 0.01:
+        raise ctx.error(key, f"no free object starts at {np.round(pos0, 4).tolist()} (closest {dist * 1000:.1f} mm)",
+                        hint="pass --rule KEY=ROLE or --drop KEY")
+    return best
+
+
+def rule_gripper(x, ctx, key):
+    check_width(ctx, key, x, 2)
+    return mirror_parallel_gripper(x)
+
+
+def rule_joint_pos(x, ctx, key):
+    q_ref, s = _arm(ctx, key, x)
+    return mirror_joint_positions(x, q_ref, s)
+
+
+def rule_joint_vel(x, ctx, key):
+    _, s = _arm(ctx, key, x)
+    return mirror_joint_velocities(x, s)
+
+
+def rule_joint_cos(x, ctx, key):
+    q_ref, s = _arm(ctx, key, x)
+    return mirror_joint_cos_sin(x, ctx.sibling(key[: -len("_cos")] + "_sin"), q_ref, s)[0]
+
+
+def rule_joint_sin(x, ctx, key):
+    q_ref, s = _arm(ctx, key, x)
+    return mirror_joint_cos_sin(ctx.sibling(key[: -len("_sin")] + "_cos"), x, q_ref, s)[1]
+
+
+def rule_world_vector(x, ctx, key):
+    check_width(ctx, key, x, 3)
+    return ctx.plane.reflect_vectors(x)
+
+
+def rule_world_pseudovector(x, ctx, key):
+    check_width(ctx, key, x, 3)
+    return -ctx.plane.reflect_vectors(x)
+
+
+def rule_object(x, ctx, key):
+    if ctx.object_layout is None:
+        raise ctx.error(key, "the object-state layout of this environment is unknown",
+                        hint="pass --object-layout FILE.json, or --drop obs/object")
+    try:
+        refs = {}
+        for name, body in sensor_quat_bodies(ctx.object_layout).items():
+            ref = ctx.simulated_quats_xyzw(key, body)
+            if ref is not None:
+                refs[name] = ref
+        return mirror_object_obs(x, ctx.object_layout, ctx.plane, object_normals=ctx.object_normals,
+                                 eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs)
+    except MirrorgenError as exc:
+        raise ctx.place(exc, key) from None
+
+
+def rule_actions(x, ctx, key):
+    sp = ctx.space
+    if x.ndim != 2 or x.shape[1] < sp.arm_dims:
+        raise ctx.error(key, f"{sp.name} actions need at least {sp.arm_dims} columns, got shape {x.shape}")
+    if sp.controller == "OSC_POSE":
+        if sp.delta:
+            return mirror_osc_pose_delta(x, ctx.plane.linear)
+        return mirror_osc_pose_absolute(x, ctx.plane, ctx.frames.site_flip)
+    if sp.delta:
+        return mirror_osc_position(x, ctx.plane.linear)
+    return mirror_osc_position_absolute(x, ctx.plane)
+
+
+def rule_states(x, ctx, key):
+    return ctx.mirrored_states()
+
+
+def rule_unchanged(x, ctx, key):
+    return x
+
+
+def rule_recentred_pose(x, ctx, key):
+    check_width(ctx, key, x, 9)
+    return x * RHO
+
+
+def rule_recentred_action(x, ctx, key):
+    if x.ndim != 2 or x.shape[1] < 9:
+        raise ctx.error(key, f"expected (T, 9 + gripper), got {x.shape}")
+    out = x.copy()
+    out[:, :9] *= RHO
+    return out
