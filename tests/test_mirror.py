@@ -14,7 +14,8 @@ import pytest
 from mirrorgen.geometry.joints import mirror_joint_positions
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix, rotation_angle_deg
-from mirrorgen.scene.model import SceneModel, kinematic_model
+from mirrorgen.scene.mjcf import kinematic_model
+from mirrorgen.scene.model import SceneModel
 from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
 pytestmark = pytest.mark.sim

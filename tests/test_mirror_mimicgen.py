@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mirrorgen.geometry.controller_targets import osc_targets
-from mirrorgen.scene.model import kinematic_model
+from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim

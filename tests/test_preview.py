@@ -23,7 +23,7 @@ from mirrorgen.scene.centring import camera_from_model, project_points
 from mirrorgen.errors import UsageError
 from mirrorgen.commands.preview import PreviewOptions, panel_boxes, scaled_pixels, time_steps, write_preview
 from mirrorgen.samples import sample_path
-from mirrorgen.scene.model import kinematic_model
+from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.commands.twin import mirror_file
 
 SAMPLE = sample_path()

@@ -34,7 +34,7 @@ from mirrorgen.io import dataset
 from mirrorgen.io.hdf5 import datasets, decode, file_digest, read_provenance
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.progress import progress_bar
-from mirrorgen.scene.model import kinematic_model
+from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.object_state import load_object_layout
 
 PROVENANCE_KEYS = ("plane", "tool_normals", "joint_signs", "q_ref", "roles", "source_digest")

@@ -91,7 +91,7 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
 from mirrorgen.geometry.rotations import as_array
-from mirrorgen.scene.model import kinematic_model, mj_name
+from mirrorgen.scene.mjcf import kinematic_model, mj_name
 
 __all__ = [
     "PinholeCamera",

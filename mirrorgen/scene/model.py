@@ -1,10 +1,7 @@
 """What in a MuJoCo scene has to be mirrored, and how, read from the dataset's ``model_file``.
 
-robomimic stores the recording machine's MJCF (``data/demo_*`` attribute ``model_file``) with
-absolute mesh and texture paths into *that* machine's robosuite install. Only kinematics are
-needed here, so :func:`kinematic_model` compiles a copy of the XML with every file reference
-removed (mesh/hfield geoms become tiny placeholder boxes, textures go) and everything below is
-read from the compiled model. No robosuite import: the core runs without the simulator extra.
+Everything is read from the kinematic model of ``model_file`` (:mod:`mirrorgen.scene.mjcf`: no
+asset files, no robosuite import; the core runs without the simulator extra).
 
 :class:`SceneModel` sorts the scene into
 
@@ -17,41 +14,35 @@ read from the compiled model. No robosuite import: the core runs without the sim
   symmetry of the object's own geometry (local normal ``m``);
 * fixed scene bodies (top-level bodies without joints, outside the robot) that are *not*
   symmetric in place (e.g. NutAssembly's pegs): their XML pose is reflected the same way by
-  :func:`mirrorgen.states.mirror_model_xml`; fixed bodies that already map onto themselves
+  :func:`mirrorgen.scene.states.mirror_model_xml`; fixed bodies that already map onto themselves
   (the table) are left alone;
-* anything else with degrees of freedom is *uncovered*: :func:`mirrorgen.states.mirror_states`
+* anything else with degrees of freedom is *uncovered*: :func:`mirrorgen.scene.states.mirror_states`
   refuses such scenes instead of guessing.
 
-Symmetry of a geom set is decided geometrically from the primitives (type, size, pose in the
-body frame), comparing the reflected set with the original as multisets within a tolerance;
-mesh geoms cannot be checked without the mesh files, so a body with a mesh geom is treated
-as chiral (its ``chiral_reason`` says so).
+Symmetry of a body's geoms is decided by :mod:`mirrorgen.scene.symmetry`.
 """
 from __future__ import annotations
 
-import re
-import xml.etree.ElementTree as _ET
 from dataclasses import dataclass, field
 
-import defusedxml.ElementTree as _DET
 import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import joint_mirror_signs
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
+from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
+                                  robot_name_from_meshes)
+from mirrorgen.scene.symmetry import (Geom, axes_str, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
+                                      points_map, same_geom)
 
 __all__ = [
     "KNOWN_INIT_QPOS",
-    "Geom",
     "ArmJoint",
     "GripperJoints",
     "FreeObject",
     "FixedBody",
     "SceneModel",
-    "kinematic_model",
-    "geom_set_symmetry_axes",
-    "geom_sets_match",
 ]
 
 #: ``init_qpos`` of robosuite 1.4.1's single-arm robot models (the reset configuration, and
@@ -67,47 +58,10 @@ KNOWN_INIT_QPOS: dict[str, tuple[float, ...]] = {
     "UR5e": (-0.470, -1.735, 2.480, -2.275, -1.590, -1.991),
 }
 
-# robosuite keeps each robot's meshes under models/assets/robots/<dir>/...
-_ROBOT_MESH_DIRS = {"panda": "Panda", "sawyer": "Sawyer", "iiwa": "IIWA", "jaco": "Jaco",
-                    "kinova3": "Kinova3", "ur5e": "UR5e"}
-_ROBOT_DIR_RE = re.compile(r"(?:^|[/\\])robots[/\\]([^/\\]+)[/\\]")
-
-#: Half-size of the boxes that stand in for mesh / height-field geoms in the kinematic model.
-_PLACEHOLDER = 0.00123
-_FILE_ATTRS = ("file", "fileright", "fileleft", "fileup", "filedown", "filefront", "fileback")
-_GEOM_TYPE_NAMES = {int(getattr(mujoco.mjtGeom, f"mjGEOM_{t.upper()}")): t for t in
-                    ("plane", "hfield", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh", "sdf")}
-_AXES = np.eye(3)
-_AXES.setflags(write=False)
-
 
 # ---------------------------------------------------------------------------------------
 # Records
 # ---------------------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class Geom:
-    """A geom expressed in some reference frame (an object's body frame, or the world).
-
-    ``rot`` (3, 3) maps geom-frame vectors into the reference frame; after a reflection it is
-    improper, which the comparison in :func:`geom_sets_match` allows for.
-    """
-
-    name: str | None
-    type: str            # "box", "sphere", "capsule", "cylinder", "ellipsoid", "plane", "mesh", ...
-    size: np.ndarray     # (3,) MuJoCo geom_size
-    pos: np.ndarray      # (3,)
-    rot: np.ndarray      # (3, 3)
-    collision: bool      # contype or conaffinity nonzero
-    group: int
-    mesh: str | None = None
-
-    def transformed(self, linear: np.ndarray, offset=None) -> "Geom":
-        """The geom after the map ``x -> linear x + offset`` (a rotation or reflection)."""
-        pos = linear @ self.pos + (0.0 if offset is None else offset)
-        return Geom(self.name, self.type, self.size, pos, linear @ self.rot, self.collision,
-                    self.group, self.mesh)
-
 
 @dataclass(frozen=True, eq=False)
 class ArmJoint:
@@ -207,199 +161,275 @@ class RobotSymmetryCheck:
 
 
 # ---------------------------------------------------------------------------------------
-# XML -> kinematic model
+# Reading the scene: one step per method of _SceneReader
 # ---------------------------------------------------------------------------------------
 
-def _parse_xml(xml_string: str):
-    if not isinstance(xml_string, str):
-        raise MirrorgenError(f"model XML must be a str, got {type(xml_string).__name__}", key="model_file")
-    try:
-        root = _DET.fromstring(xml_string)
-    except Exception as exc:  # defusedxml raises ParseError or its own DefusedXmlException
-        raise MirrorgenError(f"model XML does not parse ({exc})", key="model_file",
-                             hint="expected the MJCF string robomimic stores as model_file") from None
-    if root.tag != "mujoco":
-        raise MirrorgenError(f"model XML root is <{root.tag}>, expected <mujoco>", key="model_file")
-    return root
+_JOINT_KIND = {int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
+               int(mujoco.mjtJoint.mjJNT_BALL): "ball", int(mujoco.mjtJoint.mjJNT_FREE): "free"}
+_J = mujoco.mjtObj.mjOBJ_JOINT
+_B = mujoco.mjtObj.mjOBJ_BODY
 
 
-def kinematic_xml(xml_string: str) -> str:
-    """The MJCF with every file reference removed, compilable on any machine.
+class _SceneReader:
+    """The steps of :meth:`SceneModel.from_xml`, sharing the compiled model and, once
+    :meth:`at_reference` ran, its kinematics at ``q_ref``."""
 
-    Mesh and height-field geoms become boxes of half-size 0.00123 m (placeholders: their
-    symmetry is unknown), ``<mesh>``/``<hfield>``/``<skin>``/``<texture>`` assets are dropped and
-    materials lose their texture. Bodies, joints, primitive geoms, sites keep their values,
-    so kinematics are unchanged.
-    """
-    root = _parse_xml(xml_string)
-    if root.find(".//include") is not None:
-        raise MirrorgenError("model XML contains <include>, which cannot be resolved here",
-                             key="model_file", hint="pass the fully expanded XML (env.sim.model.get_xml())")
-    for parent in root.iter():
-        for child in list(parent):
-            if parent.tag == "asset" and child.tag in ("mesh", "hfield", "skin", "texture"):
-                parent.remove(child)
-            elif parent.tag == "deformable" and child.tag == "skin":
-                parent.remove(child)
-            elif child.tag == "material":
-                child.attrib.pop("texture", None)
-    size = f"{_PLACEHOLDER} {_PLACEHOLDER} {_PLACEHOLDER}"
-    k = 0
-    for geom in root.iter("geom"):
-        if (geom.get("type") in ("mesh", "hfield", "sdf") or "mesh" in geom.attrib
-                or "hfield" in geom.attrib):
-            mesh = geom.attrib.pop("mesh", None)
-            geom.attrib.pop("hfield", None)
-            for a in ("fromto", "fitscale"):
-                geom.attrib.pop(a, None)
-            geom.set("type", "box")
-            geom.set("size", size)
-            if mesh is not None and geom.get("name") is None and not _in_default(root, geom):
-                geom.set("name", f"__mirrorgen_mesh{k}__{mesh}")
-                k += 1
-    for el in root.iter():
-        for a in _FILE_ATTRS:
-            if a in el.attrib:
-                raise MirrorgenError(f"<{el.tag}> references a file ({el.get(a)!r}), which the "
-                                     "kinematic model cannot use", key="model_file",
-                                     hint="only mesh, hfield, skin and texture files are supported")
-    return _ET.tostring(root, encoding="unicode")
+    def __init__(self, xml_string: str, robot_prefix: str, gripper_prefix: str, mount_prefix: str,
+                 axis_atol: float, sym_atol: float, symmetry_geoms: str):
+        if symmetry_geoms not in ("all", "collision"):
+            raise MirrorgenError(f"symmetry_geoms must be 'all' or 'collision', got {symmetry_geoms!r}")
+        self.model = kinematic_model(xml_string)
+        self.mesh_of = mesh_names_by_geom(xml_string)
+        self.robot_prefix, self.gripper_prefix, self.mount_prefix = robot_prefix, gripper_prefix, mount_prefix
+        self.axis_atol, self.sym_atol, self.symmetry_geoms = axis_atol, sym_atol, symmetry_geoms
+        self.warnings: list[str] = []
+        self.uncovered: list[tuple[str, str]] = []
+        self.root_name = f"{robot_prefix}base"
+        self.root_id = mujoco.mj_name2id(self.model, _B, self.root_name)
+        if self.root_id < 0:
+            raise MirrorgenError(f"no robot base body {self.root_name!r} in the model XML", key="model_file",
+                                 hint="pass robot_prefix= matching the robot's body names")
+        self.parent = self.model.body_parentid
+        self.robot_ids = self._robot_bodies()
 
+    # -- the body tree -------------------------------------------------------------------------
+    def top_of(self, b: int) -> int:
+        """The top-level body (a child of the worldbody) above body ``b``."""
+        while self.parent[b] != 0:
+            b = int(self.parent[b])
+        return b
 
-def _in_default(root, element) -> bool:
-    for d in root.iter("default"):
-        for g in d.iter("geom"):
-            if g is element:
+    def _in_subtree(self, b: int, r: int) -> bool:
+        while b != 0:
+            if b == r:
                 return True
-    return False
+            b = int(self.parent[b])
+        return False
 
-
-def kinematic_model(xml_string: str) -> mujoco.MjModel:
-    """Compile :func:`kinematic_xml` of ``xml_string`` with MuJoCo."""
-    text = kinematic_xml(xml_string)
-    try:
-        return mujoco.MjModel.from_xml_string(text)
-    except Exception as exc:
-        raise MirrorgenError(f"MuJoCo cannot compile the model XML without its assets ({exc})",
-                             key="model_file") from None
-
-
-def _mesh_names_by_geom(xml_string: str) -> dict[str, str]:
-    """geom name -> mesh name for the named mesh geoms of the original XML."""
-    root = _parse_xml(xml_string)
-    out = {}
-    world = root.find("worldbody")
-    if world is None:
+    def _robot_bodies(self) -> set[int]:
+        """The robot's bodies: below its base, or in a top-level robot/gripper/mount subtree."""
+        out = set()
+        prefixes = (self.robot_prefix, self.gripper_prefix) + ((self.mount_prefix,) if self.mount_prefix else ())
+        for b in range(1, self.model.nbody):
+            nm = mj_name(self.model, _B, self.top_of(b)) or ""
+            if self._in_subtree(b, self.root_id) or nm.startswith(prefixes):
+                out.add(b)
         return out
-    for g in world.iter("geom"):
-        if "mesh" in g.attrib and g.get("name"):
-            out[g.get("name")] = g.get("mesh")
-    return out
 
+    # -- joints --------------------------------------------------------------------------------
+    def classify_joints(self) -> tuple[list[int], list[int], list[int]]:
+        """Arm, gripper and free-object joint ids; every other joint is recorded as uncovered."""
+        m, arm, grip, free = self.model, [], [], []
+        for j in range(m.njnt):
+            name = mj_name(m, _J, j) or f"<unnamed joint {j}>"
+            b = int(m.jnt_bodyid[j])
+            kind = _JOINT_KIND[int(m.jnt_type[j])]
+            if b in self.robot_ids:
+                if name.startswith(self.gripper_prefix):
+                    grip.append(j)
+                elif name.startswith(self.robot_prefix) and kind in ("hinge", "slide"):
+                    arm.append(j)
+                else:
+                    self.uncovered.append((name, f"{kind} joint in the robot subtree that is neither an arm "
+                                                 f"joint ({self.robot_prefix}*, hinge/slide) nor a gripper joint "
+                                                 f"({self.gripper_prefix}*)"))
+            elif kind == "free" and self.parent[b] == 0:
+                free.append(j)
+            else:
+                body = mj_name(m, _B, b) or f"<body {b}>"
+                self.uncovered.append((name, f"{kind} joint of scene body {body!r}: articulated scene objects "
+                                             "are not mirrored (only free-joint objects and fixed bodies are)"))
+        return arm, grip, free
 
-# ---------------------------------------------------------------------------------------
-# Geometry helpers
-# ---------------------------------------------------------------------------------------
+    def resolve_q_ref(self, q_ref, robot_name: str | None, arm_ids: list[int]) -> np.ndarray:
+        """``q_ref`` as given, else the known ``init_qpos`` of the robot model; one per arm joint."""
+        if q_ref is None:
+            if robot_name not in KNOWN_INIT_QPOS:
+                raise MirrorgenError(
+                    f"unknown robot model {robot_name!r}: cannot pick the reference configuration q_ref",
+                    key="model_file", hint="pass q_ref= (the robot's symmetric init_qpos); known: "
+                    + ", ".join(KNOWN_INIT_QPOS))
+            q_ref = KNOWN_INIT_QPOS[robot_name]
+        q_ref = np.array(q_ref, dtype=np.float64).reshape(-1)
+        if q_ref.shape[0] != len(arm_ids):
+            names = [mj_name(self.model, _J, j) for j in arm_ids]
+            raise MirrorgenError(f"q_ref has {q_ref.shape[0]} values but the robot has {len(arm_ids)} "
+                                 f"arm joints ({', '.join(map(str, names))})", key="q_ref")
+        q_ref.setflags(write=False)
+        return q_ref
 
-def mj_name(model, obj, i) -> str | None:
-    """The name of MuJoCo object ``i`` of type ``obj`` (``mjtObj``), or None if it has none."""
-    return mujoco.mj_id2name(model, obj, int(i))
+    def at_reference(self, q_ref: np.ndarray, arm_ids: list[int]) -> Plane:
+        """Kinematics with the arm at ``q_ref``; the robot's sagittal plane (through its base,
+        normal along the base's y axis)."""
+        m = self.model
+        self.data = data = mujoco.MjData(m)
+        data.qpos[:] = m.qpos0
+        for j, v in zip(arm_ids, q_ref):
+            data.qpos[m.jnt_qposadr[j]] = v
+        mujoco.mj_kinematics(m, data)
+        base_rot = data.xmat[self.root_id].reshape(3, 3).copy()
+        self.plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[self.root_id].copy())
+        return self.plane
 
+    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray) -> tuple[ArmJoint, ...]:
+        """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite)."""
+        if not arm_ids:
+            return ()
+        m, data = self.model, self.data
+        signs = joint_mirror_signs(np.array([data.xaxis[j] for j in arm_ids]), self.plane.normal,
+                                   atol=self.axis_atol)
+        # a slide joint is the opposite: a displacement along the normal flips, in-plane keeps
+        signs = [s if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else -s for j, s in zip(arm_ids, signs)]
+        joints = []
+        for j, s, qr in zip(arm_ids, signs, q_ref):
+            rng = (float(m.jnt_range[j][0]), float(m.jnt_range[j][1])) if m.jnt_limited[j] else None
+            mr = None
+            if rng is not None:
+                mr = rng if s > 0 else (2 * float(qr) - rng[1], 2 * float(qr) - rng[0])
+            joints.append(ArmJoint(mj_name(m, _J, j), _JOINT_KIND[int(m.jnt_type[j])], int(j),
+                                   int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]),
+                                   _ro(data.xaxis[j]), _ro(data.xanchor[j]), int(s), rng, mr))
+        for aj in joints:
+            if not aj.limits_symmetric:
+                lo, hi = aj.safe_range
+                self.warnings.append(
+                    f"{aj.name}: range [{aj.range[0]:.4f}, {aj.range[1]:.4f}] is not symmetric about "
+                    f"q_ref {q_ref[arm_ids.index(aj.joint_id)]:.4f}; demos that stay inside "
+                    f"({lo:.4f}, {hi:.4f}) mirror exactly, others touch a limit their twin does not "
+                    "(see mirrorgen.scene.states.mirror_limit_slack)")
+        return tuple(joints)
 
-_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-
-
-def _point_sets_close(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
-    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
-    return bool(np.all(d.min(axis=1) <= atol) and np.all(d.min(axis=0) <= atol))
-
-
-def _same_geom(a: Geom, b: Geom, atol: float) -> bool:
-    """Whether geoms ``a`` and ``b`` occupy the same set (same kind of geom), within ``atol`` m."""
-    if a.type != b.type or a.collision != b.collision or a.group != b.group:
-        return False
-    if np.linalg.norm(a.pos - b.pos) > atol:
-        return False
-    t = a.type
-    if t == "sphere":
-        return abs(a.size[0] - b.size[0]) <= atol
-    if t in ("capsule", "cylinder"):
-        if np.any(np.abs(a.size[:2] - b.size[:2]) > atol):
-            return False
-        ax, bx = a.rot[:, 2], b.rot[:, 2]
-        return float(np.linalg.norm(np.cross(ax, bx))) * max(a.size[1], 1e-9) <= atol
-    if t == "box":
-        if np.any(np.abs(np.sort(a.size) - np.sort(b.size)) > atol):
-            return False
-        ca = a.pos + (_BOX_CORNERS * a.size) @ a.rot.T
-        cb = b.pos + (_BOX_CORNERS * b.size) @ b.rot.T
-        return _point_sets_close(ca, cb, atol)
-    if t == "ellipsoid":
-        ma = a.rot @ np.diag(a.size ** 2) @ a.rot.T
-        mb = b.rot @ np.diag(b.size ** 2) @ b.rot.T
-        scale = max(float(np.max(a.size)), 1e-9)
-        return float(np.max(np.abs(ma - mb))) <= 2.0 * scale * atol
-    if t == "plane":
-        return (np.all(np.abs(a.size - b.size) <= atol)
-                and float(np.linalg.norm(a.rot[:, 2] - b.rot[:, 2])) <= 1e-6)
-    # mesh, hfield, sdf: the shape is unknown here, so no match (the caller reports why).
-    return False
-
-
-def geom_sets_match(a, b, atol: float = 1e-5) -> bool:
-    """Whether geom lists ``a`` and ``b`` are equal as multisets (greedy matching within ``atol``)."""
-    a, b = list(a), list(b)
-    if len(a) != len(b):
-        return False
-    used = [False] * len(b)
-    for ga in a:
-        for j, gb in enumerate(b):
-            if not used[j] and _same_geom(ga, gb, atol):
-                used[j] = True
-                break
-        else:
-            return False
-    return True
-
-
-def geom_set_symmetry_axes(geoms, atol: float = 1e-5, candidates=_AXES) -> tuple[np.ndarray, ...]:
-    """The candidate local normals ``m`` whose reflection ``I - 2 m m^T`` (through the frame
-    origin) maps ``geoms`` onto itself. An empty geom set is symmetric for every candidate."""
-    geoms = list(geoms)
-    out = []
-    for m in np.asarray(candidates, dtype=np.float64):
-        m = m / np.linalg.norm(m)
-        c = np.eye(3) - 2.0 * np.outer(m, m)
-        if geom_sets_match([g.transformed(c) for g in geoms], geoms, atol):
-            m = m.copy()
-            m.setflags(write=False)
-            out.append(m)
-    return tuple(out)
-
-
-def _chiral_reason(geoms, axes) -> str | None:
-    if axes:
+    def gripper(self, grip_ids: list[int]) -> GripperJoints | None:
+        """A parallel pair of finger slides along the mirror normal, or None (then uncovered)."""
+        if not grip_ids:
+            return None
+        m, data, n = self.model, self.data, self.plane.normal
+        slide = all(m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE for j in grip_ids)
+        along = all(abs(abs(float(data.xaxis[j] @ n)) - 1.0) <= self.axis_atol for j in grip_ids)
+        if len(grip_ids) == 2 and slide and along:
+            a1, a2 = data.xaxis[grip_ids[0]], data.xaxis[grip_ids[1]]
+            return GripperJoints((mj_name(m, _J, grip_ids[0]), mj_name(m, _J, grip_ids[1])),
+                                 (int(m.jnt_qposadr[grip_ids[0]]), int(m.jnt_qposadr[grip_ids[1]])),
+                                 (int(m.jnt_dofadr[grip_ids[0]]), int(m.jnt_dofadr[grip_ids[1]])),
+                                 int(-np.sign(float(a1 @ a2))))
+        why = ("gripper is not a parallel pair of slide joints along the mirror normal at q_ref "
+               f"({len(grip_ids)} joints); its joint map is not known")
+        self.uncovered.extend((mj_name(m, _J, j), why) for j in grip_ids)
         return None
-    meshes = sorted({g.mesh or "?" for g in geoms if g.type in ("mesh", "hfield", "sdf")})
-    if meshes:
-        return ("has mesh/height-field geoms (" + ", ".join(meshes[:4]) + ") whose mirror symmetry "
-                "cannot be checked from the XML")
-    return "no reflection across its local x, y or z plane maps its geoms onto themselves"
 
+    def tool(self) -> tuple[str | None, np.ndarray | None]:
+        """The grip site and the mirror normal in its frame at ``q_ref`` (None, None without one)."""
+        grip_site = f"{self.gripper_prefix}grip_site"
+        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, grip_site)
+        if sid < 0:
+            return None, None
+        return grip_site, _ro(self.data.site_xmat[sid].reshape(3, 3).T @ self.plane.normal)
 
-def choose_axis(axes, local_normal) -> np.ndarray:
-    """The axis among ``axes`` most aligned with ``local_normal`` (the mirror normal in the body
-    frame); ties go to the earlier axis. With coordinate axes as candidates the choice is the
-    same for a pose and its mirror image, which keeps mirroring an involution."""
-    u = np.asarray(local_normal, dtype=np.float64)
-    best, best_val = None, -1.0
-    for m in axes:
-        val = abs(float(m @ u))
-        if val > best_val + 1e-9:
-            best, best_val = m, val
-    if best is None:
-        raise MirrorgenError("no symmetry axis to choose from")
-    return best
+    # -- geoms and symmetry --------------------------------------------------------------------
+    def _geom(self, g: int, r_top: np.ndarray, p_top: np.ndarray) -> Geom:
+        m, data = self.model, self.data
+        gname = mj_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        gtype = GEOM_TYPE_NAMES.get(int(m.geom_type[g]), "unknown")
+        mesh = None
+        if gtype == "box" and np.allclose(m.geom_size[g], PLACEHOLDER, rtol=0, atol=1e-12):
+            gtype = "mesh"
+            if gname and gname.startswith("__mirrorgen_mesh"):
+                mesh = gname.split("__", 3)[-1]
+                gname = None
+            else:
+                mesh = self.mesh_of.get(gname or "", None)
+        rot = r_top.T @ data.geom_xmat[g].reshape(3, 3)
+        pos = r_top.T @ (data.geom_xpos[g] - p_top)
+        collision = bool(m.geom_contype[g] or m.geom_conaffinity[g])
+        return Geom(gname, gtype, m.geom_size[g].copy(), pos, rot, collision, int(m.geom_group[g]), mesh)
+
+    def geoms_of(self, top: int) -> list[Geom]:
+        """Geoms of the subtree under top-level body ``top`` (0: the worldbody's own), in its frame."""
+        m, data = self.model, self.data
+        r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
+        out = []
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            if (top == 0 and b != 0) or (top != 0 and (b == 0 or self.top_of(b) != top)):
+                continue
+            if self.symmetry_geoms == "collision" and not (m.geom_contype[g] or m.geom_conaffinity[g]):
+                continue
+            out.append(self._geom(g, r_top, p_top))
+        return out
+
+    def frame_points(self, top: int) -> np.ndarray:
+        """Origins of sites and child bodies of the subtree, in the top body's frame."""
+        m, data = self.model, self.data
+        r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
+        pts = [data.xpos[b] for b in range(1, m.nbody) if b != top and self.top_of(b) == top]
+        pts += [data.site_xpos[s] for s in range(m.nsite) if self.top_of(int(m.site_bodyid[s])) == top
+                and m.site_bodyid[s] != 0]
+        if not pts:
+            return np.zeros((0, 3))
+        return (np.asarray(pts) - p_top) @ r_top
+
+    def axes_for(self, top: int, geoms: list[Geom]):
+        """Symmetry axes of a body's geoms, the preferred ones (fixing its frame points too),
+        and why it is chiral if it has none."""
+        axes = geom_set_symmetry_axes(geoms, self.sym_atol)
+        pts = self.frame_points(top)
+        pref = tuple(m for m in axes if np.all(np.abs(pts @ m) <= self.sym_atol)) if len(pts) else axes
+        return axes, (pref or axes), chiral_reason(geoms, axes)
+
+    def free_objects(self, free_ids: list[int]) -> tuple[FreeObject, ...]:
+        m, out = self.model, []
+        for j in free_ids:
+            b = int(m.jnt_bodyid[j])
+            geoms = self.geoms_of(b)
+            axes, pref, why = self.axes_for(b, geoms)
+            out.append(FreeObject(body=mj_name(m, _B, b) or f"<body {b}>", joint=mj_name(m, _J, j) or "",
+                                  body_id=b, qpos_adr=int(m.jnt_qposadr[j]), qvel_adr=int(m.jnt_dofadr[j]),
+                                  geoms=tuple(geoms), symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
+        return tuple(out)
+
+    def _in_place(self, b: int, local: list[Geom]) -> bool:
+        """Whether fixed body ``b`` already maps onto itself under the mirror."""
+        data, S, d, atol = self.data, self.plane.linear, self.plane.offset, self.sym_atol
+        r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
+        world_geoms = [g.transformed(r_b, p_b) for g in local]
+        pts = self.frame_points(b) @ r_b.T + p_b
+        return (geom_sets_match([g.transformed(S, d) for g in world_geoms], world_geoms, atol)
+                and abs(self.plane.signed_distance(p_b)) <= atol and points_map(pts @ S.T + d, pts, atol))
+
+    def fixed_bodies(self) -> tuple[tuple[FixedBody, ...], tuple[str, ...]]:
+        """Top-level jointless bodies outside the robot: those the mirror moves, and the names
+        of those symmetric in place (left alone)."""
+        m = self.model
+        jointed_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)}
+        fixed, symmetric = [], []
+        for b in range(1, m.nbody):
+            if self.parent[b] != 0 or b in self.robot_ids or b in jointed_tops:
+                continue
+            name = mj_name(m, _B, b)
+            local = self.geoms_of(b)
+            if self._in_place(b, local):
+                symmetric.append(name or f"<body {b}>")
+                continue
+            if name is None:
+                self.warnings.append(f"unnamed top-level body {b} is not mirror-symmetric in place and cannot "
+                                     "be located in the XML to be reflected")
+            axes, pref, why = self.axes_for(b, local)
+            fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(m.body_pos[b]),
+                                   quat_wxyz=_ro(m.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
+                                   preferred_axes=pref, chiral_reason=why))
+        return tuple(fixed), tuple(symmetric)
+
+    def world_warnings(self) -> None:
+        """Worldbody geoms that are not symmetric about the plane, and mocap bodies."""
+        S, d, atol = self.plane.linear, self.plane.offset, self.sym_atol
+        world = self.geoms_of(0)
+        if not geom_sets_match([g.transformed(S, d) for g in world], world, atol):
+            bad = [g.name or g.type for g in world
+                   if not any(same_geom(g.transformed(S, d), h, atol) for h in world)]
+            self.warnings.append("worldbody geoms not symmetric about the mirror plane: " + ", ".join(bad[:8]))
+        if self.model.nmocap:
+            self.warnings.append(f"{self.model.nmocap} mocap bodies: their poses are not part of the state and "
+                                 "are not mirrored")
 
 
 # ---------------------------------------------------------------------------------------
@@ -486,9 +516,9 @@ class SceneModel:
                              + ", ".join(b.body for b in self.fixed_bodies))
 
     def summary(self) -> str:
-        objs = ", ".join(f"{o.body}({'chiral' if o.chiral else 'sym ' + _axes_str(o.symmetry_axes)})"
+        objs = ", ".join(f"{o.body}({'chiral' if o.chiral else 'sym ' + axes_str(o.symmetry_axes)})"
                          for o in self.free_objects)
-        fixed = ", ".join(f"{b.body}({'chiral' if b.chiral else 'sym ' + _axes_str(b.symmetry_axes)})"
+        fixed = ", ".join(f"{b.body}({'chiral' if b.chiral else 'sym ' + axes_str(b.symmetry_axes)})"
                           for b in self.fixed_bodies)
         return (f"robot {self.robot_name or '?'}: {len(self.arm_joints)} arm joints, signs "
                 f"{self.joint_signs.tolist()}, gripper {self.gripper.names if self.gripper else None}; "
@@ -508,237 +538,25 @@ class SceneModel:
         (from its mesh paths, or ``robot_name``). ``symmetry_geoms`` is ``"all"`` (visual geoms
         must be symmetric too) or ``"collision"`` (only what physics sees).
         """
-        if symmetry_geoms not in ("all", "collision"):
-            raise MirrorgenError(f"symmetry_geoms must be 'all' or 'collision', got {symmetry_geoms!r}")
-        model = kinematic_model(xml_string)
-        mesh_of = _mesh_names_by_geom(xml_string)
-        warnings: list[str] = []
-        J = mujoco.mjtObj.mjOBJ_JOINT
-        B = mujoco.mjtObj.mjOBJ_BODY
-
-        root_name = f"{robot_prefix}base"
-        root_id = mujoco.mj_name2id(model, B, root_name)
-        if root_id < 0:
-            raise MirrorgenError(f"no robot base body {root_name!r} in the model XML", key="model_file",
-                                 hint="pass robot_prefix= matching the robot's body names")
-        parent = model.body_parentid
-
-        def top_of(b: int) -> int:
-            while parent[b] != 0:
-                b = int(parent[b])
-            return b
-
-        def in_subtree(b: int, r: int) -> bool:
-            while b != 0:
-                if b == r:
-                    return True
-                b = int(parent[b])
-            return False
-
-        robot_ids = set()
-        for b in range(1, model.nbody):
-            nm = mj_name(model, B, top_of(b)) or ""
-            if (in_subtree(b, root_id) or nm.startswith(robot_prefix) or nm.startswith(gripper_prefix)
-                    or (mount_prefix and nm.startswith(mount_prefix))):
-                robot_ids.add(b)
-
-        # -- robot name and q_ref ------------------------------------------------------------
+        r = _SceneReader(xml_string, robot_prefix, gripper_prefix, mount_prefix, axis_atol, sym_atol,
+                         symmetry_geoms)
         if robot_name is None:
-            robot_name = _robot_name_from_meshes(xml_string, robot_prefix)
-        joint_kind = {int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
-                      int(mujoco.mjtJoint.mjJNT_BALL): "ball", int(mujoco.mjtJoint.mjJNT_FREE): "free"}
-        arm_ids, grip_ids, uncovered = [], [], []
-        free_ids = []
-        for j in range(model.njnt):
-            name = mj_name(model, J, j) or f"<unnamed joint {j}>"
-            b = int(model.jnt_bodyid[j])
-            kind = joint_kind[int(model.jnt_type[j])]
-            if b in robot_ids:
-                if name.startswith(gripper_prefix):
-                    grip_ids.append(j)
-                elif name.startswith(robot_prefix) and kind in ("hinge", "slide"):
-                    arm_ids.append(j)
-                else:
-                    uncovered.append((name, f"{kind} joint in the robot subtree that is neither an arm "
-                                            f"joint ({robot_prefix}*, hinge/slide) nor a gripper joint "
-                                            f"({gripper_prefix}*)"))
-            elif kind == "free" and parent[b] == 0:
-                free_ids.append(j)
-            else:
-                body = mj_name(model, B, b) or f"<body {b}>"
-                uncovered.append((name, f"{kind} joint of scene body {body!r}: articulated scene objects "
-                                        "are not mirrored (only free-joint objects and fixed bodies are)"))
-
-        if q_ref is None:
-            if robot_name not in KNOWN_INIT_QPOS:
-                raise MirrorgenError(
-                    f"unknown robot model {robot_name!r}: cannot pick the reference configuration q_ref",
-                    key="model_file", hint="pass q_ref= (the robot's symmetric init_qpos); known: "
-                    + ", ".join(KNOWN_INIT_QPOS))
-            q_ref = KNOWN_INIT_QPOS[robot_name]
-        q_ref = np.array(q_ref, dtype=np.float64).reshape(-1)
-        if q_ref.shape[0] != len(arm_ids):
-            names = [mj_name(model, J, j) for j in arm_ids]
-            raise MirrorgenError(f"q_ref has {q_ref.shape[0]} values but the robot has {len(arm_ids)} "
-                                 f"arm joints ({', '.join(map(str, names))})", key="q_ref")
-        q_ref.setflags(write=False)
-
-        # -- kinematics at q_ref ----------------------------------------------------------------
-        data = mujoco.MjData(model)
-        data.qpos[:] = model.qpos0
-        for j, v in zip(arm_ids, q_ref):
-            data.qpos[model.jnt_qposadr[j]] = v
-        mujoco.mj_kinematics(model, data)
-
-        base_rot = data.xmat[root_id].reshape(3, 3).copy()
-        plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[root_id].copy())
-        n = plane.normal
-
-        arm_joints = ()
-        if arm_ids:
-            axes = np.array([data.xaxis[j] for j in arm_ids])
-            signs = joint_mirror_signs(axes, n, atol=axis_atol)  # the hinge rule
-            # a slide joint is the opposite: a displacement along the normal flips, in-plane keeps
-            signs = np.array([s if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else -s
-                              for j, s in zip(arm_ids, signs)])
-            joints = []
-            for j, s, qr in zip(arm_ids, signs, q_ref):
-                rng = (float(model.jnt_range[j][0]), float(model.jnt_range[j][1])) if model.jnt_limited[j] else None
-                mr = None
-                if rng is not None:
-                    mr = rng if s > 0 else (2 * float(qr) - rng[1], 2 * float(qr) - rng[0])
-                joints.append(ArmJoint(mj_name(model, J, j), joint_kind[int(model.jnt_type[j])], int(j),
-                                       int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]),
-                                       _ro(data.xaxis[j]), _ro(data.xanchor[j]), int(s), rng, mr))
-            arm_joints = tuple(joints)
-            for aj in arm_joints:
-                if not aj.limits_symmetric:
-                    lo, hi = aj.safe_range
-                    warnings.append(
-                        f"{aj.name}: range [{aj.range[0]:.4f}, {aj.range[1]:.4f}] is not symmetric about "
-                        f"q_ref {q_ref[arm_ids.index(aj.joint_id)]:.4f}; demos that stay inside "
-                        f"({lo:.4f}, {hi:.4f}) mirror exactly, others touch a limit their twin does not "
-                        "(see mirrorgen.states.mirror_limit_slack)")
-
-        gripper = None
-        if grip_ids:
-            slide = all(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE for j in grip_ids)
-            along = all(abs(abs(float(data.xaxis[j] @ n)) - 1.0) <= axis_atol for j in grip_ids)
-            if len(grip_ids) == 2 and slide and along:
-                a1, a2 = data.xaxis[grip_ids[0]], data.xaxis[grip_ids[1]]
-                gripper = GripperJoints(
-                    (mj_name(model, J, grip_ids[0]), mj_name(model, J, grip_ids[1])),
-                    (int(model.jnt_qposadr[grip_ids[0]]), int(model.jnt_qposadr[grip_ids[1]])),
-                    (int(model.jnt_dofadr[grip_ids[0]]), int(model.jnt_dofadr[grip_ids[1]])),
-                    int(-np.sign(float(a1 @ a2))))
-            else:
-                why = ("gripper is not a parallel pair of slide joints along the mirror normal at q_ref "
-                       f"({len(grip_ids)} joints); its joint map is not known")
-                uncovered.extend((mj_name(model, J, j), why) for j in grip_ids)
-
-        grip_site = f"{gripper_prefix}grip_site"
-        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, grip_site)
-        tool_normal = None
-        if sid >= 0:
-            tool_normal = _ro(data.site_xmat[sid].reshape(3, 3).T @ n)
-        else:
-            grip_site = None
-
-        # -- geoms per top-level body -------------------------------------------------------------
-        def geoms_of(top: int) -> list[Geom]:
-            """Geoms of the subtree under top-level body ``top`` (0: the worldbody's own), in its frame."""
-            r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
-            out = []
-            for g in range(model.ngeom):
-                b = int(model.geom_bodyid[g])
-                if (top == 0 and b != 0) or (top != 0 and (b == 0 or top_of(b) != top)):
-                    continue
-                collision = bool(model.geom_contype[g] or model.geom_conaffinity[g])
-                if symmetry_geoms == "collision" and not collision:
-                    continue
-                gname = mj_name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
-                gtype = _GEOM_TYPE_NAMES.get(int(model.geom_type[g]), "unknown")
-                mesh = None
-                if gtype == "box" and np.allclose(model.geom_size[g], _PLACEHOLDER, rtol=0, atol=1e-12):
-                    gtype = "mesh"
-                    if gname and gname.startswith("__mirrorgen_mesh"):
-                        mesh = gname.split("__", 3)[-1]
-                        gname = None
-                    else:
-                        mesh = mesh_of.get(gname or "", None)
-                rot = r_top.T @ data.geom_xmat[g].reshape(3, 3)
-                pos = r_top.T @ (data.geom_xpos[g] - p_top)
-                out.append(Geom(gname, gtype, model.geom_size[g].copy(), pos, rot, collision,
-                                int(model.geom_group[g]), mesh))
-            return out
-
-        def frame_points(top: int) -> np.ndarray:
-            """Origins of sites and child bodies of the subtree, in the top body's frame."""
-            r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
-            pts = [data.xpos[b] for b in range(1, model.nbody) if b != top and top_of(b) == top]
-            pts += [data.site_xpos[s] for s in range(model.nsite) if top_of(int(model.site_bodyid[s])) == top
-                    and model.site_bodyid[s] != 0]
-            if not pts:
-                return np.zeros((0, 3))
-            return (np.asarray(pts) - p_top) @ r_top
-
-        def axes_for(top: int, geoms: list[Geom]):
-            axes = geom_set_symmetry_axes(geoms, sym_atol)
-            pts = frame_points(top)
-            pref = tuple(m for m in axes if np.all(np.abs(pts @ m) <= sym_atol)) if len(pts) else axes
-            return axes, (pref or axes), _chiral_reason(geoms, axes)
-
-        free_objects = []
-        for j in free_ids:
-            b = int(model.jnt_bodyid[j])
-            geoms = geoms_of(b)
-            axes, pref, why = axes_for(b, geoms)
-            free_objects.append(FreeObject(body=mj_name(model, B, b) or f"<body {b}>", joint=mj_name(model, J, j) or "",
-                                           body_id=b, qpos_adr=int(model.jnt_qposadr[j]),
-                                           qvel_adr=int(model.jnt_dofadr[j]), geoms=tuple(geoms),
-                                           symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
-
-        jointed_tops = {top_of(int(model.jnt_bodyid[j])) for j in range(model.njnt)}
-        S, d = plane.linear, plane.offset
-        fixed, symmetric = [], []
-        for b in range(1, model.nbody):
-            if parent[b] != 0 or b in robot_ids or b in jointed_tops:
-                continue
-            name = mj_name(model, B, b)
-            local = geoms_of(b)
-            r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
-            world_geoms = [g.transformed(r_b, p_b) for g in local]
-            pts = frame_points(b) @ r_b.T + p_b
-            in_place = (geom_sets_match([g.transformed(S, d) for g in world_geoms], world_geoms, sym_atol)
-                        and abs(plane.signed_distance(p_b)) <= sym_atol
-                        and _points_map(pts @ S.T + d, pts, sym_atol))
-            if in_place:
-                symmetric.append(name or f"<body {b}>")
-                continue
-            if name is None:
-                warnings.append(f"unnamed top-level body {b} is not mirror-symmetric in place and cannot "
-                                "be located in the XML to be reflected")
-            axes, pref, why = axes_for(b, local)
-            fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(model.body_pos[b]),
-                                   quat_wxyz=_ro(model.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
-                                   preferred_axes=pref, chiral_reason=why))
-
-        world = geoms_of(0)
-        if not geom_sets_match([g.transformed(S, d) for g in world], world, sym_atol):
-            bad = [g.name or g.type for g in world
-                   if not any(_same_geom(g.transformed(S, d), h, sym_atol) for h in world)]
-            warnings.append("worldbody geoms not symmetric about the mirror plane: " + ", ".join(bad[:8]))
-        if model.nmocap:
-            warnings.append(f"{model.nmocap} mocap bodies: their poses are not part of the state and are "
-                            "not mirrored")
-
-        return cls(model=model, robot_name=robot_name, robot_prefix=robot_prefix,
-                   gripper_prefix=gripper_prefix, robot_root=root_name, q_ref=q_ref,
-                   arm_joints=arm_joints, gripper=gripper, free_objects=tuple(free_objects),
-                   fixed_bodies=tuple(fixed), symmetric_bodies=tuple(symmetric),
-                   uncovered=tuple(uncovered), plane=plane, grip_site=grip_site,
-                   tool_normal=tool_normal, warnings=tuple(warnings),
-                   robot_body_ids=tuple(sorted(robot_ids)))
+            robot_name = robot_name_from_meshes(xml_string, robot_prefix)
+        arm_ids, grip_ids, free_ids = r.classify_joints()
+        q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
+        plane = r.at_reference(q_ref, arm_ids)
+        arm_joints = r.arm_joints(arm_ids, q_ref)
+        gripper = r.gripper(grip_ids)
+        grip_site, tool_normal = r.tool()
+        free_objects = r.free_objects(free_ids)
+        fixed, symmetric = r.fixed_bodies()
+        r.world_warnings()
+        return cls(model=r.model, robot_name=robot_name, robot_prefix=robot_prefix,
+                   gripper_prefix=gripper_prefix, robot_root=r.root_name, q_ref=q_ref,
+                   arm_joints=arm_joints, gripper=gripper, free_objects=free_objects,
+                   fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
+                   plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
+                   robot_body_ids=tuple(sorted(r.robot_ids)))
 
     # -- checks -------------------------------------------------------------------------------
     def mirror_robot_qpos(self, qpos: np.ndarray) -> np.ndarray:
@@ -815,32 +633,3 @@ def _ro(x) -> np.ndarray:
     a = np.array(x, dtype=np.float64)
     a.setflags(write=False)
     return a
-
-
-def _points_map(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
-    if len(a) == 0:
-        return True
-    return _point_sets_close(np.asarray(a), np.asarray(b), atol)
-
-
-def _axes_str(axes) -> str:
-    names = []
-    for m in axes:
-        i = int(np.argmax(np.abs(m)))
-        names.append("xyz"[i] if abs(abs(m[i]) - 1) < 1e-9 else str(np.round(m, 3).tolist()))
-    return "/".join(names)
-
-
-def _robot_name_from_meshes(xml_string: str, robot_prefix: str) -> str | None:
-    root = _parse_xml(xml_string)
-    found = set()
-    for mesh in root.iter("mesh"):
-        name, file = mesh.get("name") or "", mesh.get("file") or ""
-        if not name.startswith(robot_prefix):
-            continue
-        mt = _ROBOT_DIR_RE.search(file)
-        if mt:
-            found.add(_ROBOT_MESH_DIRS.get(mt.group(1).lower(), mt.group(1)))
-    if len(found) == 1:
-        return found.pop()
-    return None

@@ -42,7 +42,8 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
-from mirrorgen.scene.model import SceneModel, choose_axis
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.symmetry import choose_axis
 
 __all__ = [
     "mirror_states",
