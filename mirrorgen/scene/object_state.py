@@ -401,23 +401,70 @@ def sensor_quat_bodies(layout: ObjectLayout) -> dict[str, str]:
             if c.kind == "world_quat" and c.precision != "float32" and c.frame and c.frame[0] == "body"}
 
 
-def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
-                      object_normals: Mapping[str, Any] | None = None,
-                      eef_tool_normal=None,
-                      sensor_quats_xyzw: Mapping[str, Any] | None = None) -> np.ndarray:
-    """Mirror ``obs/object`` rows ``(T, D)`` (or any ``(..., D)``) component by component.
+def _world_position(c, v, x, layout, plane, nm):
+    res = plane.reflect_points(v)
+    mt = nm.offset(c, c.body, c.frame_pos_in_body)
+    if abs(mt) > _OFFSET_TOL:
+        q = x[..., _paired(layout, c, "world_quat").slice]
+        rf_mf = quat_xyzw_to_matrix(q) @ nm.frame(c)
+        res = res - 2.0 * mt * (rf_mf @ plane.linear.T)
+    return res
 
-    ``object_normals`` maps body name -> local unit normal ``m`` of that object's mirror
-    symmetry (``C_B = I - 2 m m^T``); ``eef_tool_normal`` is ``m_eef`` of the eef frame of the
-    relative components, i.e. of ``robot0_eef_quat``'s hand body (``R_hand(q_ref)^T n``).
 
-    Quaternion components get the sign robosuite's sensor would report for the twin:
-    ``precision == "float32"`` components come from ``transform_utils.mat2quat`` (``w >= 0``);
-    the others read MuJoCo's ``xquat``, whose sign only the twin's state decides, so
-    ``sensor_quats_xyzw`` maps such a component's name to ``(T, 4)`` quaternions of the same
-    rotations with that sign (NaN rows: unknown, continue the previous row's sign). Without
-    it the formula's sign is kept. Returns a new array of the input's float dtype.
-    """
+def _world_quat(c, v, x, layout, plane, nm):
+    return mirror_pos_quat_xyzw(np.zeros(v.shape[:-1] + (3,)), v, plane, nm.frame(c))[1]
+
+
+def _world_displacement(c, v, x, layout, plane, nm):
+    for body, t in c.of_points:
+        if abs(nm.offset(c, body, t)) > _OFFSET_TOL:
+            raise _err(f"component {c.name}: a term is a point off the symmetry plane of body "
+                       f"{body!r}; its mirrored difference needs that body's orientation, "
+                       "which the displacement does not carry")
+    return plane.reflect_vectors(v)
+
+
+def _eef_frame_position(c, v, x, layout, plane, nm):
+    me = nm.eef(c)
+    res = _reflect(v, me)
+    mt = nm.offset(c, c.body, c.frame_pos_in_body)
+    if abs(mt) > _OFFSET_TOL:
+        q = x[..., _paired(layout, c, "eef_frame_quat").slice]
+        r_mf = quat_xyzw_to_matrix(q) @ nm.frame(c)
+        res = res - 2.0 * mt * _reflect(r_mf, me)
+    return res
+
+
+def _eef_frame_quat(c, v, x, layout, plane, nm):
+    return quat_xyzw_multiply(quat_xyzw_multiply(_pure(nm.eef(c)), v), _pure(nm.frame(c)))
+
+
+def _hinge_angle(c, v, x, layout, plane, nm):
+    m = nm.body(c)
+    a = _unit(c.joint_axis, f"{c.name}.joint_axis")
+    along = abs(float(m @ a))
+    if along < _AXIS_TOL:
+        return -v
+    if abs(along - 1.0) < _AXIS_TOL:
+        return v.copy()
+    raise _err(f"component {c.name}: hinge axis {a.tolist()} of body {c.body} is neither in "
+               f"nor normal to the body's symmetry plane (normal {m.tolist()})")
+
+
+def _scalar_unchanged(c, v, x, layout, plane, nm):
+    return v.copy()
+
+
+#: component kind -> how it mirrors: ``rule(component, values, whole rows, layout, plane, normals)``
+COMPONENT_RULES = {
+    "world_position": _world_position, "world_quat": _world_quat, "world_displacement": _world_displacement,
+    "eef_frame_position": _eef_frame_position, "eef_frame_quat": _eef_frame_quat, "hinge_angle": _hinge_angle,
+    "scalar_unchanged": _scalar_unchanged,
+}
+
+
+def _object_rows(obj, layout: ObjectLayout, plane: Plane) -> tuple[np.ndarray, np.ndarray]:
+    """The input array and its float64 copy, checked against the layout."""
     if not isinstance(layout, ObjectLayout):
         raise _err(f"layout must be an ObjectLayout, got {type(layout).__name__}")
     if not isinstance(plane, Plane):
@@ -435,57 +482,37 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
         raise _err(f"obs/object must be numeric, got dtype {x_in.dtype}") from None
     if not np.all(np.isfinite(x)):
         raise _err("obs/object contains non-finite values (nan or inf)")
+    return x_in, x
+
+
+def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
+                      object_normals: Mapping[str, Any] | None = None,
+                      eef_tool_normal=None,
+                      sensor_quats_xyzw: Mapping[str, Any] | None = None) -> np.ndarray:
+    """Mirror ``obs/object`` rows ``(T, D)`` (or any ``(..., D)``) component by component
+    (:data:`COMPONENT_RULES`).
+
+    ``object_normals`` maps body name -> local unit normal ``m`` of that object's mirror
+    symmetry (``C_B = I - 2 m m^T``); ``eef_tool_normal`` is ``m_eef`` of the eef frame of the
+    relative components, i.e. of ``robot0_eef_quat``'s hand body (``R_hand(q_ref)^T n``).
+
+    Quaternion components get the sign robosuite's sensor would report for the twin:
+    ``precision == "float32"`` components come from ``transform_utils.mat2quat`` (``w >= 0``);
+    the others read MuJoCo's ``xquat``, whose sign only the twin's state decides, so
+    ``sensor_quats_xyzw`` maps such a component's name to ``(T, 4)`` quaternions of the same
+    rotations with that sign (NaN rows: unknown, continue the previous row's sign). Without
+    it the formula's sign is kept. Returns a new array of the input's float dtype.
+    """
+    x_in, x = _object_rows(obj, layout, plane)
     nm = _Normals(layout, object_normals, eef_tool_normal)
     out = np.empty_like(x)
-    n = plane.normal
-    lin = plane.linear
     for c in layout.components:
-        v = x[..., c.slice]
-        k = c.kind
-        if k == "world_position":
-            res = plane.reflect_points(v)
-            mt = nm.offset(c, c.body, c.frame_pos_in_body)
-            if abs(mt) > _OFFSET_TOL:
-                q = x[..., _paired(layout, c, "world_quat").slice]
-                rf_mf = quat_xyzw_to_matrix(q) @ nm.frame(c)
-                res = res - 2.0 * mt * (rf_mf @ lin.T)
-        elif k == "world_quat":
-            _, res = mirror_pos_quat_xyzw(np.zeros(v.shape[:-1] + (3,)), v, plane, nm.frame(c))
-        elif k == "world_displacement":
-            for body, t in c.of_points:
-                if abs(nm.offset(c, body, t)) > _OFFSET_TOL:
-                    raise _err(f"component {c.name}: a term is a point off the symmetry plane of body "
-                               f"{body!r}; its mirrored difference needs that body's orientation, "
-                               "which the displacement does not carry")
-            res = plane.reflect_vectors(v)
-        elif k == "eef_frame_position":
-            me = nm.eef(c)
-            res = _reflect(v, me)
-            mt = nm.offset(c, c.body, c.frame_pos_in_body)
-            if abs(mt) > _OFFSET_TOL:
-                q = x[..., _paired(layout, c, "eef_frame_quat").slice]
-                r_mf = quat_xyzw_to_matrix(q) @ nm.frame(c)
-                res = res - 2.0 * mt * _reflect(r_mf, me)
-        elif k == "eef_frame_quat":
-            me, mf = nm.eef(c), nm.frame(c)
-            res = quat_xyzw_multiply(quat_xyzw_multiply(_pure(me), v), _pure(mf))
-        elif k == "hinge_angle":
-            m = nm.body(c)
-            a = _unit(c.joint_axis, f"{c.name}.joint_axis")
-            along = abs(float(m @ a))
-            if along < _AXIS_TOL:
-                res = -v
-            elif abs(along - 1.0) < _AXIS_TOL:
-                res = v.copy()
-            else:
-                raise _err(f"component {c.name}: hinge axis {a.tolist()} of body {c.body} is neither in "
-                           f"nor normal to the body's symmetry plane (normal {m.tolist()})")
-        elif k == "scalar_unchanged":
-            res = v.copy()
-        else:
-            raise _err(f"component {c.name} has kind {k!r}: mirrorgen does not know how it mirrors",
+        rule = COMPONENT_RULES.get(c.kind)
+        if rule is None:
+            raise _err(f"component {c.name} has kind {c.kind!r}: mirrorgen does not know how it mirrors",
                        "pass --object-layout with a kind for it, or --drop obs/object")
-        if k in ("world_quat", "eef_frame_quat"):
+        res = rule(c, x[..., c.slice], x, layout, plane, nm)
+        if c.kind in ("world_quat", "eef_frame_quat"):
             res = _sensor_sign(c, res, sensor_quats_xyzw)
         out[..., c.slice] = res
     if np.issubdtype(x_in.dtype, np.floating):

@@ -166,23 +166,10 @@ def _given_normal(obj, normals: dict) -> np.ndarray:
     return m
 
 
-def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
-                  axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
-    """Mirror flattened states ``(T, 1+nq+nv)`` (or one ``(1+nq+nv,)``) across ``plane``.
-
-    ``plane`` must be the scene's robot plane (default ``scene.plane``). ``axis_choice``:
-    ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
-    the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
-    -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
-    scene, when a joint is not covered by the mirror, or when a free object is chiral.
-    """
-    if axis_choice not in ("first", "each"):
-        raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
-    plane = scene.check_plane(plane)
+def _as_states(states, scene: SceneModel) -> np.ndarray:
+    """``(T, 1+nq+nv)`` float64 states of this scene, finite; a one-line error otherwise."""
     x = np.array(states, dtype=np.float64)
-    single = x.ndim == 1
-    if single:
-        x = x[None]
+    x = x[None] if x.ndim == 1 else x
     if x.ndim != 2:
         raise MirrorgenError(f"states must have shape (T, {scene.state_size}), got {np.shape(states)}",
                              key="states")
@@ -196,6 +183,11 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
             hint="states and model_file must come from the same demo (robosuite 1.4 layout [time, qpos, qvel])")
     if not np.all(np.isfinite(x)):
         raise MirrorgenError("states contain non-finite values", key="states")
+    return x
+
+
+def _check_mirrorable(scene: SceneModel) -> None:
+    """Refuse scenes with joints the mirror does not cover or chiral free objects."""
     if scene.uncovered:
         name, why = scene.uncovered[0]
         more = f" (and {len(scene.uncovered) - 1} more)" if len(scene.uncovered) > 1 else ""
@@ -209,17 +201,9 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
                              hint="mirror only tasks whose objects have a mirror symmetry, or build with "
                              "SceneModel.from_xml(..., symmetry_geoms='collision') if only visual geoms differ")
 
-    if x.shape[0] == 0:
-        return x[0] if single else x
-    nq = scene.nq
-    qpos = x[:, 1:1 + nq]
-    qvel = x[:, 1 + nq:]
-    out = x.copy()
-    oq = out[:, 1:1 + nq]
-    ov = out[:, 1 + nq:]
-    done_q = np.zeros(nq, bool)
-    done_v = np.zeros(scene.nv, bool)
 
+def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None:
+    """Arm joints by the joint map, fingers swapped (into ``oq``/``ov``)."""
     if scene.arm_joints:
         s = scene.joint_signs
         qa = [j.qpos_adr for j in scene.arm_joints]
@@ -228,7 +212,6 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         ov[:, va] = mirror_joint_velocities(qvel[:, va], s)
         done_q[qa] = True
         done_v[va] = True
-
     g = scene.gripper
     if g is not None:
         qa, va = list(g.qpos_adr), list(g.qvel_adr)
@@ -241,27 +224,59 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         done_q[qa] = True
         done_v[va] = True
 
-    n = plane.normal
-    for o in scene.free_objects:
-        a, b = o.qpos_adr, o.qvel_adr
-        quat = qpos[:, a + 3:a + 7]
-        if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
-            raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in qpos[{a + 3}:{a + 7}]",
-                                 key="states")
-        if normals is not None and o.body in normals:
-            m = np.broadcast_to(_given_normal(o, normals), (len(quat), 3))
-        else:
-            m = _axes_for_rows(o, quat, n, axis_choice)
-        oq[:, a:a + 3] = plane.reflect_points(qpos[:, a:a + 3])
-        conj = np.abs(np.sum(m * n, axis=-1)) > 1.0 - 1e-9  # m = +-n: the conjugate rule S R S
-        oq[:, a + 3:a + 7] = np.where(conj[:, None], mirror_quat_conjugate_wxyz(quat, n),
-                                      _mirror_quat_wxyz(quat, n, m))
-        ov[:, b:b + 3] = plane.reflect_vectors(qvel[:, b:b + 3])
-        w = qvel[:, b + 3:b + 6]
-        ov[:, b + 3:b + 6] = -(w - 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m)
-        done_q[a:a + 7] = True
-        done_v[b:b + 6] = True
 
+def _mirror_object(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
+    """A free object's pose and velocity reflected with its symmetry normals ``m`` (per row)."""
+    a, b, n = o.qpos_adr, o.qvel_adr, plane.normal
+    quat = qpos[:, a + 3:a + 7]
+    oq[:, a:a + 3] = plane.reflect_points(qpos[:, a:a + 3])
+    conj = np.abs(np.sum(m * n, axis=-1)) > 1.0 - 1e-9  # m = +-n: the conjugate rule S R S
+    oq[:, a + 3:a + 7] = np.where(conj[:, None], mirror_quat_conjugate_wxyz(quat, n),
+                                  _mirror_quat_wxyz(quat, n, m))
+    ov[:, b:b + 3] = plane.reflect_vectors(qvel[:, b:b + 3])
+    w = qvel[:, b + 3:b + 6]
+    ov[:, b + 3:b + 6] = -(w - 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m)
+
+
+def _object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normals: dict | None) -> np.ndarray:
+    if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
+        a = o.qpos_adr
+        raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in qpos[{a + 3}:{a + 7}]",
+                             key="states")
+    if normals is not None and o.body in normals:
+        return np.broadcast_to(_given_normal(o, normals), (len(quat), 3))
+    return _axes_for_rows(o, quat, n, axis_choice)
+
+
+def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
+                  axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
+    """Mirror flattened states ``(T, 1+nq+nv)`` (or one ``(1+nq+nv,)``) across ``plane``.
+
+    ``plane`` must be the scene's robot plane (default ``scene.plane``). ``axis_choice``:
+    ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
+    the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
+    -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
+    scene, when a joint is not covered by the mirror, or when a free object is chiral.
+    """
+    if axis_choice not in ("first", "each"):
+        raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
+    plane = scene.check_plane(plane)
+    single = np.ndim(states) == 1
+    x = _as_states(states, scene)
+    _check_mirrorable(scene)
+    if x.shape[0] == 0:
+        return x[0] if single else x
+    nq = scene.nq
+    qpos, qvel = x[:, 1:1 + nq], x[:, 1 + nq:]
+    out = x.copy()
+    oq, ov = out[:, 1:1 + nq], out[:, 1 + nq:]
+    done_q, done_v = np.zeros(nq, bool), np.zeros(scene.nv, bool)
+    _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v)
+    for o in scene.free_objects:
+        m = _object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
+        _mirror_object(o, plane, qpos, qvel, oq, ov, m)
+        done_q[o.qpos_adr:o.qpos_adr + 7] = True
+        done_v[o.qvel_adr:o.qvel_adr + 6] = True
     if not (done_q.all() and done_v.all()):  # cannot happen for a consistent SceneModel
         raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} / qvel entries "
                              f"{np.flatnonzero(~done_v).tolist()} are not covered by the mirror", key="states")
