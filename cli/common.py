@@ -54,6 +54,15 @@ def verbosity_options(func: Callable) -> Callable:
     return func
 
 
+def report_options(json_help: str) -> Callable[[Callable], Callable]:
+    """``--json`` (with ``json_help``), ``-q``/``-v`` and one-line errors, in that order."""
+    def decorate(func: Callable) -> Callable:
+        func = handle_errors(func)
+        func = verbosity_options(func)
+        return click.option("--json", "as_json", is_flag=True, help=json_help)(func)
+    return decorate
+
+
 def zarr_options(func: Callable) -> Callable:
     """``--zarr`` and ``--image-codec``: the merged store that `mirror` and `merge` can write."""
     func = click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc",

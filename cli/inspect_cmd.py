@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from mirrorgen.cli.common import emit_json, handle_errors, mirror_settings_options, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, mirror_settings_options, report_options, setup_logging
 from mirrorgen.errors import MirrorgenError
 
 
@@ -15,9 +15,7 @@ from mirrorgen.errors import MirrorgenError
 @click.option("--recentre", is_flag=True, help="Dry-run with mirror's --recentre (its reference is shown anyway).")
 @click.option("--check-all", is_flag=True, help="Dry-run the mirror on every demo, not only the first.")
 @click.option("--strict", is_flag=True, help="Exit 1 if mirror would fail (any problem of severity error).")
-@click.option("--json", "as_json", is_flag=True, help="Print everything as JSON on stdout.")
-@verbosity_options
-@handle_errors
+@report_options("Print everything as JSON on stdout.")
 def inspect_command(path, normal, point, camera, rules, drop, object_layout, centre, recentre, check_all, strict,
                     as_json, verbose, quiet):
     """Show what is in PATH (robomimic/MimicGen HDF5) and what `mirror` would do with it.
@@ -87,9 +85,9 @@ def _matrix_rows(name: str, m) -> list[tuple[str, str]]:
             for i, row in enumerate(m)]
 
 
-def render(info: dict, verbose: int = 0) -> list[str]:
-    """Readable sections with aligned columns (``verbose``: each rule's meaning too)."""
-    lines = [f"{info['file']} ({info['size_bytes'] / 1e6:.1f} MB)"]
+def _dataset_section(info: dict, verbose: int = 0) -> list[str]:
+    """Demos, masks, cameras, who wrote the file, robosuite versions."""
+    lines: list[str] = []
     lengths = (f"{info['demos']} ({info['samples']} samples; length {info['length_min']}..{info['length_max']}, "
                f"mean {info['length_mean']:.1f})")
     lines += _section("dataset", [
@@ -104,6 +102,12 @@ def render(info: dict, verbose: int = 0) -> list[str]:
                       + (f" ({info['robosuite_recorded_from']})" if info["robosuite_recorded_from"] else "")
                       + f", installed {info['robosuite_installed'] or 'not installed'}"),
     ])
+    return lines
+
+
+def _controller_section(info: dict, verbose: int = 0) -> list[str]:
+    """The controller and how its actions mirror."""
+    lines: list[str] = []
     c, space = info["controller"], info["action_space"]
     rows = [("controller", f"{c.get('type', 'OSC_POSE (default)')}, "
                            f"{'delta' if c.get('control_delta', True) else 'absolute'}")]
@@ -120,30 +124,41 @@ def render(info: dict, verbose: int = 0) -> list[str]:
     else:
         rows.append(("action space", "not supported (see problems)"))
     lines += _section("controller and actions", rows)
+    return lines
 
+
+def _scene_section(info: dict, verbose: int = 0) -> list[str]:
+    """The plane, the camera check, the robot and the objects."""
+    lines: list[str] = []
     scene = info["scene"]
-    if scene is not None:
-        cam = scene["camera"]
-        if cam.get("status") in ("agrees", "disagrees"):
-            cam_text = (f"{cam['camera']}: {cam['status']} with the plane ({cam['angle_deg']:.2f} deg, "
-                        f"{cam['distance_mm']:.1f} mm at the gripper)")
-        else:
-            cam_text = f"{cam.get('camera')}: {cam.get('status')}"
-        robot = scene["robot"]
-        objs = ", ".join(f"{o['body']}{' (chiral)' if o['chiral'] else ''}" for o in scene["objects"]) or "none"
-        rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
-                ("plane from", scene["plane"]["from"]),
-                ("camera", cam_text),
-                ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, signs "
-                          f"{robot['joint_signs']}"),
-                ("q_ref", _vec(robot["q_ref"])),
-                ("objects", objs)]
-        if scene["fixed_bodies"]:
-            rows.append(("fixed bodies", ", ".join(scene["fixed_bodies"]) + " (reflected in model_file)"))
-        for i, w in enumerate(scene["warnings"]):  # facts of the robot, not of this file (see the dry run)
-            rows.append(("notes" if i == 0 else "", w))
-        lines += _section("mirror plane and camera (as mirror would use them)", rows)
+    if scene is None:
+        return lines
+    cam = scene["camera"]
+    if cam.get("status") in ("agrees", "disagrees"):
+        cam_text = (f"{cam['camera']}: {cam['status']} with the plane ({cam['angle_deg']:.2f} deg, "
+                    f"{cam['distance_mm']:.1f} mm at the gripper)")
+    else:
+        cam_text = f"{cam.get('camera')}: {cam.get('status')}"
+    robot = scene["robot"]
+    objs = ", ".join(f"{o['body']}{' (chiral)' if o['chiral'] else ''}" for o in scene["objects"]) or "none"
+    rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
+            ("plane from", scene["plane"]["from"]),
+            ("camera", cam_text),
+            ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, signs "
+                      f"{robot['joint_signs']}"),
+            ("q_ref", _vec(robot["q_ref"])),
+            ("objects", objs)]
+    if scene["fixed_bodies"]:
+        rows.append(("fixed bodies", ", ".join(scene["fixed_bodies"]) + " (reflected in model_file)"))
+    for i, w in enumerate(scene["warnings"]):  # facts of the robot, not of this file (see the dry run)
+        rows.append(("notes" if i == 0 else "", w))
+    lines += _section("mirror plane and camera (as mirror would use them)", rows)
+    return lines
 
+
+def _reference_section(info: dict, verbose: int = 0) -> list[str]:
+    """The ``--recentre`` reference frame."""
+    lines: list[str] = []
     ref = info["recentre_reference"]
     if ref and "unavailable" not in ref:
         q, o = ref["Q"], ref["orientation"]
@@ -156,7 +171,12 @@ def render(info: dict, verbose: int = 0) -> list[str]:
         lines += _section("--recentre reference (grip site, aligned by Q)", rows)
     elif ref:
         lines += _section("--recentre reference", [("unavailable", ref["unavailable"])])
+    return lines
 
+
+def _keys_section(info: dict, verbose: int = 0) -> list[str]:
+    """Every key with its shape, dtype and role."""
+    lines: list[str] = []
     keys = info["keys"]
     lines += ["", "keys (first demo) and the mirror rule each gets:"]
     kw = max(len(k["path"]) for k in keys)
@@ -169,7 +189,12 @@ def render(info: dict, verbose: int = 0) -> list[str]:
         rule = f"  {k['rule']}" if verbose and k["role"] else ""
         lines.append(f"  {k['path']:<{kw}}  {str(tuple(k['shape'])):<{sw}}  {k['dtype']:<{dw}}  {role:<{rw}}"
                      f"{src}{rule}".rstrip())
+    return lines
 
+
+def _dry_run_section(info: dict, verbose: int = 0) -> list[str]:
+    """What the dry run of the mirror found."""
+    lines: list[str] = []
     dry = info["dry_run"]
     rows = [("dry run", "not run: mirror's plan of the file failed (see the errors below)")]
     if dry["demos"]:
@@ -182,10 +207,25 @@ def render(info: dict, verbose: int = 0) -> list[str]:
             rows.append(("joint slack", f"min {dry['slack_min_rad']:.3f} rad inside the mirror-safe range "
                                         f"({dry['slack_joint']}, demo {dry['slack_demo']})"))
     lines += _section("mirror dry run", rows)
+    return lines
+
+
+def _problems_section(info: dict, verbose: int = 0) -> list[str]:
+    """The problems and the verdict."""
+    lines: list[str] = []
     problems = info["problems"]
     lines += ["", f"problems ({len(problems)}):" if problems else "problems: none"]
     for p in problems:
         lines.append(f"  {p['severity']:<7}  {p['message']}")
     lines.append("")
     lines.append("mirror would " + ("run" if info["would_mirror"] else "fail (see the errors above)"))
+    return lines
+
+
+def render(info: dict, verbose: int = 0) -> list[str]:
+    """Readable sections with aligned columns (``verbose``: each rule's meaning too)."""
+    lines = [f"{info['file']} ({info['size_bytes'] / 1e6:.1f} MB)"]
+    for section in (_dataset_section, _controller_section, _scene_section, _reference_section, _keys_section,
+                    _dry_run_section, _problems_section):
+        lines += section(info, verbose)
     return lines

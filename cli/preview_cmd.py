@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
+from mirrorgen.cli.common import emit_json, report_options, setup_logging
 from mirrorgen.errors import UsageError
 
 
@@ -34,9 +34,7 @@ def _parse_at(text: str | None) -> tuple[int, ...] | None:
               help="Draw the end-effector path on world-fixed cameras.")
 @click.option("--no-check", is_flag=True, help="Skip comparing TWIN's recorded source digest with SOURCE.")
 @click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-@verbosity_options
-@handle_errors
+@report_options("Print the summary as JSON on stdout.")
 def preview_command(source, twin, output, demo, steps, at, fps, panel_size, flip_vertical, overlay, no_check,
                     overwrite, as_json, verbose, quiet):
     """Show a demo of SOURCE next to its mirrored twin in TWIN.

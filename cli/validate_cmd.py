@@ -77,28 +77,40 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     if not replay and executor == "ray" and _given(click.get_current_context(), "executor"):
         raise UsageError("--executor ray needs --replay")
     if not replay:
-        from click.core import ParameterSource
-
-        ctx = click.get_current_context()
-        for flag, name, value in (("-o", "kept", kept), ("--render", "render", render),
-                                  ("--baseline", "baseline", baseline),
-                                  ("--min-success-rate", "min_success_rate", min_success_rate),
-                                  ("--resume", "resume", resume)):
-            # a [validate] table in mirrorgen.toml holds replay settings: the static check ignores them
-            if value and ctx.get_parameter_source(name) != ParameterSource.DEFAULT_MAP:
-                raise UsageError(f"{flag} needs --replay")
-        from mirrorgen.commands.validate import ValidationFailed, first_failure_line, summary_lines, validate_file
-
-        report = validate_file(twin, source, progress=not quiet)
-        if report_path:
-            _write_report(report_path, report)
-        if as_json:
-            emit_json(report)
-        elif not quiet and (report["ok"] or verbose):  # a failure is one line unless -v
-            click.echo("\n".join(summary_lines(report)), err=True)
-        if not report["ok"]:
-            raise ValidationFailed(first_failure_line(report), report, file=str(twin))
+        _static(twin, source, kept, render, baseline, min_success_rate, resume, report_path, as_json, verbose, quiet)
         return
+    _replay(twin, source, kept, report_path, render, baseline, success_at, min_success_rate, workers, executor,
+            ray_address, limit, overwrite, resume, as_json, quiet)
+
+
+def _static(twin, source, kept, render, baseline, min_success_rate, resume, report_path, as_json, verbose, quiet):
+    """``validate`` without ``--replay``: the static check."""
+    from click.core import ParameterSource
+
+    from mirrorgen.commands.validate import ValidationFailed, first_failure_line, summary_lines, validate_file
+
+    ctx = click.get_current_context()
+    for flag, name, value in (("-o", "kept", kept), ("--render", "render", render),
+                              ("--baseline", "baseline", baseline),
+                              ("--min-success-rate", "min_success_rate", min_success_rate),
+                              ("--resume", "resume", resume)):
+        # a [validate] table in mirrorgen.toml holds replay settings: the static check ignores them
+        if value and ctx.get_parameter_source(name) != ParameterSource.DEFAULT_MAP:
+            raise UsageError(f"{flag} needs --replay")
+    report = validate_file(twin, source, progress=not quiet)
+    if report_path:
+        _write_report(report_path, report)
+    if as_json:
+        emit_json(report)
+    elif not quiet and (report["ok"] or verbose):  # a failure is one line unless -v
+        click.echo("\n".join(summary_lines(report)), err=True)
+    if not report["ok"]:
+        raise ValidationFailed(first_failure_line(report), report, file=str(twin))
+
+
+def _replay(twin, source, kept, report_path, render, baseline, success_at, min_success_rate, workers, executor,
+            ray_address, limit, overwrite, resume, as_json, quiet):
+    """``validate --replay``: every twin replayed in robosuite."""
     if source:
         raise UsageError("--source is for the static check; with --replay use --baseline SOURCE")
     if kept is None and not report_path:

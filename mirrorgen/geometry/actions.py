@@ -64,6 +64,10 @@ def mirror_osc_pose_delta(actions, S) -> np.ndarray:
 
     ``dpos* = S dpos``, ``drot* = -S drot``. ``S`` is ``Plane.linear`` (or the Plane itself);
     the plane's offset does not matter for displacements.
+
+    >>> S = np.diag([1.0, -1.0, 1.0])  # mirror across y = 0
+    >>> mirror_osc_pose_delta([[0.01, 0.02, 0.03, 0.1, 0.2, 0.3, -1.0]], S).tolist()
+    [[0.01, -0.02, 0.03, -0.1, 0.2, -0.3, -1.0]]
     """
     a = _as_actions(actions, 6, "OSC_POSE")
     s = _as_householder(S)
@@ -92,7 +96,11 @@ def mirror_osc_pose_absolute(actions, plane: Plane, C) -> np.ndarray:
 
 
 def mirror_osc_position(actions, S) -> np.ndarray:
-    """OSC_POSITION delta actions ``(T, 3+g)`` = [world dpos, gripper]: ``dpos* = S dpos``."""
+    """OSC_POSITION delta actions ``(T, 3+g)`` = [world dpos, gripper]: ``dpos* = S dpos``.
+
+    >>> mirror_osc_position([[0.01, 0.02, 0.03, 1.0]], np.diag([1.0, -1.0, 1.0])).tolist()
+    [[0.01, -0.02, 0.03, 1.0]]
+    """
     a = _as_actions(actions, 3, "OSC_POSITION")
     s = _as_householder(S)
     out = a.copy()

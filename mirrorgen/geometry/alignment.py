@@ -73,7 +73,11 @@ class Alignment:
 
 
 def tool_flip_from_axis(m) -> np.ndarray:
-    """``C = I - 2 m m^T`` for a tool-frame axis ``m`` (normalised): the tool-side reflection."""
+    """``C = I - 2 m m^T`` for a tool-frame axis ``m`` (normalised): the tool-side reflection.
+
+    >>> tool_flip_from_axis([0, 1, 0]).tolist()
+    [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
+    """
     u = as_unit_vector(m, "m")
     return np.eye(3) - 2.0 * np.outer(u, u)
 

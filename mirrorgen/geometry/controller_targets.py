@@ -37,7 +37,13 @@ def _vec(cfg: Mapping[str, Any], key: str, default: float, n: int) -> np.ndarray
 
 
 def scale_actions(arm: np.ndarray, controller_config: Mapping[str, Any]) -> np.ndarray:
-    """robosuite's ``Controller.scale_action`` for a batch ``(T, D)`` of arm actions."""
+    """robosuite's ``Controller.scale_action`` for a batch ``(T, D)`` of arm actions.
+
+    >>> cfg = {"input_max": 1, "input_min": -1, "output_max": [0.05] * 3 + [0.5] * 3,
+    ...        "output_min": [-0.05] * 3 + [-0.5] * 3}
+    >>> scale_actions(np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.5]]), cfg).tolist()
+    [[0.05, 0.0, 0.0, 0.0, 0.0, 0.25]]
+    """
     d = arm.shape[1]
     imax, imin = _vec(controller_config, "input_max", 1.0, d), _vec(controller_config, "input_min", -1.0, d)
     omax = _vec(controller_config, "output_max", 0.05, d)

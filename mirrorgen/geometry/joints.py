@@ -34,6 +34,9 @@ def joint_mirror_signs(axes_world, normal, atol: float = 0.05) -> np.ndarray:
     An axis counts as in the plane when ``|u . n| <= atol`` (s = -1) and along the normal when
     ``|u x n| <= atol`` (s = +1); both are sines of the misalignment angle. Any other axis
     means the robot is not mirror-symmetric there, which no sign can fix.
+
+    >>> joint_mirror_signs([[0, 0, 1], [0, 1, 0], [1, 0, 0]], [0, 1, 0]).tolist()
+    [-1, 1, -1]
     """
     axes = as_array(axes_world, (3,), "axes_world")
     if axes.ndim != 2:
@@ -83,6 +86,9 @@ def mirror_joint_positions(q, q_ref, s) -> np.ndarray:
 
     Evaluated as ``2 q_ref - q`` where ``s = -1`` and ``q`` itself where ``s = +1``, so joints
     along the normal come back bit-for-bit. Angles are not wrapped.
+
+    >>> mirror_joint_positions([[0.5, 0.2]], q_ref=[0.0, 0.1], s=[-1, 1]).tolist()
+    [[-0.5, 0.2]]
     """
     q = _as_joint_array(q, "q")
     ref = as_array(q_ref, (q.shape[-1],), "q_ref")
@@ -121,6 +127,9 @@ def mirror_parallel_gripper(qpos) -> np.ndarray:
     For fingers sliding along the mirror normal (the Panda's, whose finger joint 2 is the
     negative of joint 1 in a symmetric grip) the mirror swaps the fingers and reverses their
     direction; a symmetric grip maps to itself.
+
+    >>> mirror_parallel_gripper([[0.04, -0.03]]).tolist()
+    [[0.03, -0.04]]
     """
     g = as_array(qpos, (2,), "qpos")
     if g.ndim not in (1, 2):

@@ -88,7 +88,14 @@ def invert_pose_matrices(x) -> np.ndarray:
 
 
 def mirror_pose_matrices(x, plane: Plane, C) -> np.ndarray:
-    """``P X C`` for world-from-tool poses ``(..., 4, 4)``; ``C`` is the (3, 3) tool flip."""
+    """``P X C`` for world-from-tool poses ``(..., 4, 4)``; ``C`` is the (3, 3) tool flip.
+
+    >>> from mirrorgen.geometry.reflection import Plane
+    >>> X = pose_matrices([[0.1, 0.2, 0.3]], np.eye(3)[None])
+    >>> C = np.diag([1.0, -1.0, 1.0])  # the tool's own flip: its y axis is the mirror normal
+    >>> mirror_pose_matrices(X, Plane.world_y(), C)[0].tolist()
+    [[1.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, -0.2], [0.0, 0.0, 1.0, 0.3], [0.0, 0.0, 0.0, 1.0]]
+    """
     x = as_poses(x)
     plane = check_plane(plane)
     c = check_tool_flip(C)
@@ -117,6 +124,11 @@ def mirror_pos_quat_xyzw(pos, quat_xyzw, plane: Plane, tool_normal):
     flip ``C = I - 2 m m^T``). Returns ``(P(pos), (n, 0) ⊗ q ⊗ (m, 0))`` with xyzw output; the
     quaternion map is linear, sign-continuous over time and an exact involution (``q`` comes
     back as ``q``, not ``-q``). Quaternions are not renormalised.
+
+    >>> from mirrorgen.geometry.reflection import Plane
+    >>> pos, quat = mirror_pos_quat_xyzw([[0.1, 0.2, 0.3]], [[0.0, 0.0, 0.0, 1.0]], Plane.world_y(), [0, 1, 0])
+    >>> pos.tolist(), quat.tolist()
+    ([[0.1, -0.2, 0.3]], [[0.0, 0.0, 0.0, -1.0]])
     """
     p = as_array(pos, (3,), "pos")
     q = as_array(quat_xyzw, (4,), "quat_xyzw")

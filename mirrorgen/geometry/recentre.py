@@ -86,7 +86,11 @@ def vec9_to_pose(v) -> np.ndarray:
 
 
 def mirror_vec9(v) -> np.ndarray:
-    """Mirror a ``(..., 9)`` re-centred or relative pose vector: ``RHO * v``."""
+    """Mirror a ``(..., 9)`` re-centred or relative pose vector: ``RHO * v``.
+
+    >>> mirror_vec9([[1, 2, 3, 1, 0, 0, 0, 1, 0]]).tolist()
+    [[-1.0, 2.0, 3.0, 1.0, -0.0, -0.0, -0.0, 1.0, 0.0]]
+    """
     return RHO * as_array(v, (9,), "v")
 
 

@@ -73,13 +73,23 @@ class Plane:
         return (p - self.point) @ self.normal
 
     def reflect_points(self, points) -> np.ndarray:
-        """``S p + d`` for ``(..., 3)`` world points (computed as ``p - 2 dist n``)."""
+        """``S p + d`` for ``(..., 3)`` world points (computed as ``p - 2 dist n``).
+
+        >>> Plane.world_y().reflect_points([[0.1, 0.2, 0.3]]).tolist()
+        [[0.1, -0.2, 0.3]]
+        >>> Plane.from_normal_point([0, 1, 0], [0, 0.5, 0]).reflect_points([[0.0, 0.0, 0.0]]).tolist()
+        [[0.0, 1.0, 0.0]]
+        """
         p = as_array(points, (3,), "points")
         dist = (p - self.point) @ self.normal
         return p - 2.0 * dist[..., None] * self.normal
 
     def reflect_vectors(self, vectors) -> np.ndarray:
-        """``S v`` for ``(..., 3)`` free vectors (directions, displacements, velocities)."""
+        """``S v`` for ``(..., 3)`` free vectors (directions, displacements, velocities).
+
+        >>> Plane.world_y().reflect_vectors([[0.0, 1.0, 0.0]]).tolist()
+        [[0.0, -1.0, 0.0]]
+        """
         v = as_array(vectors, (3,), "vectors")
         return v - 2.0 * (v @ self.normal)[..., None] * self.normal
 
