@@ -110,7 +110,7 @@ _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 def _one_blas_thread_per_worker():
     """Workers inherit single-threaded BLAS (unless the user set it): each worker already has
     a core, and OpenBLAS's spinning threads in every worker made 2 replay workers slower per
-    demo (measured: 1.7 -> 0.8 s per Stack demo, bench/). Workers are spawned lazily, so the
+    demo (docs/performance.md). Workers are spawned lazily, so the
     variables stay set while the pool lives."""
     set_here = [k for k in _BLAS_THREADS if k not in os.environ]
     for k in set_here:

@@ -170,8 +170,8 @@ def test_missing_config_file_is_a_usage_error(tmp_path):
     assert r.exit_code == 2 and "gone.toml: no such config file" in r.stderr
 
 
-def test_the_readme_example_is_a_valid_config(tmp_path):
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+def test_the_documented_example_is_a_valid_config(tmp_path):
+    readme = (Path(__file__).resolve().parent.parent / "docs" / "commands.md").read_text()
     block = readme.split("```toml\n# mirrorgen.toml\n", 1)[1].split("```", 1)[0]
     cfg = write(tmp_path / "mirrorgen.toml", block)
     from mirrorgen.config import load_config

@@ -10,7 +10,7 @@ the table and grasped: contacts from the first step on):
   no warning either;
 - the twin holds the mirror image of the source's states, which a re-simulation of the
   mirrored scene does not reproduce to the last digit: warnings are counted and their errors
-  printed (the README "Which file is dynamically exact" has the numbers), and they must be
+  printed (docs/commands.md, "Which file is dynamically exact", has the numbers), and they must be
   there, which shows the parser sees divergence when there is some.
 
 robomimic is MimicGen's pin, the wheel in ``<repo>/../shared/vendor/`` (PyPI's 0.3.0 imports

@@ -622,7 +622,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
 
 def _robosuite_version() -> str:
     """robosuite's version from its install metadata: with workers this process never imports
-    robosuite (~1.5 s before the first worker could start)."""
+    robosuite (a slow import, which would delay the first worker)."""
     from importlib import metadata
 
     try:
@@ -648,8 +648,8 @@ class _Started:
     """The ordered results of :func:`_run`, begun at once.
 
     With ``background`` the first result (the notes, :data:`NOTES_ITEM`) is awaited in a
-    thread: the pool's first submits spawn the workers (robosuite import and env build, ~3 s
-    each), and meanwhile this process hashes the inputs for the checkpoint and creates KEPT.
+    thread: the pool's first submits spawn the workers (robosuite import and env build,
+    seconds each), and meanwhile this process hashes the inputs for the checkpoint and creates KEPT.
     After :meth:`first` the results are read in the calling thread."""
 
     def __init__(self, results: Iterator[Any], *, background: bool):
