@@ -28,6 +28,11 @@ from pathlib import Path
 
 import pytest
 
+import sys as _sys
+
+_sys.path.insert(0, str(Path(__file__).parent))
+from venv_fixtures import jpeg2k_writer, playback_env, robomimic_env, zarr2_env  # noqa: E402,F401  (every venv fixture)
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] == "egl":
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -181,25 +186,42 @@ def lift_lowdim(request, tmp_path_factory) -> Path:
     return _recording(request, tmp_path_factory, "lift_lowdim")
 
 
-@pytest.fixture(scope="session")
-def twins(request, tmp_path_factory):
-    """Recording fixture name -> (source, twin, twin of the twin) paths, mirrored with default
-    settings once per session and shared by every test that reads twins."""
-    from mirrorgen.commands.twin import mirror_file
+class _Twins:
+    """Twins of the recording fixtures, each mirrored (default settings) at most once per
+    session: ``twins(name)`` is (source, twin, twin of the twin), ``twins.twin(name)`` is
+    (source, twin) without making the twin of the twin."""
 
-    cache: dict[str, tuple[Path, Path, Path]] = {}
+    def __init__(self, request, tmp_path_factory):
+        self.request, self.tmp = request, tmp_path_factory
+        self.made: dict[str, tuple[Path, Path]] = {}
+        self.backs: dict[str, Path] = {}
 
-    def get(name: str):
-        if name not in cache:
-            src = request.getfixturevalue(name)
-            d = tmp_path_factory.mktemp(f"twin_{name}")
-            twin, back = d / "twin.hdf5", d / "back.hdf5"
+    def twin(self, name: str) -> tuple[Path, Path]:
+        from mirrorgen.commands.twin import mirror_file
+
+        if name not in self.made:
+            src = self.request.getfixturevalue(name)
+            twin = self.tmp.mktemp(f"twin_{name}") / "twin.hdf5"
             mirror_file(src, twin, progress=False)
-            mirror_file(twin, back, progress=False)
-            cache[name] = (src, twin, back)
-        return cache[name]
+            self.made[name] = (src, twin)
+        return self.made[name]
 
-    return get
+    def __call__(self, name: str) -> tuple[Path, Path, Path]:
+        from mirrorgen.commands.twin import mirror_file
+
+        src, twin = self.twin(name)
+        if name not in self.backs:
+            back = twin.parent / "back.hdf5"
+            mirror_file(twin, back, progress=False)
+            self.backs[name] = back
+        return src, twin, self.backs[name]
+
+
+@pytest.fixture(scope="session")
+def twins(request, tmp_path_factory) -> _Twins:
+    """The session's shared twins (:class:`_Twins`): every test that reads a default twin of a
+    recording uses these, so each is mirrored once per run."""
+    return _Twins(request, tmp_path_factory)
 
 
 @pytest.fixture(scope="session")
@@ -223,6 +245,21 @@ def replay_env():
     yield get
     for e in envs.values():
         e.close()
+
+
+#: fixtures that build a venv with pip (network on first use)
+VENV_FIXTURES = {"robomimic_env", "playback_env", "zarr2_env", "jpeg2k_writer"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """``slow``: tests that need a recording, the simulator or a venv; ``network``: a venv."""
+    for item in items:
+        names = set(getattr(item, "fixturenames", ()))
+        if names & VENV_FIXTURES:
+            item.add_marker(pytest.mark.network)
+        if _wanted(item) or names & VENV_FIXTURES or item.get_closest_marker("sim") is not None \
+                or item.get_closest_marker("network") is not None:
+            item.add_marker(pytest.mark.slow)
 
 
 def pytest_sessionfinish(session, exitstatus):

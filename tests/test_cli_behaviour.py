@@ -168,6 +168,7 @@ def _zarr_files(store: Path) -> dict[str, bytes]:
     return {str(p.relative_to(store)): p.read_bytes() for p in sorted(store.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_same_input_and_settings_give_the_same_bytes_in_every_array(tmp_path):
     runs = []
     for i, workers in enumerate((1, 1, 2)):

@@ -37,7 +37,6 @@ import pytest
 
 from mirrorgen.io.atomic import TMP_MARK
 from mirrorgen.io.checkpoint import CHECKPOINT_MARK
-from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim
 
@@ -56,10 +55,9 @@ def cli(*args) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def twin(lift_lowdim, tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("replay_faults") / "twin.hdf5"
-    mirror_file(lift_lowdim, path, progress=False)
-    return path
+def twin(twins) -> Path:
+    """The session's shared twin of ``lift_lowdim`` (conftest.py)."""
+    return twins.twin("lift_lowdim")[1]
 
 
 def contents(path: Path) -> dict:

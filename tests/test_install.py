@@ -69,6 +69,8 @@ def test_robosuite_imports_with_headless_cv2():
     assert out.stdout.strip().endswith("1.4.1")
 
 
+@pytest.mark.slow
+@pytest.mark.network
 def test_wheel_installs_in_a_fresh_venv_and_runs(tmp_path):
     """Build the wheel, install it (core dependencies only) in a new venv, run real commands."""
     dist = tmp_path / "dist"

@@ -24,16 +24,14 @@ sim = pytest.mark.sim
 # ---------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def pairs(request, tmp_path_factory):
-    """fixture name -> (source, twin, merged), each made once per module."""
+def pairs(twins, tmp_path_factory):
+    """fixture name -> (source, twin, merged): the session's shared twin, merged once per module."""
     cache: dict[str, tuple[Path, Path, Path]] = {}
 
     def get(name: str):
         if name not in cache:
-            src = request.getfixturevalue(name)
-            d = tmp_path_factory.mktemp(f"merge_{name}")
-            twin, merged = d / "twin.hdf5", d / "merged.hdf5"
-            mirror_file(src, twin, progress=False)
+            src, twin = twins.twin(name)
+            merged = tmp_path_factory.mktemp(f"merge_{name}") / "merged.hdf5"
             merge_files(src, twin, merged, progress=False)
             cache[name] = (src, twin, merged)
         return cache[name]

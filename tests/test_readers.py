@@ -28,16 +28,9 @@ import h5py
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from venvs import Unavailable, cached_env, env_python, pip, run  # noqa: E402
+from venvs import run  # noqa: E402
 
 READER = Path(__file__).with_name("robomimic_reader.py")
-
-#: torch pinned exactly: the CPU wheel on this machine's disk (a range would fetch a CUDA build).
-#: The rest is what robomimic.utils.dataset / obs_utils / env_utils import, at the versions tested.
-ROBOMIMIC_REQS = ["torch==2.13.0", "numpy==2.4.6", "h5py==3.16.0", "tqdm==4.70.1", "termcolor==3.4.0"]
-ROBOMIMIC = "robomimic==0.3.0"
-_VERSIONS = ("import json, importlib.metadata as m\n"
-             "print(json.dumps({p: m.version(p) for p in ('robomimic', 'torch', 'numpy', 'h5py')}))")
 
 OBS_SPEC = {
     "low_dim": ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"],
@@ -56,22 +49,6 @@ CONFIGS = {
 }
 
 
-@pytest.fixture(scope="session")
-def robomimic_env(tmp_path_factory):
-    def build(env_dir):
-        for args in (ROBOMIMIC_REQS, ["--no-deps", ROBOMIMIC]):
-            proc = pip(env_dir, *args, check=False)
-            if proc.returncode:
-                raise Unavailable(f"pip install {' '.join(args)}: {proc.stderr.strip()[-800:]}")
-        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
-    try:
-        info = cached_env("robomimic", [ROBOMIMIC_REQS, ROBOMIMIC], build, tmp_path_factory)
-    except Unavailable as exc:
-        pytest.skip(f"pip cannot install robomimic 0.3.0 for the reader tests (no network?): {exc}")
-    print(f"\nrobomimic reader venv: {'cached' if info['cached'] else 'built'}, "
-          f"built in {info['install_seconds']} s: {info}")
-    assert info["robomimic"] == "0.3.0" and info["torch"].startswith("2.13.0"), info
-    return info
 
 
 def _cli(*args):

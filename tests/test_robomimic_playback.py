@@ -22,100 +22,25 @@ recorded and replayed the files; ``tests/robomimic_playback.py`` runs the script
 """
 from __future__ import annotations
 
-import hashlib
-import importlib.metadata
 import json
-import os
 import re
 import statistics
 import sys
-import sysconfig
-import tomllib
 from pathlib import Path
 
 import h5py
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from venvs import Unavailable, cached_env, env_python, pip, run  # noqa: E402
+from venvs import run  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
-WHEEL = REPO.parent / "shared" / "vendor" / "robomimic-0.3.0-py3-none-any.whl"
 RUNNER = Path(__file__).with_name("robomimic_playback.py")
-#: torch pinned exactly: the CPU wheel on this machine's disk (a range would fetch a CUDA build).
-#: robomimic's obs_utils imports torch; the playback script imports imageio, and matplotlib
-#: through robomimic.utils.vis_utils. Everything else comes from the main venv.
-PLAYBACK_REQS = ["torch==2.13.0", "imageio==2.38.2", "matplotlib==3.11.2"]
-#: what must come from the main venv (the builds mirrorgen recorded and replayed with)
-LAYERED = ("robosuite", "mujoco", "numpy", "h5py")
 N_DEMOS = 3
-_PROBE = """
-import importlib, importlib.metadata as m, json, sys, sysconfig
-mods = {n: importlib.import_module(n) for n in ("robomimic", "torch", "robosuite", "mujoco", "numpy", "h5py",
-                                                "imageio", "matplotlib")}
-own = sysconfig.get_paths()["purelib"]
-print(json.dumps({"versions": {n: m.version(n) for n in mods},
-                  "files": {n: mod.__file__ for n, mod in mods.items()},
-                  "own_site": own,
-                  "own_dists": sorted(d.metadata["Name"].lower() for d in m.distributions(path=[own]))}))
-"""
 
 DIVERGED = re.compile(r"^warning: playback diverged by (\S+) at step (\d+)$")
 EPISODE = re.compile(r"^Playing back episode: (\S+)$")
 
 
-def _fail_or_skip(msg: str):
-    if os.environ.get("CI") == "true":
-        pytest.fail(msg, pytrace=False)
-    pytest.skip(msg)
-
-
-def _sim_pin(name: str) -> str:
-    sim = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]["sim"]
-    return next(r.split("==")[1] for r in sim if r.startswith(f"{name}=="))
-
-
-@pytest.fixture(scope="session")
-def playback_env(tmp_path_factory):
-    if not WHEEL.exists():
-        _fail_or_skip(f"vendored robomimic wheel not found: {WHEEL} (shared/ beside the repo)")
-    layer = Path(sysconfig.get_paths()["purelib"])
-    layer_dists = sorted({(d.metadata["Name"].lower(), d.version)
-                          for d in importlib.metadata.distributions(path=[str(layer)])})
-    for name in ("robosuite", "mujoco"):
-        want = _sim_pin(name)
-        assert dict(layer_dists).get(name) == want, f"main venv has {name} {dict(layer_dists).get(name)}, sim extra pins {want}"
-
-    def build(env_dir):
-        py = env_python(env_dir)
-        own = Path(run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
-        # appended to sys.path after the venv's own site-packages; its .pth hooks (the editable
-        # mirrorgen) are not run, so the playback venv sees installed distributions only
-        (own / "mirrorgen-main-venv.pth").write_text(f"{layer}\n")
-        constraints = env_dir / "main-venv-constraints.txt"
-        constraints.write_text("".join(f"{n}=={v}\n" for n, v in layer_dists))
-        for args in (["-c", constraints, *PLAYBACK_REQS], ["--no-deps", WHEEL]):
-            proc = pip(env_dir, *args, check=False)
-            if proc.returncode:
-                raise Unavailable(f"pip install {' '.join(map(str, args))}: {proc.stderr.strip()[-800:]}")
-        return json.loads(run([py, "-c", _PROBE], cwd=env_dir).stdout)
-
-    key = [hashlib.sha256(WHEEL.read_bytes()).hexdigest(), PLAYBACK_REQS, str(layer), layer_dists]
-    try:
-        info = cached_env("robomimic-playback", key, build, tmp_path_factory)
-    except Unavailable as exc:
-        _fail_or_skip(f"pip cannot build the robomimic playback venv: {exc}")
-    print(f"\nrobomimic playback venv: {'cached' if info['cached'] else 'built'}, "
-          f"built in {info['install_seconds']} s: {info['versions']}")
-    v, files = info["versions"], info["files"]
-    assert v["robomimic"] == "0.3.0" and v["torch"] == "2.13.0+cpu", v
-    assert v["robosuite"] == "1.4.1" and v["mujoco"] == _sim_pin("mujoco"), v
-    for name in LAYERED:       # from the main venv, not shadowed by a copy of the playback venv's
-        assert files[name].startswith(str(layer) + os.sep), (name, files[name])
-        assert name not in info["own_dists"], (name, info["own_dists"])
-    for name in ("robomimic", "torch"):
-        assert files[name].startswith(info["own_site"] + os.sep), (name, files[name])
-    return info
 
 
 def parse_playback(stdout: str) -> dict[str, list[tuple[int, float]]]:

@@ -11,25 +11,15 @@ import h5py
 import numpy as np
 import pytest
 
-from mirrorgen.commands.twin import mirror_file
 
 pytestmark = pytest.mark.sim
 N_REPLAY = 10  # demos replayed per task (test time)
 
 
 @pytest.fixture(scope="module")
-def twin_of(request, tmp_path_factory):
-    cache: dict[str, tuple[Path, Path]] = {}
-
-    def get(name: str):
-        if name not in cache:
-            src = request.getfixturevalue(name)
-            twin = tmp_path_factory.mktemp(f"vtwin_{name}") / "twin.hdf5"
-            mirror_file(src, twin, progress=False)
-            cache[name] = (src, twin)
-        return cache[name]
-
-    return get
+def twin_of(twins):
+    """fixture name -> (source, twin): the session's shared twins (conftest.py)."""
+    return twins.twin
 
 
 def run_cli(*args, timeout=600):

@@ -9,12 +9,10 @@ imagecodecs over the main venv's packages (the main venv itself is never modifie
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import sys
-import sysconfig
 import textwrap
 import time
 import zipfile
@@ -31,7 +29,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.io.zarr_store import ZarrEpisodeWriter, read_episode, store_summary
 
 sys.path.insert(0, str(Path(__file__).parent))
-from venvs import Unavailable, cached_env, env_python, pip, run  # noqa: E402
+from venvs import run  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LOWDIM = {"action": (7,), "robot0_eef_pos": (3,), "robot0_eef_quat": (4,), "robot0_gripper_qpos": (2,)}
@@ -378,65 +376,6 @@ def test_jpeg2k_without_imagecodecs_is_a_clear_error(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-# -- separate venvs: zarr 2.x reader, zarr 3 + imagecodecs writer ----------------------------
-# zarr 2.12.0 is what diffusion policy / EquiDiff / MirrorDuo pin. numcodecs 0.10.2 (their pin)
-# has no wheel for Python 3.11 and its sdist fails to build, so 0.11.0 (the first release with
-# 3.11 wheels) is the closest; both need numpy < 2.
-ZARR2_CANDIDATES = [
-    ["zarr==2.12.0", "numcodecs==0.11.0", "numpy<2"],
-    ["zarr==2.18.*", "numcodecs==0.12.*", "numpy<2"],
-]
-ZARR2_IMAGECODECS = ["imagecodecs", "numpy<2"]
-_VERSIONS = ("import json, importlib; out = {}\n"
-             "for m in ('zarr', 'numcodecs', 'numpy', 'imagecodecs'):\n"
-             "    try: out[m] = importlib.import_module(m).__version__\n"
-             "    except Exception: out[m] = None\n"
-             "print(json.dumps(out))")
-
-
-@pytest.fixture(scope="session")
-def zarr2_env(tmp_path_factory):
-    """A venv with zarr 2.x (+ imagecodecs when it installs): diffusion policy's reader."""
-    def build(env_dir):
-        errors = []
-        for reqs in ZARR2_CANDIDATES:
-            proc = pip(env_dir, "--only-binary=numcodecs,numpy", *reqs, check=False)
-            if proc.returncode == 0:
-                break
-            errors.append(f"{' '.join(reqs)}: {proc.stderr.strip()[-800:]}")
-        else:
-            raise Unavailable("\n".join(errors))
-        pip(env_dir, "--only-binary=:all:", *ZARR2_IMAGECODECS, check=False)   # optional
-        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
-    try:
-        info = cached_env("zarr2", [ZARR2_CANDIDATES, ZARR2_IMAGECODECS], build, tmp_path_factory)
-    except Unavailable as exc:
-        pytest.skip(f"pip cannot install zarr 2 for the reader-compatibility tests (no network?): {exc}")
-    assert info["zarr"].startswith("2."), info
-    return info
-
-
-@pytest.fixture(scope="session")
-def jpeg2k_writer(tmp_path_factory):
-    """A Python that runs mirrorgen with zarr 3 *and* imagecodecs.
-
-    The main venv if it has imagecodecs; else a venv that adds imagecodecs on top of the main
-    venv's site-packages (through a .pth file) so the main venv stays untouched.
-    """
-    with contextlib.suppress(ImportError):
-        import imagecodecs  # noqa: F401
-        return {"python": sys.executable, "imagecodecs": imagecodecs.__version__, "install_seconds": 0.0}
-    main_site = sysconfig.get_paths()["purelib"]
-
-    def build(env_dir):
-        site_dir = Path(run([env_python(env_dir), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
-        (site_dir / "zz_mirrorgen_main_venv.pth").write_text(f"import site; site.addsitedir({main_site!r})\n")
-        pip(env_dir, "--no-deps", "--only-binary=:all:", "imagecodecs", check=False)
-        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
-    info = cached_env("zarr3-imagecodecs", [main_site, "imagecodecs"], build, tmp_path_factory)
-    if not info.get("imagecodecs") or not (info.get("zarr") or "").startswith("3."):
-        pytest.skip(f"imagecodecs did not install next to zarr 3 ({info}); JPEG 2000 path untested")
-    return info
 
 
 READER = textwrap.dedent('''
