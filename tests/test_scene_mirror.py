@@ -129,7 +129,9 @@ def test_core_does_not_import_robosuite():
     import sys
 
     code = ("import sys; sys.modules['robosuite'] = None\n"
-            "import mirrorgen.scene.model, mirrorgen.scene.states\n"
+            "import mirrorgen.scene.model, mirrorgen.scene.states, mirrorgen.mirror.workers\n"
+            "import mirrorgen.commands.twin, mirrorgen.commands.merge, mirrorgen.commands.inspect\n"
+            "import mirrorgen.commands.validate, mirrorgen.commands.preview\n"
             "assert 'robosuite' not in [m.split('.')[0] for m in sys.modules if sys.modules[m] is not None]")
     subprocess.run([sys.executable, "-c", code], check=True)
 
