@@ -19,16 +19,8 @@ import sys
 import h5py
 import numpy as np
 
-
-def _kwargs(src: h5py.Dataset) -> dict:
-    kw = {"dtype": src.dtype}
-    if src.chunks is not None:
-        kw.update(chunks=src.chunks, maxshape=src.maxshape)
-    if src.compression is not None:
-        kw.update(compression=src.compression, compression_opts=src.compression_opts)
-    if src.shuffle:
-        kw["shuffle"] = True
-    return kw
+# the same creation properties as mirror's output (a light import: h5py and mirrorgen.errors)
+from mirrorgen.io.hdf5 import creation_kwargs
 
 
 def _copy_group(src: h5py.Group, dst: h5py.Group, sink, prefix: str = "") -> None:
@@ -39,7 +31,7 @@ def _copy_group(src: h5py.Group, dst: h5py.Group, sink, prefix: str = "") -> Non
             _copy_group(obj, dst.create_group(key, track_order=True), sink, prefix + key + "/")
         else:
             x = obj[()]
-            ds = dst.create_dataset(key, data=x, **_kwargs(obj))
+            ds = dst.create_dataset(key, data=x, **creation_kwargs(obj))
             for k, v in obj.attrs.items():
                 ds.attrs[k] = v
             if sink is not None:
