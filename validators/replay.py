@@ -215,6 +215,39 @@ def _mujoco_warning(message: str) -> None:
     log.debug("MuJoCo warning: %s", message.strip())
 
 
+def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int]):
+    """Step ``actions`` open loop from the env's current state: the states after each step
+    (first the start), the steps at which the task succeeded, and the largest distance (m) of
+    the grip site from ``ref`` (``next_obs`` eef positions). ``at[0]`` is the step being run."""
+    warned = _warning_counts(env)
+    sid = env.sim.model.site_name2id(GRIP_SITE)
+    rec = [env.sim.get_state().flatten()]
+    succ_steps, dev = [], 0.0
+    for t, a in enumerate(actions):
+        at[0] = t
+        env.step(a)
+        _check_stable(env, warned, t)
+        env.sim.forward()
+        rec.append(env.sim.get_state().flatten())
+        if bool(env._check_success()):
+            succ_steps.append(t)
+        if ref is not None:
+            dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
+    at[0] = len(actions)
+    return rec, succ_steps, dev
+
+
+def _judge(row: dict[str, Any], succ_steps: list[int], n: int, success_at: str) -> None:
+    """``success`` (any step, or the last with ``success_at="end"``), the first success and why not."""
+    row["steps"] = int(n)
+    row["first_success_step"] = succ_steps[0] if succ_steps else None
+    final = bool(succ_steps) and succ_steps[-1] == n - 1
+    row["success"] = final if success_at == "end" else bool(succ_steps)
+    if not row["success"]:
+        row["reason"] = ("not successful at the last step" if success_at == "end" and succ_steps
+                         else "task never succeeded")
+
+
 def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", keep: bool = True,
                 cameras: Sequence[str] = (), scene_cache: dict | None = None) -> dict[str, Any]:
     """Replay one demo group. Returns the per-demo report row, plus ``arrays`` (for KEPT)
@@ -230,7 +263,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
     row: dict[str, Any] = {"name": name, "success": False, "steps": 0, "first_success_step": None,
                            "max_eef_deviation_mm": None, "reason": None, "joint_limit_slack_min": None,
                            "error": None}
-    t = 0
+    at = [0]  # the step being run, for the error of a broken replay
     try:
         xml = dataset.model_xml(grp, demo=name)
         actions = grp["actions"][()]
@@ -239,41 +272,20 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
-        warned = _warning_counts(env)
-        sid = env.sim.model.site_name2id(GRIP_SITE)
-        rec = [env.sim.get_state().flatten()]
-        succ_steps = []
-        dev = 0.0
-        for t, a in enumerate(actions):
-            env.step(a)
-            _check_stable(env, warned, t)
-            env.sim.forward()
-            rec.append(env.sim.get_state().flatten())
-            s = bool(env._check_success())
-            if s:
-                succ_steps.append(t)
-            if ref is not None:
-                dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
-        t = len(actions)
-        row["steps"] = int(len(actions))
-        row["first_success_step"] = succ_steps[0] if succ_steps else None
+        rec, succ_steps, dev = _play(env, actions, ref, at)
+        _judge(row, succ_steps, len(actions), success_at)
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
-        final = bool(succ_steps) and succ_steps[-1] == len(actions) - 1
-        row["success"] = final if success_at == "end" else bool(succ_steps)
-        if not row["success"]:
-            row["reason"] = ("not successful at the last step" if success_at == "end" and succ_steps
-                             else "task never succeeded")
-        elif keep:
+        if row["success"] and keep:
             obs, next_obs, rewards, dones = extract_rendered(env, np.array(rec), cameras)
             row["arrays"] = {"states": np.array(rec[:-1]), "actions": actions, "obs": obs, "next_obs": next_obs,
                              "rewards": rewards, "dones": dones, "model_file": xml}
     except MirrorgenError as exc:
         row["error"] = exc.one_line()
     except SimulationUnstable as exc:
-        row["error"], row["steps"] = str(exc), t
+        row["error"], row["steps"] = str(exc), at[0]
     except Exception as exc:  # a simulator error in this demo: it fails, the run goes on
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
-        row["error"], row["steps"] = f"simulator error at step {t}: {type(exc).__name__}: {first}", t
+        row["error"], row["steps"] = f"simulator error at step {at[0]}: {type(exc).__name__}: {first}", at[0]
         row["_env_suspect"] = True
     if row["error"] is not None:
         row.pop("arrays", None)
