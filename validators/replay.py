@@ -555,6 +555,19 @@ def _write_report(report_path, report: dict[str, Any]) -> None:
             Path(tmp).write_text(json.dumps(report, indent=2, default=str))
 
 
+def _plan_replay(twin: Path, kept, baseline, facts: _TwinFacts, render: bool, success_at: str):
+    """The cameras to re-render, the tasks (twin demos, then baseline demos), what the kept
+    file records about the validation, and the workers' init arguments."""
+    cameras = _render_cameras(facts.env_args, render)
+    tasks = [(str(twin), n, kept is not None) for n in facts.names]
+    tasks += [(str(baseline), n, False) for n in _baseline_names(baseline, facts.env_args, facts.names)]
+    validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
+                  "cameras": list(cameras), "robosuite_version": _robosuite_version(),
+                  "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
+    plane = facts.prov.get("plane") if facts.prov and isinstance(facts.prov.get("plane"), dict) else None
+    return cameras, tasks, validation, (facts.env_args, render, cameras, success_at, facts.xml0, plane)
+
+
 def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
                 render: bool = False, baseline: str | Path | None = None, success_at: str = "any",
                 workers: int = 1, progress: bool = True, overwrite: bool = False,
@@ -577,15 +590,8 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     twin = Path(twin)
     primary = _check_replay_args(twin, kept, report_path, baseline, success_at, resume, overwrite)
     facts = _read_twin(twin, demos)
-    names, env_args = facts.names, facts.env_args
-    cameras = _render_cameras(env_args, render)
-    tasks = [(str(twin), n, kept is not None) for n in names]
-    tasks += [(str(baseline), n, False) for n in _baseline_names(baseline, env_args, names)]
-    validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
-                  "cameras": list(cameras), "robosuite_version": _robosuite_version(),
-                  "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
-    plane = facts.prov.get("plane") if facts.prov and isinstance(facts.prov.get("plane"), dict) else None
-    init_args = (env_args, render, cameras, success_at, facts.xml0, plane)
+    names = facts.names
+    cameras, tasks, validation, init_args = _plan_replay(twin, kept, baseline, facts, render, success_at)
     with contextlib.ExitStack() as outer:
         ckpt, resumed, meta = _resume_or_start(
             outer, primary, resume, lambda: _checkpoint_meta(twin, baseline, kept, tasks, validation))
