@@ -1,6 +1,6 @@
 """Shared pieces of the click commands: error reporting, exit codes, logging, JSON output.
 
-Exit codes (documented in the README): 0 success, 1 error in the data or the run,
+Exit codes (documented in docs/commands.md): 0 success, 1 error in the data or the run,
 2 usage error, 3 validation below the requested success rate.
 """
 from __future__ import annotations
