@@ -31,7 +31,8 @@ import pytest
 import sys as _sys
 
 _sys.path.insert(0, str(Path(__file__).parent))
-from venv_fixtures import jpeg2k_writer, playback_env, robomimic_env, zarr2_env  # noqa: E402,F401  (every venv fixture)
+from venv_fixtures import (jpeg2k_writer, lerobot03, lerobot04, playback_env, robomimic_env,  # noqa: E402,F401
+                           zarr2_env)  # every venv fixture
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] == "egl":
@@ -248,7 +249,7 @@ def replay_env():
 
 
 #: fixtures that build a venv with pip (network on first use)
-VENV_FIXTURES = {"robomimic_env", "playback_env", "zarr2_env", "jpeg2k_writer"}
+VENV_FIXTURES = {"robomimic_env", "playback_env", "zarr2_env", "jpeg2k_writer", "lerobot04", "lerobot03"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -15,7 +15,7 @@ No simulator is needed. Checks, per demo:
 
 and for the file: ``provenance`` (``data.attrs["mirrorgen"]`` with the keys the twin must carry).
 With a source file: ``source_digest`` (the twin names exactly this source) and ``relations``
-(re-mirroring each source demo with :class:`mirrorgen.twin.TwinBuilder` gives the twin's
+(re-mirroring each source demo with :class:`mirrorgen.mirror.builder.TwinBuilder` gives the twin's
 arrays to 1e-6, integer/image arrays exactly, and the same ``model_file``).
 """
 from __future__ import annotations
