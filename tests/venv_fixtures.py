@@ -5,6 +5,8 @@
   the dataset scripts (tests/test_readers.py);
 * ``playback_env``: MimicGen's robomimic wheel layered over the main venv's robosuite and
   MuJoCo, for ``playback_dataset.py`` (tests/test_robomimic_playback.py);
+* ``lerobot04``, ``lerobot03``: lerobot's own dataset readers for the v3.0 and v2.1 exports
+  (tests/test_lerobot.py; the venvs are built by tests/lerobot_venv.py);
 * ``zarr2_env``: zarr 2.x, diffusion policy's reader (tests/test_zarr_store.py);
 * ``jpeg2k_writer``: mirrorgen with zarr 3 and imagecodecs (tests/test_zarr_store.py).
 """
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_venv import lerobot_env
 from venvs import Unavailable, cached_env, env_python, pip, run
 
 # -- robomimic 0.3.0 (reader) -------------------------------------------------------------------
@@ -185,3 +188,26 @@ def jpeg2k_writer(tmp_path_factory):
     if not info.get("imagecodecs") or not (info.get("zarr") or "").startswith("3."):
         pytest.skip(f"imagecodecs did not install next to zarr 3 ({info}); JPEG 2000 path untested")
     return info
+
+
+# -- lerobot readers -----------------------------------------------------------------------------
+
+def _lerobot_reader(name: str, version: str, tmp_path_factory) -> dict:
+    try:
+        info = lerobot_env(name, tmp_path_factory)
+    except Unavailable as exc:
+        pytest.skip(f"pip cannot install lerobot {version} for the reader tests (no network?): {exc}")
+    print(f"\nlerobot reader venv: {'cached' if info['cached'] else 'built'} "
+          f"(build took {info['install_seconds']} s): {info}")
+    assert info["lerobot"] == version, info
+    return info
+
+
+@pytest.fixture(scope="session")
+def lerobot04(tmp_path_factory):
+    return _lerobot_reader("lerobot04", "0.4.4", tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def lerobot03(tmp_path_factory):
+    return _lerobot_reader("lerobot03", "0.3.3", tmp_path_factory)

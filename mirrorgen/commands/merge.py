@@ -50,7 +50,8 @@ from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
 from mirrorgen.io.dataset import is_recentred_key
 from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, file_digest, json_attr
-from mirrorgen.io.zarr_store import ZarrEpisodeWriter, episode_arrays
+from mirrorgen.io.episode_stores import open_episode_stores
+from mirrorgen.io.zarr_store import episode_arrays
 from mirrorgen.progress import progress_bar
 
 log = logging.getLogger("mirrorgen")
@@ -355,22 +356,29 @@ def _write_masks(out: h5py.File, fs: h5py.File, plan: _Plan, options: MergeOptio
     return {key: int(mask[key].shape[0]) for key in mask}
 
 
-def _open_outputs(stack: contextlib.ExitStack, output: Path, zarr_target: Path | None, options: MergeOptions,
-                  image_codec: str, provenance: dict[str, Any]):
+def _open_outputs(stack: contextlib.ExitStack, fs: h5py.File, paths: tuple, options: MergeOptions,
+                  image_codec: str, provenance: dict[str, Any], lerobot_settings):
+    """The merged HDF5 file (open on its temporary), the zarr store and the LeRobot dataset
+    (None where not asked for). ``paths``: (source, twin, output, zarr, lerobot)."""
+    source, twin, output, zarr_target, lerobot_path = paths
     tmp = stack.enter_context(atomic_output(output, overwrite=options.overwrite))
-    store = None
-    if zarr_target is not None:
-        # entered after the HDF5 temporary: it is finalised first, and if that fails the
-        # HDF5 output is discarded too
-        store = stack.enter_context(ZarrEpisodeWriter(zarr_target, overwrite=options.overwrite,
-                                                      image_codec=image_codec, attrs=provenance))
-    return stack.enter_context(h5py.File(tmp, "w", track_order=True)), store
+    # entered after the HDF5 temporary: they are finalised first, and if that fails the HDF5
+    # output is discarded too
+    store, lerobot = open_episode_stores(stack, fs, zarr_path=zarr_target, image_codec=image_codec,
+                                         lerobot_path=lerobot_path, lerobot_settings=lerobot_settings,
+                                         overwrite=options.overwrite, provenance=provenance,
+                                         inputs=(source, twin, output, zarr_target))
+    return stack.enter_context(h5py.File(tmp, "w", track_order=True)), store, lerobot
 
 
 def merge_files(source: str | Path, twin: str | Path, output: str | Path, options: MergeOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
-                progress: bool = True) -> dict[str, Any]:
+                progress: bool = True, lerobot_path: str | Path | None = None,
+                lerobot_settings=None) -> dict[str, Any]:
     """Write SOURCE's demos and then TWIN's into ``output`` (atomically). Returns a summary.
+
+    With ``lerobot_path``, also write a LeRobot dataset from the merged file, each original
+    followed by its twin (:mod:`mirrorgen.io.lerobot.store`).
 
     With ``zarr_path``, also write the merged store from the merged file: every merged demo as
     one episode (``meta/episode_mirrored`` from its origin, ``meta/episode_source`` = the
@@ -390,7 +398,8 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
         plan = _Plan(names, _source_masks(fs, ft, names, source, twin), checked)
         _check_filter_keys(options, plan.s_masks, plan.n)
         provenance = _provenance(plan, fs, source, twin, options)
-        out, store = _open_outputs(stack, output, zarr_target, options, image_codec, provenance)
+        out, store, lerobot = _open_outputs(stack, fs, (source, twin, output, zarr_target, lerobot_path), options,
+                                            image_codec, provenance, lerobot_settings)
         copy_attrs(fs, out)
         data = out.create_group("data", track_order=True)
         total = 0
@@ -403,6 +412,10 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
                 lazy = {path: ds for path, ds in datasets(grp)}
                 store.add_episode({k: v[()] for k, v in episode_arrays(lazy).items()},
                                   mirrored=origin == MIRRORED, source=old)
+        if lerobot is not None:
+            for old in progress_bar(names, desc="lerobot", enabled=progress):
+                lerobot.add_demo(data[plan.original_name(old)], mirrored=False, source=old)
+                lerobot.add_demo(data[plan.mirrored_name(old)], mirrored=True, source=old)
         mask_sizes = _write_masks(out, fs, plan, options)
         copy_attrs(fs["data"], data, skip=("mirrorgen", "total"))
         data.attrs["total"] = total
@@ -410,4 +423,5 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
     n = plan.n
     return {"source": str(source), "twin": str(twin), "output": str(output), "originals": n, "mirrored": n,
             "demos": 2 * n, "steps": total, "masks": mask_sizes, "source_digest_checked": options.check_digest,
-            "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None}
+            "seconds": round(time.perf_counter() - t0, 3), "zarr": str(zarr_target) if zarr_target else None,
+            "lerobot": str(lerobot_path) if lerobot_path else None}

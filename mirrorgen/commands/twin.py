@@ -4,8 +4,8 @@ The twin has the input's schema exactly: the same groups, datasets (dtype, shape
 compression), attributes and demo names; only values change, each by its key's role
 (:mod:`mirrorgen.mirror.roles`). Demos stream one at a time (memory bounded by the largest
 demo); the output is written beside the target and renamed into place
-(:mod:`mirrorgen.io.atomic`). ``--zarr`` adds the merged store, ``--centred-source`` the
-source with ``--centre``'d images.
+(:mod:`mirrorgen.io.atomic`). ``--zarr`` adds the merged store, ``--lerobot`` a LeRobot
+dataset of originals and twins, ``--centred-source`` the source with ``--centre``'d images.
 """
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
 from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, write_demo
+from mirrorgen.io.episode_stores import open_episode_stores
 from mirrorgen.io.zarr_store import ZarrEpisodeWriter, episode_arrays
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.mirror.workers import Packing, centred_attrs, mirrored_demos
@@ -51,8 +52,19 @@ class _Outputs:
     """Where each mirrored demo goes: the twin, and optionally the centred source and the zarr store."""
 
     def __init__(self, f: h5py.File, data: h5py.Group, centred: h5py.Group | None,
-                 store: ZarrEpisodeWriter | None, packed: bool):
+                 store: ZarrEpisodeWriter | None, lerobot, packed: bool):
         self.f, self.data, self.centred, self.store, self.packed = f, data, centred, store, packed
+        self.lerobot = lerobot
+
+    @property
+    def want_original(self) -> bool:
+        """Whether the workers must send back the source demo's arrays too."""
+        return self.store is not None or self.centred is not None or self.lerobot is not None
+
+    @property
+    def want_arrays(self) -> bool:
+        """Whether packed workers must send back the twin's arrays (beside its file image)."""
+        return self.store is not None or self.lerobot is not None
 
     def add(self, name: str, payload, attrs_or_arrays, original) -> int:
         """Write one demo as the workers delivered it; its number of steps."""
@@ -68,30 +80,39 @@ class _Outputs:
         if self.store is not None:
             self.store.add_episode(episode_arrays(original), mirrored=False, source=name)
             self.store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
+        if self.lerobot is not None:
+            self.lerobot.add_episode(original, model_file=src_grp.attrs.get("model_file"), mirrored=False, source=name)
+            self.lerobot.add_episode(arrays, model_file=self.data[name].attrs.get("model_file"), mirrored=True,
+                                     source=name)
         return int(src_grp["actions"].shape[0])
 
 
 def _open_outputs(stack, f, src: Path, dst: Path, options: MirrorOptions, provenance, zarr_path,
-                  image_codec: str, centred_source, packed: bool) -> _Outputs:
-    """Every output of the run, opened in the order they are published (zarr, centred, twin)."""
-    store = None
-    if zarr_path is not None:
-        store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=options.overwrite,
-                                                      image_codec=image_codec, attrs=provenance))
+                  image_codec: str, centred_source, packed: bool, lerobot_path, lerobot_settings) -> _Outputs:
+    """Every output of the run, opened in the order they are published (zarr, LeRobot,
+    centred, twin)."""
+    store, lerobot = open_episode_stores(stack, f, zarr_path=zarr_path, image_codec=image_codec,
+                                         lerobot_path=lerobot_path, lerobot_settings=lerobot_settings,
+                                         overwrite=options.overwrite, provenance=provenance,
+                                         inputs=(src, dst, zarr_path, centred_source))
     size = src.stat().st_size  # the twin has the input's schema and compression: about its size
     centred = None
     if centred_source is not None:
         centred = _open_hdf5_output(stack, centred_source, f, options, size)
     data = _open_hdf5_output(stack, dst, f, options, size)
-    return _Outputs(f, data, centred, store, packed)
+    return _Outputs(f, data, centred, store, lerobot, packed)
 
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
                 zarr_path: str | Path | None = None, image_codec: str = "blosc",
                 progress: bool = True, workers: int = 1,
                 centred_source: str | Path | None = None,
-                executor: str = "local", ray_address: str | None = None) -> dict[str, Any]:
+                executor: str = "local", ray_address: str | None = None,
+                lerobot_path: str | Path | None = None, lerobot_settings=None) -> dict[str, Any]:
     """Write the mirrored twin of ``src`` to ``dst`` (atomically). Returns a summary.
+
+    With ``lerobot_path``, also write originals and twins as one LeRobot dataset
+    (:mod:`mirrorgen.io.lerobot.store`, ``lerobot_settings`` a ``LeRobotSettings``).
 
     With ``zarr_path``, also write the merged store: for every demo its original and then its
     twin, as consecutive episodes (``meta/episode_mirrored``, ``meta/episode_source``).
@@ -111,10 +132,9 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         builder.plan(f)
         provenance = builder.provenance(f)
         outputs = _open_outputs(stack, f, src, dst, options, provenance, zarr_path, image_codec,
-                                centred_source, packed)
-        want_original = outputs.store is not None or outputs.centred is not None
-        packing = Packing(centred=outputs.centred is not None, arrays=outputs.store is not None) if packed else None
-        demos = mirrored_demos(builder, f, workers, want_original=want_original, executor=executor,
+                                centred_source, packed, lerobot_path, lerobot_settings)
+        packing = Packing(centred=outputs.centred is not None, arrays=outputs.want_arrays) if packed else None
+        demos = mirrored_demos(builder, f, workers, want_original=outputs.want_original, executor=executor,
                                ray_address=ray_address, packing=packing)
         for demo in progress_bar(demos, desc="mirror", total=len(builder.names), enabled=progress):
             steps += outputs.add(*demo)
@@ -125,4 +145,5 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
             "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
             "camera_check": provenance["camera_check"], "plane": provenance["plane"],
             "zarr": str(zarr_path) if zarr_path else None,
+            "lerobot": str(lerobot_path) if lerobot_path else None,
             "centred_source": str(centred_source) if centred_source else None}

@@ -169,6 +169,53 @@ def _publish(tmp: Path, target: Path, *, overwrite: bool, directory: bool) -> No
     _remove(tmp)
 
 
+class AtomicWriter:
+    """A writer whose output appears whole or not at all: ``with`` publishes it (:meth:`close`)
+    on success and discards it (:meth:`abort`) on an error. Subclasses keep their temporaries on
+    ``self._stack`` (an ExitStack whose :func:`atomic_output` renames into place when it closes
+    cleanly), set ``self._closed = False``, call :meth:`_unwind` when ``__init__`` fails, and
+    define ``_finish()`` (write what is left) and ``_abort_error()``."""
+
+    def _discard(self) -> None:
+        """Close what :meth:`abort` must close before the temporaries go (nothing by default)."""
+
+    def close(self) -> None:
+        """Finish and publish the output (once); on a failure, discard it and raise."""
+        if self._closed:
+            return
+        try:
+            self._finish()
+        except BaseException as exc:
+            self.abort(exc)
+            raise
+        self._closed = True
+        self._stack.close()
+
+    def abort(self, exc: BaseException | None = None) -> None:
+        """Discard everything written; the target is left as it was."""
+        if self._closed:
+            return
+        self._closed = True
+        self._discard()
+        exc = exc if exc is not None else self._abort_error()
+        # atomic_output removes its temporary when the exception is thrown into it.
+        self._stack.__exit__(type(exc), exc, exc.__traceback__)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort(exc)
+
+    def _unwind(self, exc: BaseException) -> None:
+        """Undo a half-built writer: its temporaries go, nothing is published."""
+        self._closed = True
+        self._stack.__exit__(type(exc), exc, exc.__traceback__)
+
+
 def same_path(a: Path, b: Path) -> bool:
     """Whether two paths name one file (the same path, or a hard or symbolic link to it)."""
     a, b = Path(a), Path(b)

@@ -73,7 +73,7 @@ import numpy as np
 import zarr
 
 from mirrorgen.io.dataset import RECENTRED_KEYS
-from mirrorgen.io.atomic import TMP_MARK, atomic_output, current_umask
+from mirrorgen.io.atomic import TMP_MARK, AtomicWriter, atomic_output, current_umask
 from mirrorgen.errors import MirrorgenError
 
 __all__ = ["ZarrEpisodeWriter", "read_episode", "store_summary", "IMAGE_CODECS", "JPEG2K_LEVEL"]
@@ -183,7 +183,7 @@ class _Spec:
         return f"{'uint8 image' if self.image else 'float32'} ({shape})"
 
 
-class ZarrEpisodeWriter:
+class ZarrEpisodeWriter(AtomicWriter):
     """Append episodes to a new ReplayBuffer-layout zarr v2 store; see the module docstring.
 
     ``target_path``: directory store (``*.zarr``) or, if the name ends in ``.zip``, a zip store.
@@ -243,19 +243,8 @@ class ZarrEpisodeWriter:
             self._data = self._root.require_group("data")
             self._meta = self._root.require_group("meta")
         except BaseException as exc:
-            self._closed = True
-            self._stack.__exit__(type(exc), exc, exc.__traceback__)
+            self._unwind(exc)
             raise
-
-    # -- context manager -------------------------------------------------------------------
-    def __enter__(self) -> "ZarrEpisodeWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort(exc)
 
     @property
     def n_episodes(self) -> int:
@@ -392,36 +381,22 @@ class ZarrEpisodeWriter:
         spec.pending_rows = rest.shape[0]
 
     # -- finishing -------------------------------------------------------------------------
-    def close(self) -> None:
-        """Write ``meta/*``, pack the zip if asked for, and move the store into place."""
-        if self._closed:
-            return
-        try:
-            for spec in self._specs.values():
-                self._flush(spec, final=True)
-            n = len(self._ends)
-            self._meta_array("episode_ends", np.asarray(self._ends, dtype=np.int64))
-            self._meta_array("episode_mirrored", np.asarray(self._mirrored, dtype=bool))
-            width = max([1, *map(len, self._sources)])
-            self._meta_array("episode_source", np.asarray(self._sources, dtype=f"<U{width}").reshape(n))
-            if self.zip:
-                _zip_directory(self._dir, self._zip_tmp)
-            else:
-                os.chmod(self._dir, 0o777 & ~current_umask())  # mkdtemp made it private
-        except BaseException as exc:
-            self.abort(exc)
-            raise
-        self._closed = True
-        self._stack.close()
+    def _finish(self) -> None:
+        """Write ``meta/*`` and pack the zip if asked for (:meth:`close` moves the store into place)."""
+        for spec in self._specs.values():
+            self._flush(spec, final=True)
+        n = len(self._ends)
+        self._meta_array("episode_ends", np.asarray(self._ends, dtype=np.int64))
+        self._meta_array("episode_mirrored", np.asarray(self._mirrored, dtype=bool))
+        width = max([1, *map(len, self._sources)])
+        self._meta_array("episode_source", np.asarray(self._sources, dtype=f"<U{width}").reshape(n))
+        if self.zip:
+            _zip_directory(self._dir, self._zip_tmp)
+        else:
+            os.chmod(self._dir, 0o777 & ~current_umask())  # mkdtemp made it private
 
-    def abort(self, exc: BaseException | None = None) -> None:
-        """Discard everything written; the target is left as it was."""
-        if self._closed:
-            return
-        self._closed = True
-        exc = exc if exc is not None else MirrorgenError("zarr store aborted", file=self._file)
-        # atomic_output removes its temporary when the exception is thrown into it.
-        self._stack.__exit__(type(exc), exc, exc.__traceback__)
+    def _abort_error(self) -> MirrorgenError:
+        return MirrorgenError("zarr store aborted", file=self._file)
 
     def _meta_array(self, name: str, values: np.ndarray) -> None:
         array = self._meta.create_array(
