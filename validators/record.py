@@ -18,7 +18,7 @@ as robomimic stores them.
 Open-loop playback (fresh env, ``reset_from_xml_string(edit_model_xml(model_file))``, set ``states[0]``,
 step ``actions``) reproduces the recorded trajectory: the recorder gives the OSC controller
 the internal state a deterministic reset from XML gives it
-(:func:`_align_controller_with_xml_reset`).
+(:func:`align_controller_with_xml_reset`).
 """
 from __future__ import annotations
 
@@ -60,9 +60,10 @@ MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400}
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
 #: +x, so y > 0 is the robot's left.
 SIDE_Y_RANGES = {
-    "Lift": {  # default UniformRandomSampler y_range (-0.03, 0.03)
-        "left": {"ObjectSampler": (0.005, 0.03)},
-        "right": {"ObjectSampler": (-0.03, -0.005)},
+    "Lift": {  # default UniformRandomSampler y_range (-0.03, 0.03): a side of it is 1-6 cm from the
+        # other, too close for a policy to need the other side's demos; a clear side instead
+        "left": {"ObjectSampler": (0.08, 0.18)},
+        "right": {"ObjectSampler": (-0.18, -0.08)},
     },
     "Stack": {  # default (-0.08, 0.08), both cubes in one sampler
         "left": {"ObjectSampler": (0.01, 0.08)},
@@ -114,7 +115,7 @@ def apply_side(env, task: str, side: str) -> dict:
             for name, s in samplers.items()}
 
 
-def _align_controller_with_xml_reset(env) -> None:
+def align_controller_with_xml_reset(env) -> None:
     """Give the arm controller the internal state a replay from XML would give it.
 
     robosuite's OSC controller keeps two things that are not part of the sim state:
@@ -354,7 +355,7 @@ def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list
         env.reset()
     except RandomizationError:  # placement sampler gave up: count as a failed attempt
         return None
-    _align_controller_with_xml_reset(env)
+    align_controller_with_xml_reset(env)
     policy = make_policy(task, env, rng=np.random.default_rng(a_seed))
     policy.reset()
     states, actions, ok = _rollout(env, policy, MAX_STEPS[task], post_success_steps)
