@@ -191,7 +191,11 @@ def _mutate_h5(path: Path, data) -> str:
         x = ds[()]
         if op == "value" and x.ndim >= 1 and x.size:
             idx = tuple(data.draw(st.integers(0, s - 1)) for s in x.shape)
-            x = np.array(x, dtype=float) if x.dtype.kind == "S" else x
+            if x.dtype.kind == "S":  # numbers stored as text become numbers; names (masks) stay text
+                try:
+                    x = np.array(x, dtype=float)
+                except ValueError:
+                    pass
             try:
                 x[idx] = data.draw(FLOATS, label="value")
             except (OverflowError, ValueError):

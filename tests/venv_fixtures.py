@@ -124,7 +124,10 @@ def playback_env(tmp_path_factory):
     for name in LAYERED:       # from the main venv, not shadowed by a copy of the playback venv's
         assert files[name].startswith(str(layer) + os.sep), (name, files[name])
         assert name not in info["own_dists"], (name, info["own_dists"])
-    for name in ("robomimic", "torch"):
+    # torch from this venv, unless the main venv has the CPU build itself (the bench extra): then
+    # pip keeps the main venv's (the layer is on sys.path), which is the same build
+    own = ("robomimic",) if dict(layer_dists).get("torch", "").startswith("2.13.0") else ("robomimic", "torch")
+    for name in own:
         assert files[name].startswith(info["own_site"] + os.sep), (name, files[name])
     return info
 
