@@ -22,9 +22,9 @@ import numpy as np
 
 
 def export(src: str, out: str) -> None:
-    from mirrorgen import dataset
-    from mirrorgen.lerobot_features import LeRobotSettings
-    from mirrorgen.lerobot_store import open_lerobot
+    from mirrorgen.io import dataset
+    from mirrorgen.io.lerobot.features import LeRobotSettings
+    from mirrorgen.io.lerobot.store import open_lerobot
 
     with dataset.open_dataset(src) as f, open_lerobot(out, f, LeRobotSettings(), overwrite=False,
                                                       provenance={}) as writer:
@@ -37,7 +37,7 @@ def floor(src: str, out: str) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from mirrorgen.lerobot_video import VideoSettings
+    from mirrorgen.io.lerobot.video import VideoSettings
 
     settings = VideoSettings()
     root = Path(out)

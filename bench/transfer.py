@@ -264,7 +264,7 @@ def reflect_pose(qpos7: np.ndarray) -> np.ndarray:
 
 def arm_mirror(env) -> tuple[np.ndarray, np.ndarray]:
     """(q_ref, signs) of the arm's joint mirror map about y = 0, from its axes at ``init_qpos``."""
-    from mirrorgen.joints import joint_mirror_signs
+    from mirrorgen.geometry.joints import joint_mirror_signs
 
     robot, sim = env.robots[0], env.sim
     saved = sim.get_state().flatten()
@@ -280,7 +280,7 @@ def arm_mirror(env) -> tuple[np.ndarray, np.ndarray]:
 
 def mirror_placement(p: dict, q_ref: np.ndarray, signs: np.ndarray) -> dict:
     """The mirror image of a placement: arm by its joint map, fingers swapped, objects reflected."""
-    from mirrorgen.joints import mirror_joint_positions, mirror_parallel_gripper
+    from mirrorgen.geometry.joints import mirror_joint_positions, mirror_parallel_gripper
 
     return {"arm": mirror_joint_positions(p["arm"], q_ref, signs),
             "gripper": mirror_parallel_gripper(p["gripper"]),
@@ -294,7 +294,7 @@ def start(env, p: dict) -> dict:
     ``init_qpos``), so episodes start as the demos did. Raises if robosuite's own object
     observables do not read the placement back.
     """
-    from mirrorgen.validators.record import _align_controller_with_xml_reset
+    from mirrorgen.validators.record import align_controller_with_xml_reset
 
     env.reset()
     robot, sim = env.robots[0], env.sim
@@ -304,7 +304,7 @@ def start(env, p: dict) -> dict:
         sim.data.set_joint_qpos(j, q)
     sim.data.qvel[:] = 0.0
     sim.forward()
-    _align_controller_with_xml_reset(env)
+    align_controller_with_xml_reset(env)
     obs = env._get_observations(force_update=True)
     for j, q in p["objects"].items():
         body = sim.model.body(sim.model.jnt_bodyid[sim.model.joint_name2id(j)]).name

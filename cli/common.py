@@ -1,6 +1,6 @@
 """Shared pieces of the click commands: error reporting, exit codes, logging, JSON output.
 
-Exit codes (documented in the README): 0 success, 1 error in the data or the run,
+Exit codes (documented in docs/commands.md): 0 success, 1 error in the data or the run,
 2 usage error, 3 validation below the requested success rate.
 """
 from __future__ import annotations
@@ -54,6 +54,15 @@ def verbosity_options(func: Callable) -> Callable:
     return func
 
 
+def report_options(json_help: str) -> Callable[[Callable], Callable]:
+    """``--json`` (with ``json_help``), ``-q``/``-v`` and one-line errors, in that order."""
+    def decorate(func: Callable) -> Callable:
+        func = handle_errors(func)
+        func = verbosity_options(func)
+        return click.option("--json", "as_json", is_flag=True, help=json_help)(func)
+    return decorate
+
+
 def zarr_options(func: Callable) -> Callable:
     """``--zarr`` and ``--image-codec``: the merged store that `mirror` and `merge` can write."""
     func = click.option("--image-codec", type=click.Choice(["blosc", "jpeg2k"]), default="blosc",
@@ -83,8 +92,8 @@ def lerobot_options(func: Callable) -> Callable:
                 raise click.UsageError(f"--{given[0].replace('_', '-')} needs --lerobot DIR")
             kwargs["lerobot_settings"] = None
             return func(*args, **kwargs)
-        from mirrorgen.lerobot_features import DEFAULT_STATE, LeRobotSettings
-        from mirrorgen.lerobot_video import VideoSettings
+        from mirrorgen.io.lerobot.features import DEFAULT_STATE, LeRobotSettings
+        from mirrorgen.io.lerobot.video import VideoSettings
 
         state = tuple(k.strip() for k in values["lerobot_state"].split(",")) if values["lerobot_state"] else DEFAULT_STATE
         kwargs["lerobot_settings"] = LeRobotSettings(

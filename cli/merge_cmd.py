@@ -52,7 +52,7 @@ def merge_command(source, twin, output, zarr_path, image_codec, lerobot_path, le
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --filter-key few=50,10 --zarr merged.zarr
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --lerobot lerobot_dataset/
     """
-    from mirrorgen.merge import MergeOptions, merge_files, parse_filter_key
+    from mirrorgen.commands.merge import MergeOptions, merge_files, parse_filter_key
 
     setup_logging(verbose, quiet)
     if lerobot_settings is not None:

@@ -51,7 +51,7 @@ def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot
       mirrorgen mirror demo.hdf5 twin.hdf5 --lerobot lerobot_dataset/
       mirrorgen mirror demo.hdf5 twin.hdf5 --drop obs/robot0_proprio-state
     """
-    from mirrorgen.twin import MirrorOptions, mirror_file
+    from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
     setup_logging(verbose, quiet)
     if lerobot_settings is not None:

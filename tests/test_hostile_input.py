@@ -90,7 +90,7 @@ def assert_bounded(r: Run) -> None:
 
 
 def assert_complete_twin(out: Path, src: Path, zarr: Path | None = None) -> None:
-    from mirrorgen import dataset
+    from mirrorgen.io import dataset
 
     with h5py.File(src, "r") as s:
         n = len(dataset.demo_names(s))
@@ -101,7 +101,7 @@ def assert_complete_twin(out: Path, src: Path, zarr: Path | None = None) -> None
         for d in names:
             f[f"data/{d}/actions"][()]
     if zarr is not None:
-        from mirrorgen.zarr_store import store_summary
+        from mirrorgen.io.zarr_store import store_summary
 
         summary = store_summary(zarr)
         assert summary["n_episodes"] == 2 * n and summary["n_mirrored"] == n
@@ -191,7 +191,11 @@ def _mutate_h5(path: Path, data) -> str:
         x = ds[()]
         if op == "value" and x.ndim >= 1 and x.size:
             idx = tuple(data.draw(st.integers(0, s - 1)) for s in x.shape)
-            x = np.array(x, dtype=float) if x.dtype.kind == "S" else x
+            if x.dtype.kind == "S":  # numbers stored as text become numbers; names (masks) stay text
+                try:
+                    x = np.array(x, dtype=float)
+                except ValueError:
+                    pass
             try:
                 x[idx] = data.draw(FLOATS, label="value")
             except (OverflowError, ValueError):

@@ -25,8 +25,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from lerobot_venv import lerobot_env  # noqa: E402
-from venvs import Unavailable, run  # noqa: E402
+from venvs import run  # noqa: E402
 
 pytestmark = pytest.mark.sim
 READER = Path(__file__).with_name("lerobot_reader.py")
@@ -35,27 +34,6 @@ MIN_PSNR_DB = 38.0
 #: the image cases name their tasks, the twins' differently; the lowdim cases use the env name
 TASKS = ("stack the red cube on the green cube", "stack the red cube on the green cube, mirrored")
 TASKS_OPTIONS = ("--lerobot-task", TASKS[0], "--lerobot-task-mirrored", TASKS[1])
-
-
-def _reader(name: str, version: str, tmp_path_factory) -> dict:
-    try:
-        info = lerobot_env(name, tmp_path_factory)
-    except Unavailable as exc:
-        pytest.skip(f"pip cannot install lerobot {version} for the reader tests (no network?): {exc}")
-    print(f"\nlerobot reader venv: {'cached' if info['cached'] else 'built'} "
-          f"(build took {info['install_seconds']} s): {info}")
-    assert info["lerobot"] == version, info
-    return info
-
-
-@pytest.fixture(scope="session")
-def lerobot04(tmp_path_factory):
-    return _reader("lerobot04", "0.4.4", tmp_path_factory)
-
-
-@pytest.fixture(scope="session")
-def lerobot03(tmp_path_factory):
-    return _reader("lerobot03", "0.3.3", tmp_path_factory)
 
 
 #: (recording fixture, layout): the v3.0 cases read by lerobot 0.4.4, v2.1 by lerobot 0.3.3

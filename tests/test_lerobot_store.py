@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mirrorgen.atomic import TMP_MARK
+from mirrorgen.io.atomic import TMP_MARK
 
 pytestmark = pytest.mark.sim
 pa = pytest.importorskip("pyarrow")

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from mirrorgen.errors import MirrorgenError, UsageError
-from mirrorgen.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
-from mirrorgen.twin import file_digest, mirror_file
+from mirrorgen.commands.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
+from mirrorgen.commands.twin import mirror_file
+from mirrorgen.io.hdf5 import file_digest
 
 sim = pytest.mark.sim
 
@@ -23,16 +24,14 @@ sim = pytest.mark.sim
 # ---------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def pairs(request, tmp_path_factory):
-    """fixture name -> (source, twin, merged), each made once per module."""
+def pairs(twins, tmp_path_factory):
+    """fixture name -> (source, twin, merged): the session's shared twin, merged once per module."""
     cache: dict[str, tuple[Path, Path, Path]] = {}
 
     def get(name: str):
         if name not in cache:
-            src = request.getfixturevalue(name)
-            d = tmp_path_factory.mktemp(f"merge_{name}")
-            twin, merged = d / "twin.hdf5", d / "merged.hdf5"
-            mirror_file(src, twin, progress=False)
+            src, twin = twins.twin(name)
+            merged = tmp_path_factory.mktemp(f"merge_{name}") / "merged.hdf5"
             merge_files(src, twin, merged, progress=False)
             cache[name] = (src, twin, merged)
         return cache[name]
@@ -298,7 +297,7 @@ def test_inputs_are_never_written(pairs, tmp_path):
 
 @sim
 def test_zarr_from_the_merged_file(pairs, tmp_path):
-    from mirrorgen.zarr_store import read_episode, store_summary
+    from mirrorgen.io.zarr_store import read_episode, store_summary
 
     src, twin, _ = pairs("stack_images")
     out, store = tmp_path / "m.hdf5", tmp_path / "m.zarr"
@@ -367,8 +366,8 @@ def test_cli_help_documents_subsets():
 def test_recentred_twin_merges_with_the_originals_recentred_keys(stack_lowdim, tmp_path):
     """A ``--recentre`` twin merges: the originals get the re-centred keys, equal to what ``mirror --zarr`` computes from the originals' own poses, so every merged demo
     has the same keys, as robomimic requires. (The store holds float32: compared to 1e-6.)"""
-    from mirrorgen.twin import MirrorOptions
-    from mirrorgen.zarr_store import read_episode
+    from mirrorgen.commands.twin import MirrorOptions
+    from mirrorgen.io.zarr_store import read_episode
 
     twin, store, merged = tmp_path / "twin.hdf5", tmp_path / "m.zarr", tmp_path / "merged.hdf5"
     mirror_file(stack_lowdim, twin, MirrorOptions(recentre=True), zarr_path=store, progress=False)

@@ -1,0 +1,27 @@
+"""The episode stores ``mirror`` and ``merge`` can write beside their HDF5 output: the zarr store
+(``--zarr``) and the LeRobot dataset (``--lerobot``), each an :class:`~mirrorgen.io.atomic.AtomicWriter`."""
+from __future__ import annotations
+
+import contextlib
+from typing import Any, Mapping
+
+from mirrorgen.io.zarr_store import ZarrEpisodeWriter
+
+
+def open_episode_stores(stack: contextlib.ExitStack, f, *, zarr_path, image_codec: str, lerobot_path,
+                        lerobot_settings, overwrite: bool, provenance: Mapping[str, Any], inputs: tuple):
+    """(zarr store, LeRobot dataset), None where not asked for, entered on ``stack`` in that
+    order (so they are published in the reverse order, before any output entered earlier).
+    ``f`` is the open input the LeRobot features are planned from; ``inputs`` the paths the
+    LeRobot dataset must not overwrite."""
+    store = lerobot = None
+    if zarr_path is not None:
+        store = stack.enter_context(ZarrEpisodeWriter(zarr_path, overwrite=overwrite, image_codec=image_codec,
+                                                      attrs=provenance))
+    if lerobot_path is not None:
+        from mirrorgen.io.lerobot.features import LeRobotSettings
+        from mirrorgen.io.lerobot.store import open_lerobot
+
+        lerobot = stack.enter_context(open_lerobot(lerobot_path, f, lerobot_settings or LeRobotSettings(),
+                                                   overwrite=overwrite, provenance=provenance, inputs=inputs))
+    return store, lerobot

@@ -1,0 +1,635 @@
+"""What in a MuJoCo scene has to be mirrored, and how, read from the dataset's ``model_file``.
+
+Everything is read from the kinematic model of ``model_file`` (:mod:`mirrorgen.scene.mjcf`: no
+asset files, no robosuite import; the core runs without the simulator extra).
+
+:class:`SceneModel` sorts the scene into
+
+* the robot subtree (body ``<robot_prefix>base`` and everything below it, mount included):
+  arm joints (hinge/slide named ``robot_prefix*``) mirrored by the joint map about the robot's
+  symmetric reference configuration ``q_ref``, ``q* = q_ref + s (q - q_ref)``, and gripper
+  finger joints (``gripper_prefix*``, a parallel pair sliding along the mirror normal);
+* free-joint objects (top-level bodies with a ``free`` joint), mirrored as rigid bodies:
+  position ``P(p)``, orientation ``R* = S R C_obj`` where ``C_obj = I - 2 m m^T`` is a mirror
+  symmetry of the object's own geometry (local normal ``m``);
+* fixed scene bodies (top-level bodies without joints, outside the robot) that are *not*
+  symmetric in place (e.g. NutAssembly's pegs): their XML pose is reflected the same way by
+  :func:`mirrorgen.scene.states.mirror_model_xml`; fixed bodies that already map onto themselves
+  (the table) are left alone;
+* anything else with degrees of freedom is *uncovered*: :func:`mirrorgen.scene.states.mirror_states`
+  refuses such scenes instead of guessing.
+
+Symmetry of a body's geoms is decided by :mod:`mirrorgen.scene.symmetry`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.joints import joint_mirror_signs
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
+from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
+                                  robot_name_from_meshes)
+from mirrorgen.scene.symmetry import (Geom, axes_str, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
+                                      points_map, same_geom)
+
+__all__ = [
+    "KNOWN_INIT_QPOS",
+    "ArmJoint",
+    "GripperJoints",
+    "FreeObject",
+    "FixedBody",
+    "SceneModel",
+]
+
+#: ``init_qpos`` of robosuite 1.4.1's single-arm robot models (the reset configuration, and
+#: the nullspace target of its OSC controller). Keyed by robosuite's model class name.
+#: Only configurations that are mirror-symmetric can serve as ``q_ref``;
+#: :meth:`SceneModel.check_robot_symmetry` tells.
+KNOWN_INIT_QPOS: dict[str, tuple[float, ...]] = {
+    "Panda": (0.0, np.pi / 16.0, 0.0, -np.pi / 2.0 - np.pi / 3.0, 0.0, np.pi - 0.2, np.pi / 4.0),
+    "Sawyer": (0.0, -1.18, 0.0, 2.18, 0.0, 0.57, -1.57),
+    "IIWA": (0.0, 0.650, 0.0, -1.890, 0.0, 0.600, 0.0),
+    "Jaco": (3.192, 3.680, -0.000, 1.170, 0.050, 3.760, 3.142),
+    "Kinova3": (0.0, 0.650, 0.0, 1.890, 0.0, 0.600, -np.pi / 2.0),
+    "UR5e": (-0.470, -1.735, 2.480, -2.275, -1.590, -1.991),
+}
+
+
+# ---------------------------------------------------------------------------------------
+# Records
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ArmJoint:
+    """An arm joint and its world axis / anchor at ``q_ref``; ``sign`` is its mirror sign."""
+
+    name: str
+    kind: str            # "hinge" or "slide"
+    joint_id: int
+    qpos_adr: int
+    qvel_adr: int
+    axis_world: np.ndarray
+    anchor_world: np.ndarray
+    sign: int
+    range: tuple[float, float] | None = None            # joint limits, None if unlimited
+    mirrored_range: tuple[float, float] | None = None   # image of the range under the joint map
+
+    @property
+    def safe_range(self) -> tuple[float, float] | None:
+        """The part of the range whose mirror image is inside the range too: a state outside it
+        (or at its ends) has the original or its twin against a limit the other is not against."""
+        if self.range is None:
+            return None
+        lo, hi = self.range
+        mlo, mhi = self.mirrored_range
+        return (max(lo, mlo), min(hi, mhi))
+
+    @property
+    def limits_symmetric(self) -> bool:
+        if self.range is None:
+            return True
+        return bool(np.allclose(self.range, self.mirrored_range, rtol=0, atol=1e-6))
+
+
+@dataclass(frozen=True, eq=False)
+class GripperJoints:
+    """A parallel two-finger gripper: ``q1* = k q2``, ``q2* = k q1`` (Panda: ``k = -1``).
+
+    ``k = -(a1 . a2)`` for finger slide axes ``a1``, ``a2`` along the mirror normal: the mirror
+    exchanges the fingers, and a displacement along the normal changes sign.
+    """
+
+    names: tuple[str, str]
+    qpos_adr: tuple[int, int]
+    qvel_adr: tuple[int, int]
+    k: int
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class MovedBody:
+    """A body the mirror moves: its geoms and the reflections that map them onto themselves.
+
+    ``geoms`` are in the body frame (welded child bodies included). ``symmetry_axes`` are the
+    local unit normals ``m`` (among the body's x, y, z axes) whose reflection
+    ``C = I - 2 m m^T`` maps the geom set onto itself; ``preferred_axes`` is the subset that
+    also fixes the origins of the body's sites and child bodies (what task code reads), or all
+    of them when no axis does. Empty means chiral.
+    """
+
+    body: str
+    body_id: int
+    geoms: tuple[Geom, ...]
+    symmetry_axes: tuple[np.ndarray, ...]
+    preferred_axes: tuple[np.ndarray, ...]
+    chiral_reason: str | None = None
+
+    @property
+    def chiral(self) -> bool:
+        return not self.symmetry_axes
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class FreeObject(MovedBody):
+    """A free-joint body (an object the robot moves)."""
+
+    joint: str
+    qpos_adr: int        # 7 values: position (3), quaternion wxyz (4)
+    qvel_adr: int        # 6 values: linear velocity (world frame), angular velocity (body frame)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class FixedBody(MovedBody):
+    """A top-level body without joints that the mirror moves (not symmetric in place);
+    ``pos`` and ``quat_wxyz`` are its pose in the world (its parent)."""
+
+    pos: np.ndarray
+    quat_wxyz: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class RobotSymmetryCheck:
+    """Result of :meth:`SceneModel.check_robot_symmetry` (metres / degrees)."""
+
+    samples: int
+    max_body_pos_err: float
+    max_site_pos_err: float
+    max_site_rot_err_deg: float
+
+
+# ---------------------------------------------------------------------------------------
+# Reading the scene: one step per method of _SceneReader
+# ---------------------------------------------------------------------------------------
+
+_JOINT_KIND = {int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
+               int(mujoco.mjtJoint.mjJNT_BALL): "ball", int(mujoco.mjtJoint.mjJNT_FREE): "free"}
+_J = mujoco.mjtObj.mjOBJ_JOINT
+_B = mujoco.mjtObj.mjOBJ_BODY
+
+
+class _SceneReader:
+    """The steps of :meth:`SceneModel.from_xml`, sharing the compiled model and, once
+    :meth:`at_reference` ran, its kinematics at ``q_ref``."""
+
+    def __init__(self, xml_string: str, robot_prefix: str, gripper_prefix: str, mount_prefix: str,
+                 axis_atol: float, sym_atol: float, symmetry_geoms: str):
+        if symmetry_geoms not in ("all", "collision"):
+            raise MirrorgenError(f"symmetry_geoms must be 'all' or 'collision', got {symmetry_geoms!r}")
+        self.model = kinematic_model(xml_string)
+        self.mesh_of = mesh_names_by_geom(xml_string)
+        self.robot_prefix, self.gripper_prefix, self.mount_prefix = robot_prefix, gripper_prefix, mount_prefix
+        self.axis_atol, self.sym_atol, self.symmetry_geoms = axis_atol, sym_atol, symmetry_geoms
+        self.warnings: list[str] = []
+        self.uncovered: list[tuple[str, str]] = []
+        self.root_name = f"{robot_prefix}base"
+        self.root_id = mujoco.mj_name2id(self.model, _B, self.root_name)
+        if self.root_id < 0:
+            raise MirrorgenError(f"no robot base body {self.root_name!r} in the model XML", key="model_file",
+                                 hint="pass robot_prefix= matching the robot's body names")
+        self.parent = self.model.body_parentid
+        self.robot_ids = self._robot_bodies()
+
+    # -- the body tree -------------------------------------------------------------------------
+    def top_of(self, b: int) -> int:
+        """The top-level body (a child of the worldbody) above body ``b``."""
+        while self.parent[b] != 0:
+            b = int(self.parent[b])
+        return b
+
+    def _in_subtree(self, b: int, r: int) -> bool:
+        while b != 0:
+            if b == r:
+                return True
+            b = int(self.parent[b])
+        return False
+
+    def _robot_bodies(self) -> set[int]:
+        """The robot's bodies: below its base, or in a top-level robot/gripper/mount subtree."""
+        out = set()
+        prefixes = (self.robot_prefix, self.gripper_prefix) + ((self.mount_prefix,) if self.mount_prefix else ())
+        for b in range(1, self.model.nbody):
+            nm = mj_name(self.model, _B, self.top_of(b)) or ""
+            if self._in_subtree(b, self.root_id) or nm.startswith(prefixes):
+                out.add(b)
+        return out
+
+    # -- joints --------------------------------------------------------------------------------
+    def classify_joints(self) -> tuple[list[int], list[int], list[int]]:
+        """Arm, gripper and free-object joint ids; every other joint is recorded as uncovered."""
+        m, arm, grip, free = self.model, [], [], []
+        for j in range(m.njnt):
+            name = mj_name(m, _J, j) or f"<unnamed joint {j}>"
+            b = int(m.jnt_bodyid[j])
+            kind = _JOINT_KIND[int(m.jnt_type[j])]
+            if b in self.robot_ids:
+                if name.startswith(self.gripper_prefix):
+                    grip.append(j)
+                elif name.startswith(self.robot_prefix) and kind in ("hinge", "slide"):
+                    arm.append(j)
+                else:
+                    self.uncovered.append((name, f"{kind} joint in the robot subtree that is neither an arm "
+                                                 f"joint ({self.robot_prefix}*, hinge/slide) nor a gripper joint "
+                                                 f"({self.gripper_prefix}*)"))
+            elif kind == "free" and self.parent[b] == 0:
+                free.append(j)
+            else:
+                body = mj_name(m, _B, b) or f"<body {b}>"
+                self.uncovered.append((name, f"{kind} joint of scene body {body!r}: articulated scene objects "
+                                             "are not mirrored (only free-joint objects and fixed bodies are)"))
+        return arm, grip, free
+
+    def resolve_q_ref(self, q_ref, robot_name: str | None, arm_ids: list[int]) -> np.ndarray:
+        """``q_ref`` as given, else the known ``init_qpos`` of the robot model; one per arm joint."""
+        if q_ref is None:
+            if robot_name not in KNOWN_INIT_QPOS:
+                raise MirrorgenError(
+                    f"unknown robot model {robot_name!r}: cannot pick the reference configuration q_ref",
+                    key="model_file", hint="pass q_ref= (the robot's symmetric init_qpos); known: "
+                    + ", ".join(KNOWN_INIT_QPOS))
+            q_ref = KNOWN_INIT_QPOS[robot_name]
+        q_ref = np.array(q_ref, dtype=np.float64).reshape(-1)
+        if q_ref.shape[0] != len(arm_ids):
+            names = [mj_name(self.model, _J, j) for j in arm_ids]
+            raise MirrorgenError(f"q_ref has {q_ref.shape[0]} values but the robot has {len(arm_ids)} "
+                                 f"arm joints ({', '.join(map(str, names))})", key="q_ref")
+        q_ref.setflags(write=False)
+        return q_ref
+
+    def at_reference(self, q_ref: np.ndarray, arm_ids: list[int]) -> Plane:
+        """Kinematics with the arm at ``q_ref``; the robot's sagittal plane (through its base,
+        normal along the base's y axis)."""
+        m = self.model
+        self.data = data = mujoco.MjData(m)
+        data.qpos[:] = m.qpos0
+        for j, v in zip(arm_ids, q_ref):
+            data.qpos[m.jnt_qposadr[j]] = v
+        mujoco.mj_kinematics(m, data)
+        base_rot = data.xmat[self.root_id].reshape(3, 3).copy()
+        self.plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[self.root_id].copy())
+        return self.plane
+
+    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray) -> tuple[ArmJoint, ...]:
+        """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite)."""
+        if not arm_ids:
+            return ()
+        m, data = self.model, self.data
+        signs = joint_mirror_signs(np.array([data.xaxis[j] for j in arm_ids]), self.plane.normal,
+                                   atol=self.axis_atol)
+        # a slide joint is the opposite: a displacement along the normal flips, in-plane keeps
+        signs = [s if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else -s for j, s in zip(arm_ids, signs)]
+        joints = []
+        for j, s, qr in zip(arm_ids, signs, q_ref):
+            rng = (float(m.jnt_range[j][0]), float(m.jnt_range[j][1])) if m.jnt_limited[j] else None
+            mr = None
+            if rng is not None:
+                mr = rng if s > 0 else (2 * float(qr) - rng[1], 2 * float(qr) - rng[0])
+            joints.append(ArmJoint(mj_name(m, _J, j), _JOINT_KIND[int(m.jnt_type[j])], int(j),
+                                   int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]),
+                                   _ro(data.xaxis[j]), _ro(data.xanchor[j]), int(s), rng, mr))
+        for aj in joints:
+            if not aj.limits_symmetric:
+                lo, hi = aj.safe_range
+                self.warnings.append(
+                    f"{aj.name}: range [{aj.range[0]:.4f}, {aj.range[1]:.4f}] is not symmetric about "
+                    f"q_ref {q_ref[arm_ids.index(aj.joint_id)]:.4f}; demos that stay inside "
+                    f"({lo:.4f}, {hi:.4f}) mirror exactly, others touch a limit their twin does not "
+                    "(see mirrorgen.scene.states.mirror_limit_slack)")
+        return tuple(joints)
+
+    def gripper(self, grip_ids: list[int]) -> GripperJoints | None:
+        """A parallel pair of finger slides along the mirror normal, or None (then uncovered)."""
+        if not grip_ids:
+            return None
+        m, data, n = self.model, self.data, self.plane.normal
+        slide = all(m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE for j in grip_ids)
+        along = all(abs(abs(float(data.xaxis[j] @ n)) - 1.0) <= self.axis_atol for j in grip_ids)
+        if len(grip_ids) == 2 and slide and along:
+            a1, a2 = data.xaxis[grip_ids[0]], data.xaxis[grip_ids[1]]
+            return GripperJoints((mj_name(m, _J, grip_ids[0]), mj_name(m, _J, grip_ids[1])),
+                                 (int(m.jnt_qposadr[grip_ids[0]]), int(m.jnt_qposadr[grip_ids[1]])),
+                                 (int(m.jnt_dofadr[grip_ids[0]]), int(m.jnt_dofadr[grip_ids[1]])),
+                                 int(-np.sign(float(a1 @ a2))))
+        why = ("gripper is not a parallel pair of slide joints along the mirror normal at q_ref "
+               f"({len(grip_ids)} joints); its joint map is not known")
+        self.uncovered.extend((mj_name(m, _J, j), why) for j in grip_ids)
+        return None
+
+    def tool(self) -> tuple[str | None, np.ndarray | None]:
+        """The grip site and the mirror normal in its frame at ``q_ref`` (None, None without one)."""
+        grip_site = f"{self.gripper_prefix}grip_site"
+        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, grip_site)
+        if sid < 0:
+            return None, None
+        return grip_site, _ro(self.data.site_xmat[sid].reshape(3, 3).T @ self.plane.normal)
+
+    # -- geoms and symmetry --------------------------------------------------------------------
+    def _geom(self, g: int, r_top: np.ndarray, p_top: np.ndarray) -> Geom:
+        m, data = self.model, self.data
+        gname = mj_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        gtype = GEOM_TYPE_NAMES.get(int(m.geom_type[g]), "unknown")
+        mesh = None
+        if gtype == "box" and np.allclose(m.geom_size[g], PLACEHOLDER, rtol=0, atol=1e-12):
+            gtype = "mesh"
+            if gname and gname.startswith("__mirrorgen_mesh"):
+                mesh = gname.split("__", 3)[-1]
+                gname = None
+            else:
+                mesh = self.mesh_of.get(gname or "", None)
+        rot = r_top.T @ data.geom_xmat[g].reshape(3, 3)
+        pos = r_top.T @ (data.geom_xpos[g] - p_top)
+        collision = bool(m.geom_contype[g] or m.geom_conaffinity[g])
+        return Geom(gname, gtype, m.geom_size[g].copy(), pos, rot, collision, int(m.geom_group[g]), mesh)
+
+    def geoms_of(self, top: int) -> list[Geom]:
+        """Geoms of the subtree under top-level body ``top`` (0: the worldbody's own), in its frame."""
+        m, data = self.model, self.data
+        r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
+        out = []
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            if (top == 0 and b != 0) or (top != 0 and (b == 0 or self.top_of(b) != top)):
+                continue
+            if self.symmetry_geoms == "collision" and not (m.geom_contype[g] or m.geom_conaffinity[g]):
+                continue
+            out.append(self._geom(g, r_top, p_top))
+        return out
+
+    def frame_points(self, top: int) -> np.ndarray:
+        """Origins of sites and child bodies of the subtree, in the top body's frame."""
+        m, data = self.model, self.data
+        r_top, p_top = data.xmat[top].reshape(3, 3), data.xpos[top]
+        pts = [data.xpos[b] for b in range(1, m.nbody) if b != top and self.top_of(b) == top]
+        pts += [data.site_xpos[s] for s in range(m.nsite) if self.top_of(int(m.site_bodyid[s])) == top
+                and m.site_bodyid[s] != 0]
+        if not pts:
+            return np.zeros((0, 3))
+        return (np.asarray(pts) - p_top) @ r_top
+
+    def axes_for(self, top: int, geoms: list[Geom]):
+        """Symmetry axes of a body's geoms, the preferred ones (fixing its frame points too),
+        and why it is chiral if it has none."""
+        axes = geom_set_symmetry_axes(geoms, self.sym_atol)
+        pts = self.frame_points(top)
+        pref = tuple(m for m in axes if np.all(np.abs(pts @ m) <= self.sym_atol)) if len(pts) else axes
+        return axes, (pref or axes), chiral_reason(geoms, axes)
+
+    def free_objects(self, free_ids: list[int]) -> tuple[FreeObject, ...]:
+        m, out = self.model, []
+        for j in free_ids:
+            b = int(m.jnt_bodyid[j])
+            geoms = self.geoms_of(b)
+            axes, pref, why = self.axes_for(b, geoms)
+            out.append(FreeObject(body=mj_name(m, _B, b) or f"<body {b}>", joint=mj_name(m, _J, j) or "",
+                                  body_id=b, qpos_adr=int(m.jnt_qposadr[j]), qvel_adr=int(m.jnt_dofadr[j]),
+                                  geoms=tuple(geoms), symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
+        return tuple(out)
+
+    def _in_place(self, b: int, local: list[Geom]) -> bool:
+        """Whether fixed body ``b`` already maps onto itself under the mirror."""
+        data, S, d, atol = self.data, self.plane.linear, self.plane.offset, self.sym_atol
+        r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
+        world_geoms = [g.transformed(r_b, p_b) for g in local]
+        pts = self.frame_points(b) @ r_b.T + p_b
+        return (geom_sets_match([g.transformed(S, d) for g in world_geoms], world_geoms, atol)
+                and abs(self.plane.signed_distance(p_b)) <= atol and points_map(pts @ S.T + d, pts, atol))
+
+    def fixed_bodies(self) -> tuple[tuple[FixedBody, ...], tuple[str, ...]]:
+        """Top-level jointless bodies outside the robot: those the mirror moves, and the names
+        of those symmetric in place (left alone)."""
+        m = self.model
+        jointed_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)}
+        fixed, symmetric = [], []
+        for b in range(1, m.nbody):
+            if self.parent[b] != 0 or b in self.robot_ids or b in jointed_tops:
+                continue
+            name = mj_name(m, _B, b)
+            local = self.geoms_of(b)
+            if self._in_place(b, local):
+                symmetric.append(name or f"<body {b}>")
+                continue
+            if name is None:
+                self.warnings.append(f"unnamed top-level body {b} is not mirror-symmetric in place and cannot "
+                                     "be located in the XML to be reflected")
+            axes, pref, why = self.axes_for(b, local)
+            fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(m.body_pos[b]),
+                                   quat_wxyz=_ro(m.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
+                                   preferred_axes=pref, chiral_reason=why))
+        return tuple(fixed), tuple(symmetric)
+
+    def world_warnings(self) -> None:
+        """Worldbody geoms that are not symmetric about the plane, and mocap bodies."""
+        S, d, atol = self.plane.linear, self.plane.offset, self.sym_atol
+        world = self.geoms_of(0)
+        if not geom_sets_match([g.transformed(S, d) for g in world], world, atol):
+            bad = [g.name or g.type for g in world
+                   if not any(same_geom(g.transformed(S, d), h, atol) for h in world)]
+            self.warnings.append("worldbody geoms not symmetric about the mirror plane: " + ", ".join(bad[:8]))
+        if self.model.nmocap:
+            self.warnings.append(f"{self.model.nmocap} mocap bodies: their poses are not part of the state and "
+                                 "are not mirrored")
+
+
+# ---------------------------------------------------------------------------------------
+# The scene
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class SceneModel:
+    """Everything :mod:`mirrorgen.scene.states` needs to mirror states and the model XML.
+
+    Build with :meth:`from_xml`. ``plane`` is the robot's sagittal plane (through the base
+    body, normal = the base's y axis), the only plane the joint map mirrors across.
+    """
+
+    model: mujoco.MjModel = field(repr=False)
+    robot_name: str | None
+    robot_prefix: str
+    gripper_prefix: str
+    robot_root: str
+    q_ref: np.ndarray
+    arm_joints: tuple[ArmJoint, ...]
+    gripper: GripperJoints | None
+    free_objects: tuple[FreeObject, ...]
+    fixed_bodies: tuple[FixedBody, ...]
+    symmetric_bodies: tuple[str, ...]
+    uncovered: tuple[tuple[str, str], ...]
+    plane: Plane
+    grip_site: str | None
+    tool_normal: np.ndarray | None
+    warnings: tuple[str, ...]
+    robot_body_ids: tuple[int, ...] = field(repr=False)
+
+    # -- convenience ------------------------------------------------------------------------
+    @property
+    def nq(self) -> int:
+        return int(self.model.nq)
+
+    @property
+    def nv(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def na(self) -> int:
+        return int(self.model.na)
+
+    @property
+    def state_size(self) -> int:
+        """Length of robosuite 1.4's flattened state ``[time, qpos, qvel]``."""
+        return 1 + self.nq + self.nv
+
+    @property
+    def joint_signs(self) -> np.ndarray:
+        return np.array([j.sign for j in self.arm_joints], dtype=int)
+
+    @property
+    def arm_joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.arm_joints)
+
+    @property
+    def asymmetric_limits(self) -> tuple[str, ...]:
+        """Arm joints whose limits are not symmetric about ``q_ref`` (Panda: joint 7)."""
+        return tuple(j.name for j in self.arm_joints if not j.limits_symmetric)
+
+    @property
+    def chiral_objects(self) -> tuple[str, ...]:
+        return tuple(o.body for o in self.free_objects if o.chiral)
+
+    @property
+    def chiral_fixed_bodies(self) -> tuple[str, ...]:
+        return tuple(b.body for b in self.fixed_bodies if b.chiral)
+
+    def free_object(self, name: str) -> FreeObject:
+        for o in self.free_objects:
+            if name in (o.body, o.joint):
+                return o
+        raise MirrorgenError(f"no free object named {name!r}; known: "
+                             + ", ".join(o.body for o in self.free_objects))
+
+    def fixed_body(self, name: str) -> FixedBody:
+        for b in self.fixed_bodies:
+            if b.body == name:
+                return b
+        raise MirrorgenError(f"no mirrored fixed body named {name!r}; known: "
+                             + ", ".join(b.body for b in self.fixed_bodies))
+
+    def summary(self) -> str:
+        objs = ", ".join(f"{o.body}({'chiral' if o.chiral else 'sym ' + axes_str(o.symmetry_axes)})"
+                         for o in self.free_objects)
+        fixed = ", ".join(f"{b.body}({'chiral' if b.chiral else 'sym ' + axes_str(b.symmetry_axes)})"
+                          for b in self.fixed_bodies)
+        return (f"robot {self.robot_name or '?'}: {len(self.arm_joints)} arm joints, signs "
+                f"{self.joint_signs.tolist()}, gripper {self.gripper.names if self.gripper else None}; "
+                f"free objects: {objs or '-'}; mirrored fixed bodies: {fixed or '-'}; "
+                f"symmetric in place: {', '.join(self.symmetric_bodies) or '-'}; "
+                f"uncovered: {', '.join(n for n, _ in self.uncovered) or '-'}")
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_xml(cls, xml_string: str, *, robot_prefix: str = "robot0_", gripper_prefix: str = "gripper0_",
+                 mount_prefix: str = "mount0_", q_ref=None, robot_name: str | None = None,
+                 axis_atol: float = 1e-3, sym_atol: float = 1e-5,
+                 symmetry_geoms: str = "all") -> "SceneModel":
+        """Analyse an MJCF string (robomimic ``model_file`` / ``env.sim.model.get_xml()``).
+
+        ``q_ref`` defaults to :data:`KNOWN_INIT_QPOS` of the robot model found in the XML
+        (from its mesh paths, or ``robot_name``). ``symmetry_geoms`` is ``"all"`` (visual geoms
+        must be symmetric too) or ``"collision"`` (only what physics sees).
+        """
+        r = _SceneReader(xml_string, robot_prefix, gripper_prefix, mount_prefix, axis_atol, sym_atol,
+                         symmetry_geoms)
+        if robot_name is None:
+            robot_name = robot_name_from_meshes(xml_string, robot_prefix)
+        arm_ids, grip_ids, free_ids = r.classify_joints()
+        q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
+        plane = r.at_reference(q_ref, arm_ids)
+        arm_joints = r.arm_joints(arm_ids, q_ref)
+        gripper = r.gripper(grip_ids)
+        grip_site, tool_normal = r.tool()
+        free_objects = r.free_objects(free_ids)
+        fixed, symmetric = r.fixed_bodies()
+        r.world_warnings()
+        return cls(model=r.model, robot_name=robot_name, robot_prefix=robot_prefix,
+                   gripper_prefix=gripper_prefix, robot_root=r.root_name, q_ref=q_ref,
+                   arm_joints=arm_joints, gripper=gripper, free_objects=free_objects,
+                   fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
+                   plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
+                   robot_body_ids=tuple(sorted(r.robot_ids)))
+
+    # -- checks -------------------------------------------------------------------------------
+    def mirror_robot_qpos(self, qpos: np.ndarray) -> np.ndarray:
+        """Arm and gripper part of a full ``qpos`` (nq,) mirrored; other entries unchanged."""
+        q = np.array(qpos, dtype=np.float64)
+        adr = [j.qpos_adr for j in self.arm_joints]
+        q[adr] = self.q_ref + self.joint_signs * (q[adr] - self.q_ref)
+        if self.gripper is not None:
+            a, b = self.gripper.qpos_adr
+            q[a], q[b] = self.gripper.k * qpos[b], self.gripper.k * qpos[a]
+        return q
+
+    def check_robot_symmetry(self, n_samples: int = 16, seed: int = 0) -> RobotSymmetryCheck:
+        """Sample arm/finger configurations within the joint ranges and compare the robot at
+        ``q*`` with the reflection of the robot at ``q``: body origins as a set (fingers swap),
+        and the grip site pose ``P(p)``, ``S R C_tool`` (``C_tool`` from :attr:`tool_normal`).
+
+        Small numbers (~1e-7 m) mean the joint map is the robot's true mirror; a robot that
+        is not symmetric at ``q_ref`` shows errors of centimetres.
+        """
+        m = self.model
+        d = mujoco.MjData(m)
+        rng = np.random.default_rng(seed)
+        S, off = self.plane.linear, self.plane.offset
+        sid = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.grip_site) if self.grip_site else -1)
+        C = np.eye(3) - 2.0 * np.outer(self.tool_normal, self.tool_normal) if sid >= 0 else None
+        bodies = list(self.robot_body_ids)
+        joints = [j.joint_id for j in self.arm_joints]
+        if self.gripper is not None:
+            joints += [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.gripper.names]
+        eb = es = er = 0.0
+        for _ in range(int(n_samples)):
+            q = m.qpos0.copy()
+            for j in joints:
+                lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-np.pi, np.pi))
+                q[m.jnt_qposadr[j]] = rng.uniform(lo, hi)
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            xb = d.xpos[bodies] @ S.T + off
+            site = (d.site_xpos[sid] @ S.T + off, S @ d.site_xmat[sid].reshape(3, 3) @ C) if sid >= 0 else None
+            d.qpos[:] = self.mirror_robot_qpos(q)
+            mujoco.mj_kinematics(m, d)
+            yb = d.xpos[bodies]
+            dist = np.linalg.norm(xb[:, None] - yb[None], axis=-1)
+            eb = max(eb, float(dist.min(axis=1).max()), float(dist.min(axis=0).max()))
+            if site is not None:
+                es = max(es, float(np.linalg.norm(d.site_xpos[sid] - site[0])))
+                rel = d.site_xmat[sid].reshape(3, 3).T @ site[1]
+                er = max(er, float(np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1)))))
+        return RobotSymmetryCheck(int(n_samples), eb, es, er)
+
+    def check_plane(self, plane: Plane, atol: float = 1e-6) -> Plane:
+        """Raise unless ``plane`` is this scene's robot plane (the joint map only mirrors across it)."""
+        if plane is None:
+            return self.plane
+        if not isinstance(plane, Plane):
+            raise MirrorgenError(f"plane must be a mirrorgen.geometry.reflection.Plane, got {type(plane).__name__}",
+                                 key="plane")
+        ang = np.radians(angle_between_planes_deg(plane, self.plane))
+        dist = abs(float(plane.signed_distance(self.plane.point)))
+        if ang > atol or dist > atol:
+            raise MirrorgenError(
+                f"mirror plane (normal {np.round(plane.normal, 4).tolist()}, through "
+                f"{np.round(plane.point, 4).tolist()}) is not the robot's sagittal plane (normal "
+                f"{np.round(self.plane.normal, 4).tolist()} through {self.robot_root} at "
+                f"{np.round(self.plane.point, 4).tolist()}): the joint map only mirrors across the latter",
+                key="plane", hint="use scene.plane")
+        return plane
+
+
+# ---------------------------------------------------------------------------------------
+
+def _ro(x) -> np.ndarray:
+    a = np.array(x, dtype=np.float64)
+    a.setflags(write=False)
+    return a
