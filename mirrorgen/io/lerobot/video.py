@@ -145,7 +145,10 @@ def encode_episode(frames: np.ndarray, settings: VideoSettings) -> EncodedEpisod
     ctx = _encoder(settings, width, height)
     packets = []
     for i, frame in enumerate(frames):
-        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
+        # converted here on one thread: the encoder's own conversion uses swscale's automatic
+        # slice threading, and the bytes must not depend on the machine's load or cores
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24").reformat(
+            format=settings.pix_fmt, threads=1)
         vf.pts = i   # in the encoder's time base, 1/fps
         packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(vf)]
     packets += [(bytes(p), int(p.pts), int(p.dts), bool(p.is_keyframe)) for p in ctx.encode(None)]
