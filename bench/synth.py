@@ -7,6 +7,11 @@ HDF5's object copy: chunks, compression and attributes stay exactly what the rec
 and every demo stays a valid robomimic demo (its states, observations and ``model_file``
 agree, so ``mirror``'s checks and ``validate --replay`` work on it). Only names, ``total`` and
 the train/valid masks are new. Built files are cached too, keyed by their recipe.
+
+Two kinds of input, as users have them: ``gzip`` (the recorder's own layout: images one frame
+per chunk, gzip 4), and ``plain``: no compression and no chunks (contiguous datasets), which is
+what robomimic's image extraction writes unless asked to compress, and what many released and
+generated files are.
 """
 from __future__ import annotations
 
@@ -37,9 +42,50 @@ def recorded(log=print) -> Path:
     return path
 
 
-def tiled(n_demos: int, log=print) -> Path:
-    """A robomimic file of ``n_demos`` demos tiled from the recorded ones (cached)."""
+KINDS = ("gzip", "plain")
+
+
+def _rewritten(src: Path, path: Path, *, images: bool) -> Path:
+    """``src`` rewritten dataset by dataset without compression or chunks (contiguous), and
+    without its ``*_image`` datasets unless ``images`` (cached at ``path``)."""
+    if path.exists():
+        return path
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+    def copy(s: h5py.Group, d: h5py.Group) -> None:
+        for k, v in s.attrs.items():
+            d.attrs[k] = v
+        for key, obj in s.items():
+            if isinstance(obj, h5py.Group):
+                copy(obj, d.create_group(key, track_order=True))
+            elif images or not key.endswith("_image"):
+                d.create_dataset(key, data=obj[()])
+                for k, v in obj.attrs.items():
+                    d[key].attrs[k] = v
+
+    with h5py.File(src, "r") as fs, h5py.File(tmp, "w", track_order=True) as fd:
+        copy(fs, fd)
+    tmp.rename(path)
+    return path
+
+
+def plain(src: Path) -> Path:
+    """``src`` without compression or chunks (contiguous datasets; cached)."""
+    return _rewritten(src, src.with_name(f"{src.stem}-plain.hdf5"), images=True)
+
+
+def lowdim(src: Path) -> Path:
+    """``src`` without its images (cached): a small low-dim file, for start-up costs."""
+    return _rewritten(src, CACHE / f"{src.stem}-lowdim.hdf5", images=False)
+
+
+def tiled(n_demos: int, log=print, kind: str = "gzip") -> Path:
+    """A robomimic file of ``n_demos`` demos tiled from the recorded ones (cached); ``kind``
+    one of :data:`KINDS`."""
     src = recorded(log)
+    if kind == "plain":
+        src = plain(src)
     path = CACHE / f"{src.stem}-x{n_demos}.hdf5"
     if path.exists():
         return path
@@ -95,4 +141,5 @@ def describe(path: Path) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(describe(tiled(int(sys.argv[1]) if len(sys.argv) > 1 else 50)), indent=2))
+    n, kind = (int(sys.argv[1]) if len(sys.argv) > 1 else 50), (sys.argv[2] if len(sys.argv) > 2 else "gzip")
+    print(json.dumps(describe(tiled(n, kind=kind)), indent=2))

@@ -48,6 +48,26 @@ def setup_logging(verbose: int, quiet: bool) -> None:
             log.debug(line)
 
 
+def import_mujoco_without_rendering() -> None:
+    """Import MuJoCo with its OpenGL context module disabled, for a command that never renders
+    (``inspect``, ``mirror``, ``merge``: kinematics only). Choosing and loading an OpenGL
+    backend (GLFW, EGL) is more than half of ``import mujoco`` and would dominate the start-up
+    of a small run. ``MUJOCO_GL`` is read once, at import, and restored right after, so child
+    processes and anything the user set are unaffected; this process keeps a MuJoCo without
+    ``mujoco.Renderer``, which these commands never use."""
+    if "mujoco" in sys.modules:
+        return
+    before = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401
+    finally:
+        if before is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = before
+
+
 def verbosity_options(func: Callable) -> Callable:
     func = click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors (no progress bars).")(func)
     func = click.option("-v", "--verbose", count=True, help="More detail (-vv: debug, tracebacks).")(func)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from mirrorgen.cli.common import emit_json, mirror_settings_options, report_options, setup_logging
+from mirrorgen.cli.common import import_mujoco_without_rendering, emit_json, mirror_settings_options, report_options, setup_logging
 from mirrorgen.errors import MirrorgenError
 
 
@@ -32,6 +32,7 @@ def inspect_command(path, normal, point, camera, rules, drop, object_layout, cen
       mirrorgen inspect demo.hdf5 --rule obs/my_key=world_point --check-all
       mirrorgen inspect demo.hdf5 --json | jq .problems
     """
+    import_mujoco_without_rendering()
     from mirrorgen.cli.mirror_cmd import parse_vector
     from mirrorgen.commands.inspect import inspect_dataset
     from mirrorgen.commands.twin import MirrorOptions

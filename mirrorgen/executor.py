@@ -67,8 +67,9 @@ def check_executor(executor: str, ray_address: str | None = None) -> None:
 
 def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterable, *, workers: int = 1,
                 close: Callable | None = None, executor: str = "local", ray_address: str | None = None,
-                chunk_size: int | None = None) -> Iterator[Any]:
-    """Yield ``task(state, item)`` for every item, in the order of ``items``."""
+                chunk_size: int | None = None, worker_env: dict[str, str] | None = None) -> Iterator[Any]:
+    """Yield ``task(state, item)`` for every item, in the order of ``items``. ``worker_env``:
+    environment variables local worker processes start with (this process's are restored)."""
     check_executor(executor, ray_address)
     if executor == "ray":
         yield from _ray_map(init, init_args, task, list(items), workers=workers, close=close,
@@ -84,7 +85,7 @@ def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterabl
                 close(state)
         return
     # spawn: children inherit no HDF5 handles, MuJoCo/EGL contexts or locks from this process
-    with _one_blas_thread_per_worker(), \
+    with _one_blas_thread_per_worker(), _environment(worker_env or {}), \
             ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_local_init,
                                 initargs=(init, init_args, close)) as pool:
         pending: deque = deque()
@@ -120,6 +121,22 @@ def _one_blas_thread_per_worker():
     finally:
         for k in set_here:
             os.environ.pop(k, None)
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]):
+    """``values`` set in this process's environment while the pool lives (workers are spawned
+    lazily, and inherit it), then restored."""
+    before = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def chunks(items: Sequence, size: int) -> list[list]:

@@ -14,6 +14,7 @@ import pytest
 from mirrorgen.errors import MirrorgenError, UsageError
 from mirrorgen.commands.merge import FilterKey, MergeOptions, _first_difference, merge_files, parse_filter_key
 from mirrorgen.commands.twin import mirror_file
+from mirrorgen.io.content_digest import file_content_digest
 from mirrorgen.io.hdf5 import file_digest
 
 sim = pytest.mark.sim
@@ -214,7 +215,7 @@ def test_provenance(pairs):
     with h5py.File(twin, "r") as ft, h5py.File(merged, "r") as fm:
         prov = json.loads(fm["data"].attrs["mirrorgen"])
         assert prov["kind"] == "merge"
-        assert prov["inputs"] == {"source": {"file": src.name, "digest": file_digest(src), "digest_checked": True},
+        assert prov["inputs"] == {"source": {"file": src.name, "digest": file_content_digest(src), "digest_checked": True},
                                   "twin": {"file": twin.name}}
         assert prov["twin_mirrorgen"] == json.loads(ft["data"].attrs["mirrorgen"])
         assert prov["masks"] == sorted(["train", "valid", "original", "mirrored"])

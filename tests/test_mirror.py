@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from mirrorgen.geometry.joints import mirror_joint_positions
+from mirrorgen.io.content_digest import file_content_digest
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix, rotation_angle_deg
 from mirrorgen.scene.mjcf import kinematic_model
@@ -63,7 +64,7 @@ def test_twin_has_the_source_schema(twins, name):
         for k in fs["mask"]:
             np.testing.assert_array_equal(ft["mask"][k][()], fs["mask"][k][()])
         prov = json.loads(ft["data"].attrs["mirrorgen"])
-        assert prov["source_file"] == Path(src).name and prov["source_digest"].startswith("blake2b:")
+        assert prov["source_file"] == Path(src).name and prov["source_digest"] == file_content_digest(src)
         assert prov["joint_signs"] == PANDA_S.tolist()
         assert prov["camera_check"]["status"] == "agrees"
 

@@ -106,7 +106,8 @@ def test_chunks_of_several_demos_come_back_in_order(lift_lowdim, ray_address):
     local = list(ordered_map(_worker_init, args, _worker_mirror, names))
     remote = list(ordered_map(_worker_init, args, _worker_mirror, names, workers=2, executor="ray", chunk_size=3))
     assert [r[0] for r in remote] == names
-    for (_, a, _, _), (_, b, _, _) in zip(local, remote):
+    for (_, a, _, _, da), (_, b, _, _, db) in zip(local, remote):
+        assert da == db  # the source content digest, hashed where the demo was read
         assert a.keys() == b.keys()
         for k in a:
             assert a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes(), k

@@ -49,9 +49,9 @@ from mirrorgen.geometry.recentre import RHO
 from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
 from mirrorgen.io.dataset import is_recentred_key
-from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, file_digest, json_attr
-from mirrorgen.io.episode_stores import open_episode_stores
-from mirrorgen.io.zarr_store import episode_arrays
+from mirrorgen.io.content_digest import source_matches
+from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, json_attr
+from mirrorgen.io.episode_stores import episode_arrays, open_episode_stores
 from mirrorgen.progress import progress_bar
 
 log = logging.getLogger("mirrorgen")
@@ -176,9 +176,9 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
                              file=t_file, key="mirrorgen", hint=hint)
     result = {"provenance": prov, "source_digest": None, "recentred": bool(prov.get("recentre"))}
     if check_digest:
-        digest = file_digest(source)
+        same, digest = source_matches(source, prov["source_digest"])
         result["source_digest"] = digest
-        if prov["source_digest"] != digest:
+        if not same:
             made_from = prov.get("source_file") or "another file"
             raise MirrorgenError(
                 f"is not a twin of {source.name}: it was mirrored from {made_from!r} "

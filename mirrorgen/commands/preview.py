@@ -44,7 +44,8 @@ import numpy as np
 
 from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
-from mirrorgen.io.hdf5 import file_digest, json_attr
+from mirrorgen.io.content_digest import source_matches
+from mirrorgen.io.hdf5 import json_attr
 from mirrorgen.scene.centring import PinholeCamera, camera_from_model, project_points
 from mirrorgen.errors import MirrorgenError, UsageError
 
@@ -182,7 +183,7 @@ def _check_provenance(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, ch
         _warn(notes, f"{twin}: is a merged file (mirrorgen merge output), not a twin")
     made_from = prov.get("source_file")
     if check_digest:
-        if prov["source_digest"] != file_digest(source):
+        if not source_matches(source, prov["source_digest"])[0]:
             _warn(notes, f"{twin}: was mirrored from {made_from or 'another file'!r}, whose digest is not "
                          f"{source.name}'s: the pictures may not match")
     elif made_from and made_from != source.name:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -20,14 +21,16 @@ import h5py
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
+from mirrorgen.io.content_digest import combine, header_digest, resolved
 from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, write_demo
-from mirrorgen.io.episode_stores import open_episode_stores
-from mirrorgen.io.zarr_store import ZarrEpisodeWriter, episode_arrays
+from mirrorgen.io.episode_stores import episode_arrays, open_episode_stores
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
-from mirrorgen.mirror.workers import Packing, centred_attrs, mirrored_demos
+from mirrorgen.mirror.workers import Packing, centred_attrs, choose_workers, mirrored_demos
 from mirrorgen.progress import progress_bar
 
 __all__ = ["MirrorOptions", "mirror_file"]
+
+log = logging.getLogger("mirrorgen")
 
 
 def _open_hdf5_output(stack: contextlib.ExitStack, path, f: h5py.File, options: MirrorOptions,
@@ -52,9 +55,10 @@ class _Outputs:
     """Where each mirrored demo goes: the twin, and optionally the centred source and the zarr store."""
 
     def __init__(self, f: h5py.File, data: h5py.Group, centred: h5py.Group | None,
-                 store: ZarrEpisodeWriter | None, lerobot, packed: bool):
+                 store, lerobot, packed: bool):
         self.f, self.data, self.centred, self.store, self.packed = f, data, centred, store, packed
         self.lerobot = lerobot
+        self.digests: list[tuple[str, Any]] = []  # (demo, its content digest or a future of it)
 
     @property
     def want_original(self) -> bool:
@@ -66,17 +70,28 @@ class _Outputs:
         """Whether packed workers must send back the twin's arrays (beside its file image)."""
         return self.store is not None or self.lerobot is not None
 
-    def add(self, name: str, payload, attrs_or_arrays, original) -> int:
+    def source_digest(self) -> str:
+        """The input's content digest (:mod:`mirrorgen.io.content_digest`) from its demos'."""
+        return combine(header_digest(self.f), [(n, resolved(d)) for n, d in self.digests])
+
+    def set_provenance(self, provenance: dict[str, Any]) -> None:
+        """The final provenance (with the source digest) in the episode stores too."""
+        for store in (self.store, self.lerobot):
+            if store is not None:
+                store.set_provenance(provenance)
+
+    def add(self, name: str, payload, attrs_or_arrays, original, digest, tree) -> int:
         """Write one demo as the workers delivered it; its number of steps."""
         src_grp = self.f["data"][name]
+        self.digests.append((name, digest))
         if self.packed:
             copy_image_groups(payload, {"twin": self.data, "centred": self.centred}, name)
             arrays = attrs_or_arrays
         else:
             arrays, attrs = payload, attrs_or_arrays
-            write_demo(self.data, src_grp, name, arrays, attrs)
+            write_demo(self.data, src_grp, name, arrays, attrs, tree)
             if self.centred is not None:
-                write_demo(self.centred, src_grp, name, original, centred_attrs(src_grp, attrs))
+                write_demo(self.centred, src_grp, name, original, centred_attrs(src_grp, attrs), tree)
         if self.store is not None:
             self.store.add_episode(episode_arrays(original), mirrored=False, source=name)
             self.store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
@@ -125,11 +140,14 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
     t0 = time.perf_counter()
     builder = TwinBuilder(src, options)
     steps = 0
-    # workers (or Ray) also write and compress each demo; the parent copies compressed chunks
-    packed = workers > 1 or executor != "local"
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(dataset.open_dataset(src))
         builder.plan(f)
+        workers, workers_note = choose_workers(builder, f, workers, executor)
+        if workers_note:
+            log.info("%s", workers_note)
+        # workers (or Ray) also write and compress each demo; the parent copies compressed chunks
+        packed = workers > 1 or executor != "local"
         provenance = builder.provenance(f)
         outputs = _open_outputs(stack, f, src, dst, options, provenance, zarr_path, image_codec,
                                 centred_source, packed, lerobot_path, lerobot_settings)
@@ -138,11 +156,14 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
                                ray_address=ray_address, packing=packing)
         for demo in progress_bar(demos, desc="mirror", total=len(builder.names), enabled=progress):
             steps += outputs.add(*demo)
+        provenance["source_digest"] = outputs.source_digest()
+        outputs.set_provenance(provenance)
         _finish(f, outputs.data, provenance)
         if outputs.centred is not None:
             _finish(f, outputs.centred, {**provenance, "kind": "centred source"})
     return {"input": str(src), "output": str(dst), "demos": len(builder.names), "steps": steps,
             "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
+            "workers": workers, "workers_note": workers_note,
             "camera_check": provenance["camera_check"], "plane": provenance["plane"],
             "zarr": str(zarr_path) if zarr_path else None,
             "lerobot": str(lerobot_path) if lerobot_path else None,

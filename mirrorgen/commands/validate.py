@@ -31,7 +31,8 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.io import dataset
-from mirrorgen.io.hdf5 import datasets, decode, file_digest, read_provenance
+from mirrorgen.io.content_digest import source_matches
+from mirrorgen.io.hdf5 import datasets, decode, read_provenance
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.progress import progress_bar
 from mirrorgen.scene.mjcf import kinematic_model
@@ -225,8 +226,8 @@ def _options_from_provenance(prov: dict[str, Any]):
 
 def _compare_with_source(twin: h5py.File, src_path: Path, prov: dict[str, Any], names: list[str],
                          findings: Findings, progress: bool) -> None:
-    digest = file_digest(src_path)
-    if prov.get("source_digest") != digest:
+    same, digest = source_matches(src_path, str(prov.get("source_digest")))
+    if not same:
         findings.fail("source_digest", f"the twin was made from {prov.get('source_digest')}, "
                       f"{src_path.name} is {digest}", key="data.attrs['mirrorgen']")
     else:

@@ -8,13 +8,17 @@
 * Rotation vectors (axis-angle) are ``(..., 3)``: unit axis times angle in radians.
 
 All functions accept a single item (``(4,)``, ``(3, 3)``, ``(3,)``) or any leading batch
-shape and return the same leading shape. Conversions go through scipy, which is exact
+shape and return the same leading shape. Conversions go through the quaternion, which is exact
 near the angle pi where naive ``acos``/``log`` formulas lose the axis.
+
+The conversions are computed here, in numpy, with the formulas scipy's
+:class:`~scipy.spatial.transform.Rotation` uses (Shepperd's method, Taylor series at small
+angles), and tested against scipy as the reference (tests/test_geometry_rotations_scipy.py):
+importing scipy (0.2-0.6 s) cost more than ``inspect`` or mirroring a small file takes.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from mirrorgen.errors import MirrorgenError
 
@@ -78,16 +82,62 @@ def quat_xyzw_to_matrix(quat_xyzw) -> np.ndarray:
     """``(..., 4)`` xyzw quaternions -> ``(..., 3, 3)`` rotation matrices.
 
     Inputs are normalised (robosuite stores float32 quaternions, slightly off unit length);
-    a zero quaternion is an error rather than a silent identity.
+    a zero quaternion is an error rather than a silent identity. The closed form (the one
+    scipy's ``Rotation.as_matrix`` evaluates) is exact for every unit quaternion, so this
+    direction needs no scipy: ``inspect`` and small files start without its import.
+
+    >>> quat_xyzw_to_matrix([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]).round(12) + 0.0
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
     """
     q = as_array(quat_xyzw, (4,), "quat_xyzw")
     lead = q.shape[:-1]
     flat = q.reshape(-1, 4)
-    if flat.size and np.min(np.linalg.norm(flat, axis=-1)) < 1e-12:
+    norm = np.linalg.norm(flat, axis=-1, keepdims=True)
+    if flat.size and np.min(norm) < 1e-12:
         raise MirrorgenError("quat_xyzw contains a zero quaternion", key="quat_xyzw")
-    if flat.shape[0] == 0:
-        return np.zeros(lead + (3, 3))
-    return Rotation.from_quat(flat).as_matrix().reshape(lead + (3, 3))
+    x, y, z, w = (flat / np.where(norm > 0, norm, 1.0)).T
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    m = np.empty((flat.shape[0], 3, 3))
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = xx - yy - zz + ww, 2 * (xy - zw), 2 * (xz + yw)
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = 2 * (xy + zw), -xx + yy - zz + ww, 2 * (yz - xw)
+    m[:, 2, 0], m[:, 2, 1], m[:, 2, 2] = 2 * (xz - yw), 2 * (yz + xw), -xx - yy + zz + ww
+    return m.reshape(lead + (3, 3))
+
+
+def _orthonormal(flat: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` proper rotations, each replaced by its nearest rotation (SVD) when it is
+    not orthonormal (float32 storage, accumulated error), with scipy's test: ``M M^T`` within
+    1e-12 of I off the diagonal and 1e-12 + 1e-5 on it."""
+    eye = np.eye(3)
+    gram = flat @ np.swapaxes(flat, -1, -2)
+    off = ~np.all(np.abs(gram - eye) <= 1e-12 + 1e-5 * eye, axis=(-1, -2))
+    if np.any(off):
+        flat = flat.copy()
+        u, _, vt = np.linalg.svd(flat[off])
+        flat[off] = u @ vt
+    return flat
+
+
+def _quats_of_orthonormal(m: np.ndarray) -> np.ndarray:
+    """Shepperd's method: of the four algebraically equal expressions for the quaternion, use
+    the one built on the largest of (m00, m11, m22, trace), so nothing is divided by a small
+    number at any angle. ``(N, 3, 3)`` -> ``(N, 4)`` unit xyzw."""
+    trace = np.einsum("nii->n", m)
+    choice = np.argmax(np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], trace], axis=-1), axis=-1)
+    q = np.empty((m.shape[0], 4))
+    w = choice == 3
+    q[w] = np.stack([m[w, 2, 1] - m[w, 1, 2], m[w, 0, 2] - m[w, 2, 0], m[w, 1, 0] - m[w, 0, 1], 1 + trace[w]], -1)
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        c = choice == i
+        q[c, i] = 1 - trace[c] + 2 * m[c, i, i]
+        q[c, j] = m[c, j, i] + m[c, i, j]
+        q[c, k] = m[c, k, i] + m[c, i, k]
+        q[c, 3] = m[c, k, j] - m[c, j, k]
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def matrix_to_quat_xyzw(rot, *, canonical: bool = False) -> np.ndarray:
@@ -96,38 +146,81 @@ def matrix_to_quat_xyzw(rot, *, canonical: bool = False) -> np.ndarray:
     The sign of a quaternion is arbitrary; with ``canonical=True`` it is fixed to ``w >= 0``.
     For time series prefer mirroring quaternions directly
     (:func:`mirrorgen.poses.mirror_pos_quat_xyzw`), which keeps sign continuity.
+    Shepperd's method on the nearest rotation: the values and signs of scipy's
+    ``Rotation.from_matrix(m).as_quat()`` (tests/test_geometry_rotations_scipy.py checks).
+
+    >>> matrix_to_quat_xyzw(np.diag([-1.0, -1.0, 1.0])).round(12) + 0.0
+    array([0., 0., 1., 0.])
     """
     r = as_rotation_matrices(rot, "rot")
     lead = r.shape[:-2]
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         return np.zeros(lead + (4,))
-    return Rotation.from_matrix(flat).as_quat(canonical=canonical).reshape(lead + (4,))
+    if np.any(np.linalg.det(flat) <= 0):
+        raise MirrorgenError("rot contains a matrix with non-positive determinant (not a rotation)", key="rot")
+    q = _quats_of_orthonormal(_orthonormal(flat))
+    if canonical:
+        q = np.where(_negative_hemisphere(q)[:, None], -q, q)
+    return q.reshape(lead + (4,))
+
+
+def _negative_hemisphere(q: np.ndarray) -> np.ndarray:
+    """Rows whose canonical form is ``-q``: ``w < 0``, or ``w == 0`` and the first nonzero of
+    x, y, z negative (the tie-break that makes ``canonical`` unique)."""
+    neg = q[:, 3] < 0
+    tie = q[:, 3] == 0
+    for i in range(3):
+        neg |= tie & (q[:, i] < 0)
+        tie &= q[:, i] == 0
+    return neg
 
 
 def rotvec_to_matrix(rotvec) -> np.ndarray:
-    """``(..., 3)`` axis-angle vectors (radians) -> ``(..., 3, 3)`` rotation matrices."""
+    """``(..., 3)`` axis-angle vectors (radians) -> ``(..., 3, 3)`` rotation matrices.
+
+    Through the quaternion ``(sin(a/2) v/a, cos(a/2))``, with the Taylor series of
+    ``sin(a/2)/a`` below 1e-3 rad, where the ratio loses digits.
+
+    >>> rotvec_to_matrix([0.0, 0.0, np.pi / 2]).round(12) + 0.0
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
     v = as_array(rotvec, (3,), "rotvec")
     lead = v.shape[:-1]
     flat = v.reshape(-1, 3)
     if flat.shape[0] == 0:
         return np.zeros(lead + (3, 3))
-    return Rotation.from_rotvec(flat).as_matrix().reshape(lead + (3, 3))
+    angle = np.linalg.norm(flat, axis=-1, keepdims=True)
+    a2 = angle * angle
+    small = angle <= 1e-3
+    scale = np.where(small, 0.5 - a2 / 48 + a2 * a2 / 3840, np.sin(angle / 2) / np.where(small, 1.0, angle))
+    return quat_xyzw_to_matrix(np.concatenate([flat * scale, np.cos(angle / 2)], axis=-1)).reshape(lead + (3, 3))
 
 
 def matrix_to_rotvec(rot) -> np.ndarray:
     """``(..., 3, 3)`` rotation matrices -> ``(..., 3)`` axis-angle vectors, angle in [0, pi].
 
     Goes through the quaternion, so the axis stays accurate at angles near pi (where the
-    matrix logarithm's ``sin(theta)`` denominator vanishes). At exactly pi, ``w`` and ``-w``
-    are the same rotation and either may be returned.
+    matrix logarithm's ``sin(theta)`` denominator vanishes): ``a = 2 atan2(|v|, w)`` with
+    ``w >= 0``, and the Taylor series of ``a / sin(a/2)`` below 1e-3 rad. At exactly pi, ``w``
+    and ``-w`` are the same rotation and either may be returned.
+
+    >>> matrix_to_rotvec(rotvec_to_matrix([0.3, -0.2, 0.1])).round(12) + 0.0
+    array([ 0.3, -0.2,  0.1])
     """
     r = as_rotation_matrices(rot, "rot")
     lead = r.shape[:-2]
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         return np.zeros(lead + (3,))
-    return Rotation.from_matrix(flat).as_rotvec().reshape(lead + (3,))
+    q = matrix_to_quat_xyzw(flat, canonical=True)
+    angle = 2 * np.arctan2(np.linalg.norm(q[:, :3], axis=-1, keepdims=True), q[:, 3:])
+    a2 = angle * angle
+    small = angle <= 1e-3
+    scale = np.where(small, 2 + a2 / 12 + 7 * a2 * a2 / 2880, angle / np.where(small, 1.0, np.sin(angle / 2)))
+    return (scale * q[:, :3]).reshape(lead + (3,))
 
 
 def quat_xyzw_multiply(a_xyzw, b_xyzw) -> np.ndarray:
@@ -195,18 +288,26 @@ def quat_xyzw_w_nonnegative(quat_xyzw) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 def mean_rotation(rot) -> np.ndarray:
-    """Chordal L2 mean of ``(N, 3, 3)`` rotations (scipy ``Rotation.mean``) -> ``(3, 3)``.
+    """Chordal L2 mean of ``(N, 3, 3)`` rotations -> ``(3, 3)``: the rotation nearest (Frobenius
+    norm) to their element-wise mean, which is what scipy's ``Rotation.mean`` computes through
+    quaternions (Markley et al. 2007); the SVD form needs no scipy import.
 
     Unlike averaging matrices element-wise, the result is a proper rotation, and it is
     equivariant: ``mean(A R_i B) = A mean(R_i) B`` for rotations — and for the mirror map
     ``R -> S R C`` — which is what makes the mirrored dataset share its reference frame.
     A single ``(3, 3)`` rotation is returned as-is (projected onto SO(3)).
+
+    >>> half = rotvec_to_matrix([[0.0, 0.0, 0.2], [0.0, 0.0, -0.2]])
+    >>> mean_rotation(half).round(12) + 0.0
+    array([[1., 0., 0.],
+           [0., 1., 0.],
+           [0., 0., 1.]])
     """
     r = as_rotation_matrices(rot, "rot")
     flat = r.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         raise MirrorgenError("mean_rotation needs at least one rotation", key="rot")
-    return Rotation.from_matrix(flat).mean().as_matrix()
+    return project_to_so3(flat.mean(axis=0))
 
 
 def is_rotation(rot, atol: float = 1e-9):

@@ -63,6 +63,44 @@ def datasets(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, h5py.Da
             yield from datasets(obj, path + "/")
 
 
+class DemoTree:
+    """Every group and dataset of one demo, each opened once, depth first in the demo's own
+    order: ``members`` is ``[(path, object)]`` (groups before their members), ``datasets`` maps
+    a dataset's path to it.
+
+    The reader, the writer and the content digest all walk a demo; opening an object through
+    h5py's ``Group.__getitem__`` costs ~4x HDF5's own open (it builds a ``File`` to ask the
+    mode), and a demo used to be walked five times. Soft links are followed, as ``Group.items``
+    follows them."""
+
+    def __init__(self, grp: h5py.Group):
+        self.grp = grp
+        self.members: list[tuple[str, h5py.Group | h5py.Dataset]] = []
+        self._walk(grp, "")
+        self.datasets = {p: o for p, o in self.members if isinstance(o, h5py.Dataset)}
+
+    def _walk(self, grp: h5py.Group, prefix: str) -> None:
+        for name in grp.id:  # names in the group's order (creation order when tracked)
+            obj = _open(grp, name)
+            path = prefix + name.decode("utf-8", "surrogateescape")
+            self.members.append((path, obj))
+            if isinstance(obj, h5py.Group):
+                self._walk(obj, path + "/")
+
+    def get(self, path: str) -> h5py.Group | h5py.Dataset | None:
+        """The member at ``path`` (a dataset from the walk, anything else looked up)."""
+        return self.datasets.get(path) or self.grp.get(path)
+
+
+def _open(grp: h5py.Group, name: bytes) -> h5py.Group | h5py.Dataset:
+    oid = h5py.h5o.open(grp.id, name)
+    if isinstance(oid, h5py.h5g.GroupID):
+        return h5py.Group(oid)
+    if isinstance(oid, h5py.h5d.DatasetID):
+        return h5py.Dataset(oid, readonly=True)
+    return grp[name]  # a named datatype: h5py's own wrapping
+
+
 def creation_kwargs(src: h5py.Dataset) -> dict[str, Any]:
     """``create_dataset`` keywords that give a new dataset ``src``'s dtype, chunks and filters."""
     kw: dict[str, Any] = {"dtype": src.dtype}
@@ -86,19 +124,51 @@ def copy_attrs(src, dst, skip: tuple[str, ...] = ()) -> None:
             dst.attrs[k] = v
 
 
-def check_links(grp: h5py.Group, file: str, demo: str, prefix: str = "") -> None:
-    """Refuse external links (they read other files) and dangling soft links inside a demo."""
-    for key in grp.keys():
-        path = prefix + key
-        link = grp.get(key, getlink=True)
-        if isinstance(link, h5py.ExternalLink):
+def check_links(grp: h5py.Group, file: str, demo: str, prefix: str = "") -> bool:
+    """Refuse external links (they read other files) and dangling soft links inside a demo;
+    whether it has soft links at all.
+
+    One HDF5 link visit lists every link with its type; only soft links are then resolved
+    (and followed into the groups they name)."""
+    odd: list[tuple[str, int]] = []
+
+    def visit(name: bytes, info) -> None:
+        if info.type != h5py.h5l.TYPE_HARD:
+            odd.append((name.decode("utf-8", "surrogateescape"), info.type))
+
+    grp.id.links.visit(visit, info=True)
+    for name, kind in odd:
+        path = prefix + name
+        if kind == h5py.h5l.TYPE_EXTERNAL:
+            link = grp.get(name, getlink=True)
             raise MirrorgenError(f"is an external link to {link.filename}:{link.path}; mirrorgen does not follow "
                                  "links out of the input file", file=file, demo=demo, key=path)
-        if isinstance(link, h5py.SoftLink) and grp.get(key) is None:
-            raise MirrorgenError(f"is a broken soft link to {link.path}", file=file, demo=demo, key=path)
-        obj = grp.get(key)
-        if isinstance(obj, h5py.Group):
-            check_links(obj, file, demo, path + "/")
+        if kind != h5py.h5l.TYPE_SOFT:
+            raise MirrorgenError(f"is a user-defined link (type {kind}); mirrorgen reads hard and soft links only",
+                                 file=file, demo=demo, key=path)
+        target = grp.get(name)
+        if target is None:
+            raise MirrorgenError(f"is a broken soft link to {grp.get(name, getlink=True).path}", file=file,
+                                 demo=demo, key=path)
+        if isinstance(target, h5py.Group):
+            check_links(target, file, demo, path + "/")
+    return bool(odd)
+
+
+def dataset_paths(grp: h5py.Group, soft_links: bool = True) -> list[str]:
+    """The paths of every dataset below ``grp``. Without soft links (``check_links`` says),
+    one HDF5 object visit lists them without opening any object; with them, a
+    :class:`DemoTree` (which follows soft links as ``Group.items`` does)."""
+    if soft_links:
+        return list(DemoTree(grp).datasets)
+    paths: list[str] = []
+
+    def visit(name: bytes, info) -> None:
+        if info.type == h5py.h5o.TYPE_DATASET:
+            paths.append(name.decode("utf-8", "surrogateescape"))
+
+    h5py.h5o.visit(grp.id, visit, info=True)
+    return paths
 
 
 def _memory_bytes() -> int:
@@ -120,44 +190,64 @@ def check_loadable(ds: h5py.Dataset, file: str, demo: str, key: str) -> None:
 # -- writing a demo with its source's schema ----------------------------------------------------
 
 def write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[str, np.ndarray],
-               attrs: dict[str, Any]) -> None:
+               attrs: dict[str, Any], tree: DemoTree | None = None) -> None:
     """``data/<name>``: ``src_grp``'s groups and datasets (order, chunks, filters, attributes)
-    with ``arrays`` as the values, then any array the source does not have (``--recentre``)."""
+    with ``arrays`` as the values, then any array the source does not have (``--recentre``).
+    ``tree`` is the source demo's :class:`DemoTree` when the caller has walked it already."""
     grp = data.create_group(name, track_order=True)
     for k, v in attrs.items():
         grp.attrs[k] = v
-    _write_groups(src_grp, grp, "", arrays)
+    groups, written = {"": grp}, set()
+    for path, obj in (tree or DemoTree(src_grp)).members:
+        parent, _, key = path.rpartition("/")
+        if isinstance(obj, h5py.Group):
+            groups[path] = sub = groups[parent].create_group(key, track_order=True)
+            copy_attrs(obj, sub)
+        elif path in arrays:
+            dsid = create_like(groups[parent], key, obj, arrays[path])
+            written.add(path)
+            if h5py.h5a.get_num_attrs(obj.id):
+                copy_attrs(obj, h5py.Dataset(dsid))
     for path, arr in arrays.items():
-        if path not in grp:
+        if path not in written:
             grp.create_dataset(path, data=arr)
 
 
-def _write_groups(src: h5py.Group, dst: h5py.Group, prefix: str, arrays: dict[str, np.ndarray]) -> None:
-    """The source's groups, in its order, with ``arrays`` in place of its datasets. A module
-    function, not a recursive closure: that closure is a reference cycle holding the demo's
-    arrays until the garbage collector runs (memory then grows with the number of demos)."""
-    for key, obj in src.items():
-        path = prefix + key
-        if isinstance(obj, h5py.Group):
-            sub = dst.create_group(key, track_order=True)
-            copy_attrs(obj, sub)
-            _write_groups(obj, sub, path + "/", arrays)
-        elif path in arrays:
-            ds = dst.create_dataset(key, data=arrays[path], **creation_kwargs(obj))
-            copy_attrs(obj, ds)
+#: dataset layouts whose creation property list is safe to reuse as stored: a virtual layout
+#: or external storage would make the output read other files
+_PLAIN_LAYOUTS = (h5py.h5d.CONTIGUOUS, h5py.h5d.CHUNKED, h5py.h5d.COMPACT)
+
+
+def create_like(dst: h5py.Group, key: str, src: h5py.Dataset, arr: np.ndarray) -> h5py.h5d.DatasetID:
+    """Dataset ``key`` in ``dst`` holding ``arr`` (of ``src``'s dtype and shape), created with
+    ``src``'s own type, dataspace and creation property list: layout, chunks, filters, fill
+    value and attribute order exactly as stored, from one property-list lookup (h5py's
+    ``create_dataset`` rebuilds a property list from keywords, a dozen HDF5 calls, per dataset).
+    Anything else (another shape, a virtual or external layout) goes through
+    :func:`creation_kwargs`."""
+    dcpl = src.id.get_create_plist()
+    space = src.id.get_space()
+    if (space.shape != arr.shape or arr.dtype != src.dtype or dcpl.get_layout() not in _PLAIN_LAYOUTS
+            or dcpl.get_external_count()):
+        return dst.create_dataset(key, data=arr, **creation_kwargs(src)).id
+    dsid = h5py.h5d.create(dst.id, key.encode(), src.id.get_type(), space, dcpl=dcpl)
+    if arr.size:
+        dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(arr))
+    return dsid
 
 
 def _image_name() -> str:
     return f"mirrorgen-demo-{uuid.uuid4().hex}.hdf5"
 
 
-def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]]) -> bytes:
+def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],
+               tree: DemoTree | None = None) -> bytes:
     """The bytes of an HDF5 file that lives only in memory (core driver, nothing on disk)
     holding one group per entry of ``groups`` (name -> (arrays, attrs)), each written exactly
     as :func:`write_demo` writes it into an output."""
     with h5py.File(_image_name(), "w", driver="core", backing_store=False, track_order=True) as f:
         for name, (arrays, attrs) in groups.items():
-            write_demo(f, src_grp, name, arrays, attrs)
+            write_demo(f, src_grp, name, arrays, attrs, tree)
         f.flush()
         return f.id.get_file_image()
 

@@ -72,7 +72,6 @@ import numcodecs
 import numpy as np
 import zarr
 
-from mirrorgen.io.dataset import RECENTRED_KEYS
 from mirrorgen.io.atomic import TMP_MARK, AtomicWriter, atomic_output, current_umask
 from mirrorgen.errors import MirrorgenError
 
@@ -84,16 +83,6 @@ JPEG2K_LEVEL = 50
 LOWDIM_CHUNK_BYTES = 1 << 20
 #: Fixed timestamp of every zip entry (the zip epoch), for reproducible zip stores.
 ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
-
-
-def episode_arrays(arrays: Mapping[str, Any]) -> dict[str, Any]:
-    """A demo's arrays (by HDF5 path) as one episode of the store: ``obs/<key>`` -> ``<key>``,
-    ``actions`` -> ``action`` (diffusion policy's names), the ``--recentre`` keys by
-    :data:`~mirrorgen.io.dataset.RECENTRED_KEYS`; next_obs, states and the rest stay in HDF5."""
-    out = {"action": arrays["actions"]}
-    out.update({k[len("obs/"):]: v for k, v in arrays.items() if k.startswith("obs/")})
-    out.update({RECENTRED_KEYS[k]: v for k, v in arrays.items() if k.startswith("actions_recentred")})
-    return out
 
 
 def _image_blosc() -> numcodecs.Blosc:
@@ -253,6 +242,13 @@ class ZarrEpisodeWriter(AtomicWriter):
     @property
     def n_steps(self) -> int:
         return self._ends[-1] if self._ends else 0
+
+    def set_provenance(self, attrs: Mapping[str, Any]) -> None:
+        """Replace the root attribute ``mirrorgen`` (e.g. once the source digest is known)."""
+        try:
+            self._root.attrs["mirrorgen"] = json.loads(json.dumps(dict(attrs), allow_nan=False))
+        except (TypeError, ValueError) as exc:
+            raise MirrorgenError(f"attrs are not plain JSON ({exc})", file=self._file) from exc
 
     # -- writing ---------------------------------------------------------------------------
     def add_episode(self, arrays: Mapping[str, np.ndarray], *, mirrored: bool, source: str) -> None:

@@ -24,7 +24,7 @@ from mirrorgen.geometry.recentre import recentred_vectors, reference_frame
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.io import dataset
 from mirrorgen.io.dataset import RECENTRED_KEYS
-from mirrorgen.io.hdf5 import check_links, check_loadable, datasets, file_digest, json_attr
+from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_paths, json_attr
 from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.mirror.rules import centred
@@ -73,11 +73,27 @@ def recentred_arrays(arrays: dict[str, np.ndarray], frames: SceneFrames, ref, sp
     return out
 
 
+@dataclass
+class MirroredDemo:
+    """One mirrored demo: the twin's ``arrays`` (HDF5 path -> values) and ``attrs``; the
+    source's ``original`` arrays when asked for; ``source``, every source dataset as read
+    (path -> values exactly as stored, for :func:`mirrorgen.io.content_digest.demo_digest`);
+    ``tree``, the source demo's members, opened once, for the writer and the digest."""
+
+    name: str
+    arrays: dict[str, np.ndarray]
+    attrs: dict[str, Any]
+    original: dict[str, np.ndarray] | None
+    source: dict[str, np.ndarray]
+    tree: DemoTree
+
+
 class DemoReader:
     """A demo's datasets, each read whole once and checked (numbers, ``T`` rows, loadable, finite)."""
 
     def __init__(self, grp: h5py.Group, file: str, demo: str, T: int):
         self.grp, self.file, self.demo, self.T = grp, file, demo, T
+        self.tree = DemoTree(grp)  # every member opened once, shared with the writer and the digest
         self.cache: dict[str, np.ndarray] = {}
 
     def __call__(self, path: str) -> np.ndarray:
@@ -89,7 +105,7 @@ class DemoReader:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=path, hint=hint)
 
     def _load(self, path: str) -> np.ndarray:
-        ds = self.grp.get(path)  # one lookup (h5py object lookups are a measurable per-key cost)
+        ds = self.tree.get(path)
         if not isinstance(ds, h5py.Dataset):
             raise self._error(path, "needed by its sibling key but missing")
         if ds.dtype.kind not in "fiub":
@@ -117,6 +133,7 @@ class TwinBuilder:
         self.options = options
         self.registry = RoleRegistry.from_options(options.rules, options.drop)
         self._scenes: dict[str, SceneFrames] = {}
+        self._roles_seen: dict[str, str] = {}
         self._layout = None
         self.reference = None
 
@@ -153,7 +170,7 @@ class TwinBuilder:
         file = self.file
         if not isinstance(grp, h5py.Group):
             raise MirrorgenError("demo is not a group", file=file, demo=name)
-        check_links(grp, file, name)
+        soft_links = check_links(grp, file, name)
         dataset.actions_rows(grp, file=file, demo=name)
         if not isinstance(grp.get("obs"), h5py.Group):
             raise MirrorgenError("demo has no obs group", file=file, demo=name, key="obs",
@@ -161,7 +178,12 @@ class TwinBuilder:
         if "model_file" not in grp.attrs and "states" in grp:
             raise MirrorgenError("demo has states but no model_file attribute", file=file, demo=name,
                                  key="model_file", hint="re-record it, or --drop states")
-        return {path: self.registry.require(path, file=file, demo=name) for path, _ in datasets(grp)}
+        roles = {}
+        for path in dataset_paths(grp, soft_links):  # demos share their keys: look each up once
+            if path not in self._roles_seen:
+                self._roles_seen[path] = self.registry.require(path, file=file, demo=name)
+            roles[path] = self._roles_seen[path]
+        return roles
 
     def planned(self) -> dict[str, Any]:
         """The checked plan, for workers (:meth:`adopt`)."""
@@ -225,7 +247,7 @@ class TwinBuilder:
             "mirrorgen_version": __version__,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "source_file": self.src.name,
-            "source_digest": file_digest(self.src),
+            "source_digest": None,  # the content digest, known once every demo is read (mirror_file)
             "source_mirrorgen": json_attr(f["data"].attrs.get("mirrorgen")),
             "plane": {"normal": first.plane.normal.tolist(), "point": first.plane.point.tolist()},
             "camera_check": first.camera_check,
@@ -247,20 +269,28 @@ class TwinBuilder:
         }
 
     # -- one demo ----------------------------------------------------------------------------
+    def mirror(self, grp: h5py.Group, name: str, *, with_original: bool = False) -> MirroredDemo:
+        """One demo mirrored: the twin's arrays and attrs, the source arrays as read (for the
+        content digest), and with ``with_original`` the source arrays with the twin's keys
+        (centred and re-centred as the twin's) for the zarr store and ``--centred-source``.
+        Nothing is read twice."""
+        out, attrs, ctx, read = self._mirror(grp, name)
+        original = None
+        if with_original:
+            original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
+            if self.reference is not None:
+                original.update(self.recentred(original, ctx.frames))
+        return MirroredDemo(name, out, attrs, original, read.cache, read.tree)
+
     def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Mirrored arrays by path, and the demo's mirrored attrs."""
-        out, attrs, _, _ = self._mirror(grp, name)
-        return out, attrs
+        demo = self.mirror(grp, name)
+        return demo.arrays, demo.attrs
 
     def mirror_demo_with_original(self, grp: h5py.Group, name: str):
-        """Like :meth:`mirror_demo`, plus the source demo's arrays with the same keys (centred
-        and re-centred as the twin's) for the zarr store and ``--centred-source``. The source
-        arrays are the ones already read and checked for the mirror, not read again."""
-        out, attrs, ctx, read = self._mirror(grp, name)
-        original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
-        if self.reference is not None:
-            original.update(self.recentred(original, ctx.frames))
-        return out, attrs, original
+        """Like :meth:`mirror_demo`, plus the source arrays with the twin's keys (:meth:`mirror`)."""
+        demo = self.mirror(grp, name, with_original=True)
+        return demo.arrays, demo.attrs, demo.original
 
     def _demo_length(self, grp: h5py.Group, name: str) -> int:
         T = dataset.actions_rows(grp, file=self.file, demo=name)
@@ -288,7 +318,7 @@ class TwinBuilder:
         xml = dataset.model_xml(grp, file=self.file, demo=name)
         ctx = self._context(grp, name, xml, read)
         out: dict[str, np.ndarray] = {}
-        for path, ds in datasets(grp):
+        for path, ds in read.tree.datasets.items():
             role = self.roles.get(path) or self.registry.require(path, file=self.file, demo=name)
             if role == "drop":
                 continue

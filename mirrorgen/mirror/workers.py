@@ -15,7 +15,8 @@ import numpy as np
 
 from mirrorgen.executor import ordered_map
 from mirrorgen.io import dataset
-from mirrorgen.io.hdf5 import demo_image
+from mirrorgen.io.content_digest import DigestThread, demo_digest
+from mirrorgen.io.hdf5 import DemoTree, demo_image
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 
 
@@ -51,12 +52,23 @@ def worker_close(state: dict[str, Any]) -> None:
     state["file"].close()
 
 
-def worker_mirror(state: dict[str, Any], name: str):
-    """(name, arrays, attrs, original or None) for one demo."""
+def mirror_with_digest(state: dict[str, Any], name: str):
+    """One demo mirrored (:class:`~mirrorgen.mirror.builder.MirroredDemo`) and its source's
+    :func:`~mirrorgen.io.content_digest.demo_digest`, hashed from the arrays the mirror read:
+    here, or (in the parent's own loop, ``state["digests"]``) a future of its hashing thread."""
     builder, grp = state["builder"], state["file"]["data"][name]
-    if state["want_original"]:
-        return (name, *builder.mirror_demo_with_original(grp, name))
-    return (name, *builder.mirror_demo(grp, name), None)
+    demo = builder.mirror(grp, name, with_original=state["want_original"])
+    digests = state.get("digests")
+    digest = (digests.submit(demo.tree, demo.source) if digests is not None
+              else demo_digest(grp, demo.source, demo.tree))
+    return demo, digest
+
+
+def worker_mirror(state: dict[str, Any], name: str):
+    """(name, arrays, attrs, original or None, source digest) for one demo: plain data, as a
+    worker process or a Ray task sends it back."""
+    demo, digest = mirror_with_digest(state, name)
+    return name, demo.arrays, demo.attrs, demo.original, digest
 
 
 def centred_attrs(src_grp: h5py.Group, attrs: dict[str, Any]) -> dict[str, Any]:
@@ -71,29 +83,68 @@ def worker_pack(state: dict[str, Any], name: str):
     gzip of its images both happen here, so the parent only copies compressed chunks.
     Pickling the compressed bytes back instead of the arrays is also cheaper."""
     packing: Packing = state["packing"]
-    name, arrays, attrs, original = worker_mirror(state, name)
+    demo, digest = mirror_with_digest(state, name)
     grp = state["file"]["data"][name]
-    groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {"twin": (arrays, attrs)}
+    groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {"twin": (demo.arrays, demo.attrs)}
     if packing.centred:
-        groups["centred"] = (original, centred_attrs(grp, attrs))
-    image = demo_image(grp, groups)
+        groups["centred"] = (demo.original, centred_attrs(grp, demo.attrs))
+    image = demo_image(grp, groups, demo.tree)
     if packing.arrays:
-        return name, image, arrays, original
-    return name, image, None, None
+        return name, image, demo.arrays, demo.original, digest, None
+    return name, image, None, None, digest, None
+
+
+def compressed_share(grp: h5py.Group) -> float:
+    """The share of a demo's bytes (uncompressed) stored with an HDF5 filter (gzip, lzf, ...):
+    the part of the work that compression is, and that workers can share out."""
+    total = filtered = 0
+    for _, ds in DemoTree(grp).datasets.items():
+        n = int(np.prod(ds.shape, dtype=np.int64)) * ds.dtype.itemsize
+        total += n
+        if ds.id.get_create_plist().get_nfilters():
+            filtered += n
+    return filtered / total if total else 0.0
+
+
+def choose_workers(builder: TwinBuilder, f: h5py.File, requested: int, executor: str) -> tuple[int, str | None]:
+    """How many local worker processes to use, and why when it is not ``requested``.
+
+    Workers share out the mirror and the compression of each demo, but the parent still copies
+    every demo into the one output file. When the input is not compressed the run is bound by
+    reading and writing, which the parent does in any case: workers then only add their
+    start-up and the copy, and one process is faster (measured: 0.8x with 2 workers on a 0.5 GB
+    uncompressed file). The first demo decides, as every demo of a file shares its layout."""
+    if requested <= 1 or executor != "local":
+        return requested, None
+    share = compressed_share(f["data"][builder.names[0]])
+    if share >= 0.5:
+        return requested, None
+    return 1, (f"--workers {requested}: the input is not compressed ({share:.0%} of its bytes filtered), so the run "
+               "is bound by reading and writing, which the parent does anyway; using one process")
 
 
 def mirrored_demos(builder: TwinBuilder, f: h5py.File, workers: int, want_original: bool,
                    executor: str = "local", ray_address: str | None = None,
                    packing: Packing | None = None) -> Iterator:
-    """(name, arrays, attrs, original) in input order; at most 2 x workers demos in flight.
-    With ``packing`` and workers (or Ray): (name, file image, arrays or None, original or None)."""
+    """(name, arrays, attrs, original, digest, tree) in input order; at most 2 x workers demos
+    in flight. With ``packing`` and workers (or Ray): (name, file image, arrays or None,
+    original or None, digest, None). ``digest`` is the demo's content digest (bytes, or a
+    future of it); ``tree`` the source demo's :class:`~mirrorgen.io.hdf5.DemoTree`."""
     if workers <= 1 and executor == "local":  # reuse the parent's open file and plan
-        state = {"builder": builder, "file": f, "want_original": want_original}
-        for name in builder.names:
-            yield worker_mirror(state, name)
+        digests = DigestThread()
+        state = {"builder": builder, "file": f, "want_original": want_original, "digests": digests}
+        try:
+            for name in builder.names:
+                demo, digest = mirror_with_digest(state, name)
+                yield name, demo.arrays, demo.attrs, demo.original, digest, demo.tree
+        except BaseException:
+            digests.close(cancel=True)
+            raise
+        digests.close()
         return
     args = (str(builder.src), builder.options, builder.reference, want_original, packing,
             builder.planned() if packing is not None else None)
+    # mirror workers never render: MuJoCo imports without its OpenGL backend (half its import)
     yield from ordered_map(worker_init, args, worker_pack if packing is not None else worker_mirror,
                            builder.names, workers=workers, close=worker_close, executor=executor,
-                           ray_address=ray_address)
+                           ray_address=ray_address, worker_env={"MUJOCO_GL": "disable"})

@@ -133,6 +133,10 @@ class LeRobotWriter(AtomicWriter):
             self._unwind(exc)
             raise
 
+    def set_provenance(self, provenance: Mapping[str, Any]) -> None:
+        """Replace what ``meta/mirrorgen.json`` will hold (e.g. once the source digest is known)."""
+        self.provenance = json.loads(json.dumps(dict(provenance), default=str))
+
     # -- episodes ----------------------------------------------------------------------------
     def add_demo(self, grp, *, mirrored: bool, source: str) -> None:
         """One episode straight from an HDF5 demo group (merge: from the merged file)."""

@@ -1,0 +1,55 @@
+"""``mirror --workers N`` uses workers only where they share out real work (compression), and
+says so when it does not: on uncompressed input one process is faster (docs/performance.md)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+from click.testing import CliRunner
+
+from mirrorgen.cli.main import main
+from mirrorgen.commands.twin import mirror_file
+
+SAMPLE = Path(__file__).resolve().parents[1] / "mirrorgen" / "data" / "sample_stack.hdf5"
+
+
+def _uncompressed(dst: Path) -> Path:
+    def copy(s: h5py.Group, d: h5py.Group) -> None:
+        for k, v in s.attrs.items():
+            d.attrs[k] = v
+        for key, obj in s.items():
+            if isinstance(obj, h5py.Group):
+                copy(obj, d.create_group(key, track_order=True))
+            else:
+                d.create_dataset(key, data=obj[()])
+
+    with h5py.File(SAMPLE, "r") as fs, h5py.File(dst, "w", track_order=True) as fd:
+        copy(fs, fd)
+    return dst
+
+
+def test_uncompressed_input_runs_in_one_process_and_says_so(tmp_path):
+    src = _uncompressed(tmp_path / "plain.hdf5")
+    r = CliRunner().invoke(main, ["--no-config", "mirror", str(src), str(tmp_path / "t.hdf5"), "--workers", "2",
+                                  "--json"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["workers"] == 1
+    assert "not compressed" in summary["workers_note"] and "using one process" in summary["workers_note"]
+    assert "using one process" in r.stderr
+
+
+def test_compressed_input_keeps_its_workers_and_the_same_twin(tmp_path):
+    one = mirror_file(SAMPLE, tmp_path / "one.hdf5", progress=False)
+    two = mirror_file(SAMPLE, tmp_path / "two.hdf5", progress=False, workers=2)
+    assert (one["workers"], one["workers_note"]) == (1, None)
+    assert (two["workers"], two["workers_note"]) == (2, None)
+    with h5py.File(tmp_path / "one.hdf5", "r") as a, h5py.File(tmp_path / "two.hdf5", "r") as b:
+        paths = []
+        a.visit(lambda p: paths.append(p) if isinstance(a[p], h5py.Dataset) else None)
+        assert paths
+        for p in paths:
+            assert a[p].compression == b[p].compression and a[p].chunks == b[p].chunks, p
+            np.testing.assert_array_equal(a[p][()], b[p][()], err_msg=p)
