@@ -8,6 +8,7 @@ moves compressed chunks as stored.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -171,6 +172,7 @@ def dataset_paths(grp: h5py.Group, soft_links: bool = True) -> list[str]:
     return paths
 
 
+@functools.lru_cache(maxsize=1)
 def _memory_bytes() -> int:
     try:
         return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))

@@ -91,9 +91,9 @@ class MirroredDemo:
 class DemoReader:
     """A demo's datasets, each read whole once and checked (numbers, ``T`` rows, loadable, finite)."""
 
-    def __init__(self, grp: h5py.Group, file: str, demo: str, T: int):
+    def __init__(self, grp: h5py.Group, file: str, demo: str, T: int, tree: DemoTree | None = None):
         self.grp, self.file, self.demo, self.T = grp, file, demo, T
-        self.tree = DemoTree(grp)  # every member opened once, shared with the writer and the digest
+        self.tree = tree or DemoTree(grp)  # every member opened once, shared with the writer and the digest
         self.cache: dict[str, np.ndarray] = {}
 
     def __call__(self, path: str) -> np.ndarray:
@@ -292,8 +292,10 @@ class TwinBuilder:
         demo = self.mirror(grp, name, with_original=True)
         return demo.arrays, demo.attrs, demo.original
 
-    def _demo_length(self, grp: h5py.Group, name: str) -> int:
-        T = dataset.actions_rows(grp, file=self.file, demo=name)
+    def _demo_length(self, grp: h5py.Group, name: str, tree: DemoTree) -> int:
+        actions = tree.datasets.get("actions")
+        T = (int(actions.shape[0]) if actions is not None and actions.ndim
+             else dataset.actions_rows(grp, file=self.file, demo=name))
         if "num_samples" in grp.attrs and (n := dataset.int_attr(grp, "num_samples", file=self.file,
                                                                  demo=name)) != T:
             raise MirrorgenError(f"num_samples = {n} but actions has {T} rows", file=self.file, demo=name,
@@ -314,7 +316,8 @@ class TwinBuilder:
         return ctx
 
     def _mirror(self, grp: h5py.Group, name: str):
-        read = DemoReader(grp, self.file, name, self._demo_length(grp, name))
+        tree = DemoTree(grp)
+        read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree)
         xml = dataset.model_xml(grp, file=self.file, demo=name)
         ctx = self._context(grp, name, xml, read)
         out: dict[str, np.ndarray] = {}
