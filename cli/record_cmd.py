@@ -7,6 +7,9 @@ from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbos
 from mirrorgen.errors import MirrorgenError
 
 TASKS = ("Lift", "Stack", "NutAssemblySquare")
+#: robosuite 1.4.1's single-arm robots, each with its default gripper (docs/tasks.md says which
+#: of them mirror; the Sawyer loads only under mujoco 2.3)
+ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")
 
 
 @click.command("record")
@@ -16,6 +19,8 @@ TASKS = ("Lift", "Stack", "NutAssemblySquare")
               help="Number of successful demos to keep.")
 @click.option("--side", type=click.Choice(["left", "right", "any"]), default="left", show_default=True,
               help="Where objects start: world y > 0 (robot's left), y < 0, or the task default.")
+@click.option("--robot", type=click.Choice(ROBOTS), default="Panda", show_default=True,
+              help="The arm (with robosuite's default gripper for it).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--cameras", default="", help="Comma-separated cameras to record, e.g. agentview,robot0_eye_in_hand.")
 @click.option("--image-size", type=click.IntRange(min=8, max=1024), default=84, show_default=True)
@@ -23,7 +28,7 @@ TASKS = ("Lift", "Stack", "NutAssemblySquare")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @verbosity_options
 @handle_errors
-def record_command(output, task, n_demos, side, seed, cameras, image_size, overwrite, as_json, verbose, quiet):
+def record_command(output, task, n_demos, side, robot, seed, cameras, image_size, overwrite, as_json, verbose, quiet):
     """Record one-sided scripted demos of a robosuite task (needs mirrorgen[sim]).
 
     \b
@@ -38,9 +43,9 @@ def record_command(output, task, n_demos, side, seed, cameras, image_size, overw
         raise MirrorgenError(f"recording needs robosuite ({exc.name or exc})",
                              hint="pip install 'mirrorgen[sim]'") from None
     cams = tuple(c.strip() for c in cameras.split(",") if c.strip())
-    summary = record_dataset(output, task, n_demos, side=side, seed=seed, cameras=cams,
+    summary = record_dataset(output, task, n_demos, side=side, seed=seed, cameras=cams, robot=robot,
                              image_size=image_size, overwrite=overwrite, progress=not quiet)
     if as_json:
         emit_json(summary)
     elif not quiet:
-        click.echo(f"recorded {summary.get('demos')} {task} demos to {output}", err=True)
+        click.echo(f"recorded {summary.get('demos')} {task} demos ({robot}) to {output}", err=True)

@@ -31,8 +31,8 @@ import pytest
 import sys as _sys
 
 _sys.path.insert(0, str(Path(__file__).parent))
-from venv_fixtures import (jpeg2k_writer, lerobot03, lerobot04, playback_env, robomimic_env,  # noqa: E402,F401
-                           zarr2_env)  # every venv fixture
+from venv_fixtures import (jpeg2k_writer, lerobot03, lerobot04, mujoco23_env, playback_env,  # noqa: E402,F401
+                           robomimic_env, zarr2_env)  # every venv fixture
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] == "egl":
@@ -249,7 +249,8 @@ def replay_env():
 
 
 #: fixtures that build a venv with pip (network on first use)
-VENV_FIXTURES = {"robomimic_env", "playback_env", "zarr2_env", "jpeg2k_writer", "lerobot04", "lerobot03"}
+VENV_FIXTURES = {"robomimic_env", "playback_env", "zarr2_env", "jpeg2k_writer", "lerobot04", "lerobot03",
+                 "mujoco23_env"}
 
 
 def pytest_collection_modifyitems(config, items):

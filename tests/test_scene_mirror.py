@@ -66,7 +66,7 @@ _OBJECTS = """
 
 def _scene_xml(objects: str = _OBJECTS, extra_assets: str = "") -> str:
     return f"""<mujoco model="toy">
-  <compiler angle="radian"/>
+  <compiler angle="radian" autolimits="true"/>
   <option gravity="0 0 0"/>
   <asset>{extra_assets}</asset>
   <worldbody>

@@ -8,7 +8,10 @@
 * ``lerobot04``, ``lerobot03``: lerobot's own dataset readers for the v3.0 and v2.1 exports
   (tests/test_lerobot.py; the venvs are built by tests/lerobot_venv.py);
 * ``zarr2_env``: zarr 2.x, diffusion policy's reader (tests/test_zarr_store.py);
-* ``jpeg2k_writer``: mirrorgen with zarr 3 and imagecodecs (tests/test_zarr_store.py).
+* ``jpeg2k_writer``: mirrorgen with zarr 3 and imagecodecs (tests/test_zarr_store.py);
+* ``mujoco23_env``: mirrorgen (editable, this checkout) with robosuite 1.4.1 on mujoco 2.3.7,
+  the stack robomimic's and MimicGen's data were recorded with and the only one robosuite's
+  Sawyer loads under (tests/test_robots.py).
 """
 from __future__ import annotations
 
@@ -214,3 +217,47 @@ def lerobot04(tmp_path_factory):
 @pytest.fixture(scope="session")
 def lerobot03(tmp_path_factory):
     return _lerobot_reader("lerobot03", "0.3.3", tmp_path_factory)
+
+
+# -- mujoco 2.3.7 + robosuite 1.4.1 (MimicGen's stack; the Sawyer) --------------------------------
+#: what differs from the main venv; everything else is pinned to the main venv's versions
+MUJOCO23_REQS = ["mujoco==2.3.7", "robosuite==1.4.1"]
+#: the core's own requirements (pyproject.toml) plus pytest-free extras the tests run
+_MUJOCO23_SHARED = ("numpy", "scipy", "h5py", "zarr", "click", "tqdm", "defusedxml", "numba", "pillow")
+_MUJOCO23_PROBE = ("import json, importlib.metadata as m, mujoco, robosuite, mirrorgen\n"
+                   "print(json.dumps({p: m.version(p) for p in ('mujoco', 'robosuite', 'numpy', 'h5py', "
+                   "'opencv-python-headless')}))")
+
+
+@pytest.fixture(scope="session")
+def mujoco23_env(tmp_path_factory):
+    """A venv running this checkout's mirrorgen (editable, so always the current code) on
+    robosuite 1.4.1 + mujoco 2.3.7. The other packages take the main venv's versions; opencv
+    is the headless build alone, as scripts/install.sh leaves it."""
+    versions = {d.metadata["Name"].lower(): d.version for d in importlib.metadata.distributions()}
+    shared = sorted((n, versions[n]) for n in _MUJOCO23_SHARED if n in versions)
+    headless = versions.get("opencv-python-headless")
+
+    def build(env_dir):
+        constraints = env_dir / "main-venv-constraints.txt"
+        constraints.write_text("".join(f"{n}=={v}\n" for n, v in shared))
+        steps = (["-c", constraints, *MUJOCO23_REQS, *(n for n, _ in shared)],
+                 ["--no-deps", "-e", REPO])
+        for args in steps:
+            proc = pip(env_dir, *args, check=False)
+            if proc.returncode:
+                raise Unavailable(f"pip install {' '.join(map(str, args))}: {proc.stderr.strip()[-800:]}")
+        run([env_python(env_dir), "-m", "pip", "uninstall", "-q", "-y", "opencv-python", "opencv-python-headless"],
+            check=False)
+        pip(env_dir, "--no-deps", f"opencv-python-headless=={headless}")
+        return json.loads(run([env_python(env_dir), "-c", _MUJOCO23_PROBE], cwd=env_dir).stdout)
+
+    key = [MUJOCO23_REQS, shared, headless, str(REPO), hashlib.sha256((REPO / "pyproject.toml").read_bytes()).hexdigest()]
+    try:
+        info = cached_env("mujoco23", key, build, tmp_path_factory)
+    except Unavailable as exc:
+        _fail_or_skip(f"pip cannot build the mujoco 2.3.7 venv: {exc}")
+    print(f"\nmujoco 2.3.7 venv: {'cached' if info['cached'] else 'built'}, built in {info['install_seconds']} s: "
+          f"{ {k: v for k, v in info.items() if k not in ('python',)} }")
+    assert info["mujoco"] == "2.3.7" and info["robosuite"] == "1.4.1", info
+    return info

@@ -151,8 +151,16 @@ class ScriptedPolicy:
         action[:6] = np.clip(action[:6], -1.0, 1.0)
         return action
 
+    #: the object being carried (a robosuite MujocoObject), for grippers other than the Panda's
+    grasp_object = None
+
     def holding(self) -> bool:
-        """Fingers stopped on something (fully closed is about 0.0 per finger)."""
+        """Fingers stopped on something. The Panda's: the finger gap (fully closed is about 0.0
+        per finger). Other grippers' joints mean other things (the Robotiq's six coupled
+        joints, the Rethink's slides), so for them both finger pads must touch the carried
+        object (robosuite's own ``_check_grasp``)."""
+        if type(self.robot.gripper).__name__ != "PandaGripper" and self.grasp_object is not None:
+            return bool(self.env._check_grasp(gripper=self.robot.gripper, object_geoms=self.grasp_object))
         q = self.gripper_closed_amount()
         return float(q[0] - q[1]) > 0.008
 
@@ -245,6 +253,7 @@ class LiftPolicy(ScriptedPolicy, _PickMixin):
     def reset(self) -> None:
         super().reset()
         self.cube_id = self.sim.model.body_name2id(self.env.cube.root_body)
+        self.grasp_object = self.env.cube
 
     def _act(self):
         cube = self.body_pos(self.cube_id)

@@ -325,10 +325,10 @@ def _check_record_args(out_path: Path, task: str, side: str, n_demos: int, overw
         raise MirrorgenError("output already exists", file=str(out_path), hint="pass --overwrite to replace it")
 
 
-def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int):
+def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int, robot: str = "Panda"):
     """The env demos are recorded in (seeded, one-sided, cameras off), its env_args, its own
     saved MJCF and the placement ranges."""
-    env_args = env_args_for(task, cameras, image_size)
+    env_args = env_args_for(task, cameras, image_size, robots=(robot,))
     # model construction draws from np.random too (e.g. Lift's cube size is sampled in
     # [0.020, 0.022] when the MJCF is built), so seed before building the env
     np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))
@@ -367,8 +367,10 @@ def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list
 def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed: int = 0,
                    cameras: Sequence[str] = (), image_size: int = 84, overwrite: bool = False,
                    max_attempts: int | None = None, progress: bool = True,
-                   post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS, val_ratio: float = 0.1) -> dict:
-    """Record ``n_demos`` successful scripted demos of ``task`` into ``out_path``.
+                   post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS, val_ratio: float = 0.1,
+                   robot: str = "Panda") -> dict:
+    """Record ``n_demos`` successful scripted demos of ``task`` into ``out_path`` with ``robot``
+    (a robosuite arm, with its default gripper).
 
     Returns a summary dict: ``path, task, side, seed, demos, attempts, success_rate, steps``
     (total samples), ``mean_steps, seconds``. Raises :class:`MirrorgenError` if fewer than
@@ -381,9 +383,9 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
     cameras = [c for c in (cameras or ()) if c]
     max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 10
     import_robosuite()
-    env, env_args, model_xml, ranges = _recording_env(task, side, seed, cameras, image_size)
+    env, env_args, model_xml, ranges = _recording_env(task, side, seed, cameras, image_size, robot)
     record_meta = {
-        "task": task, "seed": int(seed), "side": side, "policy": POLICIES[task].__name__,
+        "task": task, "robot": robot, "seed": int(seed), "side": side, "policy": POLICIES[task].__name__,
         "policy_version": POLICY_VERSION, "mirrorgen_version": MIRRORGEN_VERSION,
         "placement": ranges, "post_success_steps": int(post_success_steps),
         "cameras": list(cameras), "image_size": int(image_size) if cameras else None,
@@ -415,7 +417,7 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
         bar.close()
         env.close()
     return {
-        "path": str(out_path), "task": task, "side": side, "seed": int(seed), "cameras": list(cameras),
+        "path": str(out_path), "task": task, "robot": robot, "side": side, "seed": int(seed), "cameras": list(cameras),
         "demos": n_demos, "attempts": attempts, "success_rate": n_demos / attempts if attempts else math.nan,
         "steps": int(total_steps), "mean_steps": total_steps / n_demos, "seconds": time.perf_counter() - t_start,
     }

@@ -25,6 +25,7 @@ __all__ = [
     "mirror_joint_cos_sin",
     "mirror_parallel_gripper",
     "mirror_parallel_gripper_velocities",
+    "mirror_gripper_joints",
 ]
 
 
@@ -140,3 +141,26 @@ def mirror_parallel_gripper(qpos) -> np.ndarray:
 def mirror_parallel_gripper_velocities(qvel) -> np.ndarray:
     """Finger joint velocities ``(T, 2)`` -> ``(-v2, -v1)``, as for positions."""
     return mirror_parallel_gripper(qvel)
+
+
+def mirror_gripper_joints(q, partner, signs) -> np.ndarray:
+    """Gripper joints ``(T, G)`` (or ``(G,)``) -> ``q*[i] = signs[i] * q[partner[i]]``.
+
+    ``partner`` is the joint each joint's mirror image is (an involution: the two fingers of a
+    parallel gripper swap, a joint on the gripper's symmetry plane is its own partner) and
+    ``signs`` how the angle or displacement changes sign (from the joint axes, see
+    :func:`mirrorgen.scene.gripper.gripper_symmetry`). Velocities map the same way. The Panda's
+    fingers are ``partner (1, 0)``, ``signs (-1, -1)``: :func:`mirror_parallel_gripper`.
+
+    >>> mirror_gripper_joints([[0.04, -0.03, 0.5]], partner=[1, 0, 2], signs=[-1, -1, 1]).tolist()
+    [[0.03, -0.04, 0.5]]
+    """
+    p = np.asarray(partner, dtype=int).reshape(-1)
+    sg = _as_signs(signs, p.shape[0])
+    g = as_array(q, (p.shape[0],), "gripper joints")
+    if g.ndim not in (1, 2):
+        raise MirrorgenError(f"gripper joints must have shape (T, {p.shape[0]}) or ({p.shape[0]},), got {g.shape}",
+                             key="gripper")
+    if np.any(p < 0) or np.any(p >= p.shape[0]) or np.any(p[p] != np.arange(p.shape[0])):
+        raise MirrorgenError(f"gripper partner map {p.tolist()} is not an involution", key="gripper")
+    return sg * g[..., p]

@@ -123,8 +123,20 @@ def _match_object(ctx: DemoContext, key: str, pos0: np.ndarray) -> str:
 
 
 def rule_gripper(x, ctx, key):
-    check_width(ctx, key, x, 2)
-    return mirror_parallel_gripper(x)
+    """Gripper joint positions or velocities, one column per gripper joint in model order (the
+    order of robosuite's ``gripper.joints``): ``x*[:, i] = sign_i x[:, partner_i]``. A file whose
+    model has no gripper joints keeps the two-finger rule ``(-q2, -q1)``."""
+    g = ctx.frames.scene.gripper
+    if g is None:
+        if ctx.frames.scene.uncovered and any(n.startswith(ctx.frames.scene.gripper_prefix)
+                                              for n, _ in ctx.frames.scene.uncovered):
+            name, why = next((n, w) for n, w in ctx.frames.scene.uncovered
+                             if n.startswith(ctx.frames.scene.gripper_prefix))
+            raise ctx.error(key, f"cannot mirror the gripper joints ({name}): {why}")
+        check_width(ctx, key, x, 2)
+        return mirror_parallel_gripper(x)
+    check_width(ctx, key, x, len(g.names))
+    return g.mirror(x)
 
 
 def rule_joint_pos(x, ctx, key):

@@ -24,12 +24,16 @@ _ROBOT_MESH_DIRS = {"panda": "Panda", "sawyer": "Sawyer", "iiwa": "IIWA", "jaco"
                     "kinova3": "Kinova3", "ur5e": "UR5e"}
 _ROBOT_DIR_RE = re.compile(r"(?:^|[/\\])robots[/\\]([^/\\]+)[/\\]")
 
+_MUJOCO_MAJOR = int(mujoco.__version__.split(".")[0])
+
 #: Half-size of the boxes that stand in for mesh / height-field geoms in the kinematic model.
 PLACEHOLDER = 0.00123
 _FILE_ATTRS = ("file", "fileright", "fileleft", "fileup", "filedown", "filefront", "fileback")
 #: MuJoCo geom type -> its name
+#: (mujoco 2.3 has no ``mjGEOM_SDF``; it is left out there, as that MuJoCo cannot load one either)
 GEOM_TYPE_NAMES = {int(getattr(mujoco.mjtGeom, f"mjGEOM_{t.upper()}")): t for t in
-                   ("plane", "hfield", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh", "sdf")}
+                   ("plane", "hfield", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh", "sdf")
+                   if hasattr(mujoco.mjtGeom, f"mjGEOM_{t.upper()}")}
 
 
 def mj_name(model, obj, i) -> str | None:
@@ -75,6 +79,8 @@ def kinematic_xml(xml_string: str) -> str:
                 parent.remove(child)
             elif child.tag == "material":
                 child.attrib.pop("texture", None)
+    if _MUJOCO_MAJOR < 3:
+        _to_mujoco2(root)
     size = f"{PLACEHOLDER} {PLACEHOLDER} {PLACEHOLDER}"
     k = 0
     for geom in root.iter("geom"):
@@ -96,6 +102,24 @@ def kinematic_xml(xml_string: str) -> str:
                                      "kinematic model cannot use", key="model_file",
                                      hint="only mesh, hfield, skin and texture files are supported")
     return _ET.tostring(root, encoding="unicode")
+
+
+def _to_mujoco2(root) -> None:
+    """A model saved by MuJoCo 3 (``mj_saveLastXML`` writes ``<light type="directional">``)
+    read by MuJoCo 2.3, which knows only ``directional="true"``: lights do not move any body,
+    so this changes nothing the kinematic model is used for. A joint with a ``range`` and no
+    ``limited`` is limited in MuJoCo 3 (``autolimits`` defaults to true); 2.3 refuses it unless
+    told so."""
+    compiler = root.find("compiler")
+    if compiler is None:
+        compiler = _ET.SubElement(root, "compiler")
+        root.remove(compiler)
+        root.insert(0, compiler)
+    compiler.attrib.setdefault("autolimits", "true")  # MuJoCo 3's default; 2.3 defaulted to false
+    for light in root.iter("light"):
+        kind = light.attrib.pop("type", None)
+        if kind == "directional":
+            light.set("directional", "true")
 
 
 def _in_default(root, element) -> bool:

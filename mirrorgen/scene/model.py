@@ -31,6 +31,8 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import joint_mirror_signs
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
+from mirrorgen.scene.gripper import GripperJoints, gripper_symmetry
+from mirrorgen.scene.reference import find_reference
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
 from mirrorgen.scene.symmetry import (Geom, axes_str, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
@@ -93,20 +95,6 @@ class ArmJoint:
         if self.range is None:
             return True
         return bool(np.allclose(self.range, self.mirrored_range, rtol=0, atol=1e-6))
-
-
-@dataclass(frozen=True, eq=False)
-class GripperJoints:
-    """A parallel two-finger gripper: ``q1* = k q2``, ``q2* = k q1`` (Panda: ``k = -1``).
-
-    ``k = -(a1 . a2)`` for finger slide axes ``a1``, ``a2`` along the mirror normal: the mirror
-    exchanges the fingers, and a displacement along the normal changes sign.
-    """
-
-    names: tuple[str, str]
-    qpos_adr: tuple[int, int]
-    qvel_adr: tuple[int, int]
-    k: int
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -182,6 +170,7 @@ class _SceneReader:
         self.mesh_of = mesh_names_by_geom(xml_string)
         self.robot_prefix, self.gripper_prefix, self.mount_prefix = robot_prefix, gripper_prefix, mount_prefix
         self.axis_atol, self.sym_atol, self.symmetry_geoms = axis_atol, sym_atol, symmetry_geoms
+        self.anchor_atol = 1e-4  # m: an in-plane joint axis this far off the plane is not its own mirror
         self.warnings: list[str] = []
         self.uncovered: list[tuple[str, str]] = []
         self.root_name = f"{robot_prefix}base"
@@ -271,6 +260,28 @@ class _SceneReader:
         self.plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[self.root_id].copy())
         return self.plane
 
+    def symmetric_reference(self, q_ref: np.ndarray, arm_ids: list[int], robot_name: str | None) -> np.ndarray:
+        """``q_ref`` if the arm is mirror-symmetric there, else the nearest configuration where
+        it is (:func:`mirrorgen.scene.reference.find_reference`); raises when there is none."""
+        if not arm_ids:
+            return q_ref
+        fit = find_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point)
+        if fit.ok(self.axis_atol, self.anchor_atol):
+            if np.max(np.abs(fit.q - q_ref)) > 0:
+                self.warnings.append(f"q_ref: {robot_name or 'the robot'} is not mirror-symmetric at its init_qpos; "
+                                     f"using the symmetric configuration {np.round(fit.q, 6).tolist()}")
+                fit.q.setflags(write=False)
+                self.at_reference(fit.q, arm_ids)
+                return fit.q
+            return q_ref
+        raise MirrorgenError(
+            f"robot {robot_name or '?'} has no joint-space mirror: at the configuration nearest q_ref where its "
+            f"joint axes are in the mirror plane or along its normal, joint {fit.worst}'s axis is "
+            f"{fit.anchor_err * 1000:.1f} mm off the plane (axis error {np.degrees(np.arcsin(min(1, fit.axis_err))):.2f} "
+            "deg): the arm has lateral offsets between its joints, so no joint map mirrors it",
+            key="model_file", hint="its twins need inverse kinematics of the mirrored end-effector pose, which "
+            "mirrorgen does not do yet (issue #14); joint-space mirrors exist for the Panda and the IIWA")
+
     def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray) -> tuple[ArmJoint, ...]:
         """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite)."""
         if not arm_ids:
@@ -300,22 +311,16 @@ class _SceneReader:
         return tuple(joints)
 
     def gripper(self, grip_ids: list[int]) -> GripperJoints | None:
-        """A parallel pair of finger slides along the mirror normal, or None (then uncovered)."""
+        """The gripper's joint mirror map, read from its kinematic tree
+        (:func:`mirrorgen.scene.gripper.gripper_symmetry`), or None (then its joints are
+        uncovered, with the reason)."""
         if not grip_ids:
             return None
-        m, data, n = self.model, self.data, self.plane.normal
-        slide = all(m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE for j in grip_ids)
-        along = all(abs(abs(float(data.xaxis[j] @ n)) - 1.0) <= self.axis_atol for j in grip_ids)
-        if len(grip_ids) == 2 and slide and along:
-            a1, a2 = data.xaxis[grip_ids[0]], data.xaxis[grip_ids[1]]
-            return GripperJoints((mj_name(m, _J, grip_ids[0]), mj_name(m, _J, grip_ids[1])),
-                                 (int(m.jnt_qposadr[grip_ids[0]]), int(m.jnt_qposadr[grip_ids[1]])),
-                                 (int(m.jnt_dofadr[grip_ids[0]]), int(m.jnt_dofadr[grip_ids[1]])),
-                                 int(-np.sign(float(a1 @ a2))))
-        why = ("gripper is not a parallel pair of slide joints along the mirror normal at q_ref "
-               f"({len(grip_ids)} joints); its joint map is not known")
-        self.uncovered.extend((mj_name(m, _J, j), why) for j in grip_ids)
-        return None
+        g, why = gripper_symmetry(self.model, self.data, grip_ids, self.gripper_prefix, self.plane.normal)
+        if g is None:
+            self.uncovered.extend((mj_name(self.model, _J, j), f"gripper has no joint mirror map: {why}")
+                                  for j in grip_ids)
+        return g
 
     def tool(self) -> tuple[str | None, np.ndarray | None]:
         """The grip site and the mirror normal in its frame at ``q_ref`` (None, None without one)."""
@@ -545,6 +550,7 @@ class SceneModel:
         arm_ids, grip_ids, free_ids = r.classify_joints()
         q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
         plane = r.at_reference(q_ref, arm_ids)
+        q_ref = r.symmetric_reference(q_ref, arm_ids, robot_name)
         arm_joints = r.arm_joints(arm_ids, q_ref)
         gripper = r.gripper(grip_ids)
         grip_site, tool_normal = r.tool()
@@ -565,8 +571,8 @@ class SceneModel:
         adr = [j.qpos_adr for j in self.arm_joints]
         q[adr] = self.q_ref + self.joint_signs * (q[adr] - self.q_ref)
         if self.gripper is not None:
-            a, b = self.gripper.qpos_adr
-            q[a], q[b] = self.gripper.k * qpos[b], self.gripper.k * qpos[a]
+            adr = list(self.gripper.qpos_adr)
+            q[adr] = self.gripper.mirror(np.asarray(qpos, dtype=np.float64)[adr])
         return q
 
     def check_robot_symmetry(self, n_samples: int = 16, seed: int = 0) -> RobotSymmetryCheck:
@@ -605,7 +611,7 @@ class SceneModel:
             if site is not None:
                 es = max(es, float(np.linalg.norm(d.site_xpos[sid] - site[0])))
                 rel = d.site_xmat[sid].reshape(3, 3).T @ site[1]
-                er = max(er, float(np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1)))))
+                er = max(er, _rotation_angle_deg(rel))
         return RobotSymmetryCheck(int(n_samples), eb, es, er)
 
     def check_plane(self, plane: Plane, atol: float = 1e-6) -> Plane:
@@ -628,6 +634,13 @@ class SceneModel:
 
 
 # ---------------------------------------------------------------------------------------
+
+def _rotation_angle_deg(r: np.ndarray) -> float:
+    """The angle of rotation matrix ``r``, as ``atan2(|skew|, cos)``: accurate near 0, where
+    ``arccos((tr - 1) / 2)`` turns a rounding error of 1e-16 into 1e-6 deg."""
+    skew = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
+    return float(np.degrees(np.arctan2(np.linalg.norm(skew), (np.trace(r) - 1.0) / 2.0)))
+
 
 def _ro(x) -> np.ndarray:
     a = np.array(x, dtype=np.float64)

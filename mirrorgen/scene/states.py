@@ -8,8 +8,9 @@ The mirror acts on each block of the state (``P(x) = S x + d`` the plane's refle
 
 * time: unchanged;
 * arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.geometry.joints`);
-* parallel gripper fingers: ``(q1, q2) -> (k q2, k q1)``, velocities alike (Panda ``k = -1``:
-  ``(-q2, -q1)``, the fingers slide along the hand's y axis, which at ``q_ref`` is the normal);
+* gripper joints: ``q*[i] = sign_i q[partner_i]``, velocities alike, the partners and signs
+  read from the gripper's kinematic tree (:mod:`mirrorgen.scene.gripper`; Panda: ``(-q2, -q1)``,
+  Robotiq 2F-85 / 2F-140: the six joints swap sides);
 * free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
   frame]`` (MuJoCo's free joint convention): ``p* = P(p)``, orientation ``R* = S R C`` with the
   object's own mirror symmetry ``C = I - 2 m m^T`` (local normal ``m``), as the quaternion
@@ -39,7 +40,7 @@ import re
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
+from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
 from mirrorgen.scene.model import SceneModel
@@ -203,7 +204,7 @@ def _check_mirrorable(scene: SceneModel) -> None:
 
 
 def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None:
-    """Arm joints by the joint map, fingers swapped (into ``oq``/``ov``)."""
+    """Arm joints by the joint map, gripper joints by their partners (into ``oq``/``ov``)."""
     if scene.arm_joints:
         s = scene.joint_signs
         qa = [j.qpos_adr for j in scene.arm_joints]
@@ -215,12 +216,8 @@ def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None
     g = scene.gripper
     if g is not None:
         qa, va = list(g.qpos_adr), list(g.qvel_adr)
-        if g.k == -1:
-            oq[:, qa] = mirror_parallel_gripper(qpos[:, qa])
-            ov[:, va] = mirror_parallel_gripper(qvel[:, va])
-        else:  # fingers whose slide axes point opposite ways: a plain swap
-            oq[:, qa] = qpos[:, qa[::-1]]
-            ov[:, va] = qvel[:, va[::-1]]
+        oq[:, qa] = g.mirror(qpos[:, qa])
+        ov[:, va] = g.mirror(qvel[:, va])
         done_q[qa] = True
         done_v[va] = True
 

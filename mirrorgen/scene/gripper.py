@@ -1,0 +1,187 @@
+"""A gripper's mirror map, read from its kinematic tree: each joint's partner and sign.
+
+A gripper is mirrored in its own frame, not the world's: the twin's hand is the reflection of
+the original's, ``R* = S R C`` with ``C = I - 2 m m^T`` a mirror symmetry of the gripper
+(local normal ``m`` in the gripper's root body frame, plane through its origin). Reading the
+joints in that frame makes the map independent of where the arm holds the hand, so it is the
+same for arms mirrored through their joint map and for arms whose twin joints come from IK.
+
+At the gripper's default configuration (``qpos0``, fingers open as the model defines them),
+joint ``k`` is the partner of joint ``j`` when its anchor is the reflection of ``j``'s anchor
+and its axis is ``±C u_j`` (and both are of one kind); ``j`` may be its own partner (a joint
+on the symmetry plane). A turn by ``theta`` about ``u_j`` reflects to a turn by ``-theta``
+about ``C u_j``, and a slide by ``d`` along ``u_j`` to a slide by ``d`` along ``C u_j``, so
+
+* hinge: ``u_k = C u_j`` -> sign -1, ``u_k = -C u_j`` -> sign +1;
+* slide: ``u_k = C u_j`` -> sign +1, ``u_k = -C u_j`` -> sign -1;
+
+and ``q*[k] = sign * q[j]`` (velocities alike). When two joints qualify (the Panda's two
+finger slides share their anchor at ``qpos0``), the one whose range is the image of ``j``'s
+range wins: that is the one the twin's finger can actually reach. Joint couplings (the
+Robotiq grippers' tendons and equality constraints) are symmetric too, which
+:func:`coupling_error` checks: the map must send every fixed tendon onto a tendon of the
+model.
+
+Candidate normals ``m`` are the root frame's x, y and z axes; every candidate under which each
+joint has a partner is a symmetry, and the one nearest the mirror normal seen from the hand
+(``R_root^T n``) is used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+__all__ = ["GripperJoints", "gripper_symmetry", "gripper_root", "coupling_error"]
+
+_SLIDE = int(mujoco.mjtJoint.mjJNT_SLIDE)
+_HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+
+
+@dataclass(frozen=True, eq=False)
+class GripperJoints:
+    """A gripper's joints (in model order, which is robosuite's ``gripper.joints`` order and so
+    the column order of ``robot0_gripper_qpos``) and their mirror map:
+    ``q*[i] = signs[i] * q[partner[i]]``. ``normal`` is the gripper's symmetry normal ``m`` in
+    its ``root`` body's frame."""
+
+    names: tuple[str, ...]
+    qpos_adr: tuple[int, ...]
+    qvel_adr: tuple[int, ...]
+    partner: tuple[int, ...]
+    signs: tuple[int, ...]
+    root: str = ""
+    normal: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    @property
+    def k(self) -> int:
+        """The two-finger factor of the old parallel-gripper rule ``(q1, q2) -> (k q2, k q1)``."""
+        return int(self.signs[0])
+
+    def mirror(self, q: np.ndarray) -> np.ndarray:
+        """Rows ``(..., G)`` of this gripper's joint values (or velocities), mirrored."""
+        q = np.asarray(q, dtype=np.float64)
+        return np.asarray(self.signs, dtype=np.float64) * q[..., list(self.partner)]
+
+
+def gripper_root(model: mujoco.MjModel, joint_ids: list[int], prefix: str) -> int:
+    """The gripper's root body: the topmost ``prefix``-named body above its first joint."""
+    b = int(model.jnt_bodyid[joint_ids[0]])
+    root = b
+    while b != 0:
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
+        if name.startswith(prefix):
+            root = b
+        b = int(model.body_parentid[b])
+    return root
+
+
+def _local_joints(model, data, joint_ids, root):
+    """Anchors, axes (root frame) and kinds of the joints, at the configuration in ``data``."""
+    r, p = data.xmat[root].reshape(3, 3), data.xpos[root]
+    anchors = (data.xanchor[joint_ids] - p) @ r
+    axes = data.xaxis[joint_ids] @ r
+    return anchors, axes, [int(model.jnt_type[j]) for j in joint_ids]
+
+
+def _range_mismatch(model, j: int, k: int, sign: int) -> float:
+    if not (model.jnt_limited[j] and model.jnt_limited[k]):
+        return 0.0
+    lo, hi = sorted(sign * model.jnt_range[j])
+    return float(abs(lo - model.jnt_range[k][0]) + abs(hi - model.jnt_range[k][1]))
+
+
+def _partners(model, joint_ids, anchors, axes, kinds, m, pos_atol, axis_atol):
+    """(partner, signs) under the reflection with local normal ``m``, or (None, unmatched names)."""
+    c = np.eye(3) - 2.0 * np.outer(m, m)
+    partner, signs, unmatched = [], [], []
+    for a, (anc, ax, kind) in enumerate(zip(anchors, axes, kinds)):
+        best = None
+        for b in range(len(joint_ids)):
+            if kinds[b] != kind or kind not in (_HINGE, _SLIDE):
+                continue
+            if np.linalg.norm(anchors[b] - c @ anc) > pos_atol:
+                continue
+            for same in (1, -1):
+                if np.linalg.norm(axes[b] - same * (c @ ax)) <= axis_atol:
+                    sign = -same if kind == _HINGE else same
+                    score = _range_mismatch(model, joint_ids[a], joint_ids[b], sign)
+                    if best is None or score < best[0] - 1e-12:
+                        best = (score, b, sign)
+        if best is None:
+            unmatched.append(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint_ids[a]))
+            continue
+        partner.append(best[1])
+        signs.append(best[2])
+    if unmatched:
+        return None, unmatched
+    p = np.array(partner)
+    if np.any(p[p] != np.arange(len(p))) or any(signs[i] != signs[partner[i]] for i in range(len(p))):
+        return None, ["(partner map is not an involution)"]
+    return tuple(int(x) for x in partner), tuple(int(s) for s in signs)
+
+
+def coupling_error(model: mujoco.MjModel, g: GripperJoints) -> str | None:
+    """Why the map does not preserve the gripper's fixed-tendon couplings (None when it does).
+
+    A fixed tendon is a linear combination ``sum c_i q_i`` of joints; the twin obeys the same
+    constraints only if the map sends each tendon onto one of the model's tendons (up to sign)."""
+    jid = {int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)): i for i, n in enumerate(g.names)}
+    vecs = []
+    for t in range(model.ntendon):
+        adr, num = int(model.tendon_adr[t]), int(model.tendon_num[t])
+        if any(int(model.wrap_type[w]) != int(mujoco.mjtWrap.mjWRAP_JOINT) for w in range(adr, adr + num)):
+            continue
+        v = np.zeros(len(g.names))
+        for w in range(adr, adr + num):
+            j = int(model.wrap_objid[w])
+            if j not in jid:
+                break
+            v[jid[j]] = model.wrap_prm[w]
+        else:
+            vecs.append((t, v))
+    for t, v in vecs:
+        w = np.zeros_like(v)
+        w[list(g.partner)] = v * np.asarray(g.signs)  # coefficient of q_i moves to q*_partner(i)
+        if not any(np.allclose(w, s * u, atol=1e-6) for _, u in vecs for s in (1, -1)):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TENDON, t) or f"tendon {t}"
+            return f"the mirror map does not send tendon {name!r} onto a tendon of the model"
+    return None
+
+
+def gripper_symmetry(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list[int], prefix: str,
+                     normal_world: np.ndarray, *, pos_atol: float = 5e-4,
+                     axis_atol: float = 2e-3) -> tuple[GripperJoints | None, str | None]:
+    """The gripper's mirror map (and None), or None and why it has none (naming the joints).
+
+    ``data`` holds the kinematics of the reference configuration; the gripper's own joints are
+    read at ``qpos0`` (a copy is used). ``normal_world`` picks among several symmetries."""
+    root = gripper_root(model, joint_ids, prefix)
+    d = mujoco.MjData(model)
+    d.qpos[:] = data.qpos
+    for j in joint_ids:
+        adr = int(model.jnt_qposadr[j])
+        d.qpos[adr] = model.qpos0[adr]
+    mujoco.mj_kinematics(model, d)
+    anchors, axes, kinds = _local_joints(model, d, joint_ids, root)
+    seen = d.xmat[root].reshape(3, 3).T @ np.asarray(normal_world, dtype=np.float64)
+    found, failures = [], []
+    for m in np.eye(3):
+        partner, signs = _partners(model, joint_ids, anchors, axes, kinds, m, pos_atol, axis_atol)
+        if partner is None:
+            failures.append(signs)
+        else:
+            found.append((abs(float(m @ seen)), m, partner, signs))
+    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids)
+    if not found:
+        worst = min(failures, key=len)
+        return None, (f"no mirror symmetry of the gripper maps every joint onto a joint: no partner for "
+                      f"{', '.join(worst)} (anchors within {pos_atol * 1000:g} mm, axes within {axis_atol:g})")
+    _, m, partner, signs = max(found, key=lambda f: f[0])
+    g = GripperJoints(names, tuple(int(model.jnt_qposadr[j]) for j in joint_ids),
+                      tuple(int(model.jnt_dofadr[j]) for j in joint_ids), partner, signs,
+                      mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root) or "",
+                      tuple(float(x) for x in m))
+    why = coupling_error(model, g)
+    return (None, why) if why else (g, None)
