@@ -144,8 +144,11 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
     rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
             ("plane from", scene["plane"]["from"]),
             ("camera", cam_text),
-            ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, signs "
-                      f"{robot['joint_signs']}"),
+            ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, "
+                      + (f"signs {robot['joint_signs']}" if robot.get("arm_mirror") != "ik"
+                         else "twin joints from IK (no joint-space mirror)")
+                      + (f"; gripper {len(robot['gripper'])} joints, partners {robot['gripper_partners']}, "
+                         f"signs {robot['gripper_signs']}" if robot.get("gripper") else "")),
             ("q_ref", _vec(robot["q_ref"])),
             ("objects", objs)]
     if scene["fixed_bodies"]:

@@ -52,11 +52,15 @@ def _given(ctx: click.Context, name: str) -> bool:
                    "beside -o, else beside --report): only unfinished demos are replayed, the outputs are "
                    "the same as an uninterrupted run's. Refused if the inputs or settings changed. Without "
                    "--resume a run discards an earlier checkpoint.")
+@click.option("--servo", is_flag=True,
+              help="With --replay: goal-consistent replay, each action after the first re-expressed against the "
+                   "pose reached so every OSC goal is the mirror of the original's (for arms whose twins drift "
+                   "open loop: docs/tasks.md#robots); KEPT holds the actions stepped.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @verbosity_options
 @handle_errors
 def validate_command(twin, source, replay, kept, report_path, render, baseline, success_at, min_success_rate,
-                     workers, executor, ray_address, limit, overwrite, resume, as_json, verbose, quiet):
+                     workers, executor, ray_address, limit, overwrite, resume, servo, as_json, verbose, quiet):
     """Check that TWIN (written by `mirrorgen mirror`) is a valid mirrored twin.
 
     \b
@@ -77,10 +81,12 @@ def validate_command(twin, source, replay, kept, report_path, render, baseline, 
     if not replay and executor == "ray" and _given(click.get_current_context(), "executor"):
         raise UsageError("--executor ray needs --replay")
     if not replay:
+        if servo:
+            raise UsageError("--servo needs --replay")
         _static(twin, source, kept, render, baseline, min_success_rate, resume, report_path, as_json, verbose, quiet)
         return
     _replay(twin, source, kept, report_path, render, baseline, success_at, min_success_rate, workers, executor,
-            ray_address, limit, overwrite, resume, as_json, quiet)
+            ray_address, limit, overwrite, resume, as_json, quiet, servo)
 
 
 def _static(twin, source, kept, render, baseline, min_success_rate, resume, report_path, as_json, verbose, quiet):
@@ -109,7 +115,7 @@ def _static(twin, source, kept, render, baseline, min_success_rate, resume, repo
 
 
 def _replay(twin, source, kept, report_path, render, baseline, success_at, min_success_rate, workers, executor,
-            ray_address, limit, overwrite, resume, as_json, quiet):
+            ray_address, limit, overwrite, resume, as_json, quiet, servo=False):
     """``validate --replay``: every twin replayed in robosuite."""
     if source:
         raise UsageError("--source is for the static check; with --replay use --baseline SOURCE")
@@ -135,7 +141,7 @@ def _replay(twin, source, kept, report_path, render, baseline, success_at, min_s
         report = replay_file(twin, kept, report_path=report_path, render=render, baseline=baseline,
                              success_at=success_at, workers=workers, progress=not quiet, overwrite=overwrite,
                              demos=demos, resume=resume, min_success_rate=min_success_rate,
-                             executor=executor, ray_address=ray_address)
+                             executor=executor, ray_address=ray_address, servo=servo)
     except KeyboardInterrupt:
         click.echo("interrupted: the same command with --resume continues the run",
                    err=True)

@@ -47,9 +47,16 @@ FIXTURE_SPECS = {
     "stack_images": dict(task="Stack", n_demos=2, side="left", seed=1,
                          cameras=("agentview", "robot0_eye_in_hand"), image_size=84),
     "lift_lowdim": dict(task="Lift", n_demos=5, side="left", seed=0),
+    # issue #14: the other robosuite arms (tests/test_robots.py); the Sawyer is recorded in the
+    # mujoco 2.3.7 venv instead (robosuite 1.4.1 loads it only there)
+    "lift_iiwa": dict(task="Lift", n_demos=2, side="left", seed=0, robot="IIWA"),
+    "lift_kinova3": dict(task="Lift", n_demos=2, side="left", seed=0, robot="Kinova3"),
+    "lift_ur5e": dict(task="Lift", n_demos=2, side="left", seed=0, robot="UR5e"),
+    "lift_jaco": dict(task="Lift", n_demos=1, side="left", seed=0, robot="Jaco"),
 }
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "stack_images", "stack_lowdim", "lift_lowdim")
+_SUBMIT_ORDER = ("square_lowdim", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa",
+                 "lift_lowdim", "lift_jaco")
 
 #: name -> record_dataset summary (``seconds`` is the recording time inside its process)
 RECORDINGS: dict[str, dict] = {}
@@ -185,6 +192,30 @@ def stack_images(request, tmp_path_factory) -> Path:
 def lift_lowdim(request, tmp_path_factory) -> Path:
     """5 Lift demos, cube on the left, no cameras."""
     return _recording(request, tmp_path_factory, "lift_lowdim")
+
+
+@pytest.fixture(scope="session")
+def lift_iiwa(request, tmp_path_factory) -> Path:
+    """2 Lift demos (left) with the IIWA and its Robotiq 2F-140."""
+    return _recording(request, tmp_path_factory, "lift_iiwa")
+
+
+@pytest.fixture(scope="session")
+def lift_kinova3(request, tmp_path_factory) -> Path:
+    """2 Lift demos (left) with the Kinova3 and its Robotiq 2F-85."""
+    return _recording(request, tmp_path_factory, "lift_kinova3")
+
+
+@pytest.fixture(scope="session")
+def lift_ur5e(request, tmp_path_factory) -> Path:
+    """2 Lift demos (left) with the UR5e and its Robotiq 2F-85."""
+    return _recording(request, tmp_path_factory, "lift_ur5e")
+
+
+@pytest.fixture(scope="session")
+def lift_jaco(request, tmp_path_factory) -> Path:
+    """1 Lift demo (left) with the Jaco and its three-finger hand (mirror refuses it)."""
+    return _recording(request, tmp_path_factory, "lift_jaco")
 
 
 class _Twins:

@@ -143,3 +143,20 @@ def test_joint_errors():
         mirror_joint_cos_sin(np.ones((3, 2)), np.zeros((2, 2)), np.zeros(2), [1, -1])
     with pytest.raises(MirrorgenError, match="shape"):
         mirror_parallel_gripper(np.zeros((3, 3)))
+
+
+def test_gripper_partner_map_is_an_involution_and_generalises_the_panda_rule():
+    from mirrorgen.geometry.joints import mirror_gripper_joints
+
+    rng = np.random.default_rng(0)
+    g = rng.normal(size=(5, 2))
+    np.testing.assert_array_equal(mirror_gripper_joints(g, [1, 0], [-1, -1]), mirror_parallel_gripper(g))
+    six = rng.normal(size=(4, 6))   # a Robotiq: the three joints of each side swap, signs per pair
+    partner, signs = [3, 4, 5, 0, 1, 2], [-1, 1, 1, -1, 1, 1]
+    once = mirror_gripper_joints(six, partner, signs)
+    np.testing.assert_array_equal(mirror_gripper_joints(once, partner, signs), six)
+    np.testing.assert_array_equal(once[:, 3], -six[:, 0])
+    with pytest.raises(MirrorgenError, match="not an involution"):
+        mirror_gripper_joints(six, [1, 2, 0, 3, 4, 5], [1] * 6)
+    with pytest.raises(MirrorgenError, match="shape"):
+        mirror_gripper_joints(six, [1, 0], [-1, -1])

@@ -215,16 +215,23 @@ def _mujoco_warning(message: str) -> None:
     log.debug("MuJoCo warning: %s", message.strip())
 
 
-def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int]):
+def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None):
     """Step ``actions`` open loop from the env's current state: the states after each step
     (first the start), the steps at which the task succeeded, and the largest distance (m) of
-    the grip site from ``ref`` (``next_obs`` eef positions). ``at[0]`` is the step being run."""
+    the grip site from ``ref`` (``next_obs`` eef positions). ``at[0]`` is the step being run.
+    ``servo`` (the twin's grip-site poses, scale, arm dims) re-expresses each action after the
+    first against the pose reached (:mod:`mirrorgen.validators.servo`); ``actions`` then
+    receives the actions stepped."""
+    from mirrorgen.validators.servo import servo_action
+
     warned = _warning_counts(env)
     sid = env.sim.model.site_name2id(GRIP_SITE)
     rec = [env.sim.get_state().flatten()]
     succ_steps, dev = [], 0.0
     for t, a in enumerate(actions):
         at[0] = t
+        if servo is not None and t > 0:
+            a = actions[t] = servo_action(env, a, (servo[0][t], servo[1][t]), servo[2], servo[3])
         env.step(a)
         _check_stable(env, warned, t)
         env.sim.forward()
@@ -249,9 +256,10 @@ def _judge(row: dict[str, Any], succ_steps: list[int], n: int, success_at: str) 
 
 
 def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", keep: bool = True,
-                cameras: Sequence[str] = (), scene_cache: dict | None = None) -> dict[str, Any]:
+                cameras: Sequence[str] = (), scene_cache: dict | None = None, servo: bool = False) -> dict[str, Any]:
     """Replay one demo group. Returns the per-demo report row, plus ``arrays`` (for KEPT)
-    when ``keep`` and it succeeded.
+    when ``keep`` and it succeeded. ``servo``: the goal-consistent replay
+    (:mod:`mirrorgen.validators.servo`); KEPT then holds the actions stepped.
 
     A broken replay fails the demo, never the run: ``error`` (also ``reason``) says why
     (``simulation unstable at step t: ...``, ``simulator error at step t: Type: first line``, or
@@ -272,7 +280,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
-        rec, succ_steps, dev = _play(env, actions, ref, at)
+        rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None)
         _judge(row, succ_steps, len(actions), success_at)
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
         if row["success"] and keep:
@@ -295,6 +303,15 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
     return row
 
 
+def _servo_args(env, grp: h5py.Group, states: np.ndarray):
+    """The twin's grip-site poses at its states, the controller's output scale and arm dims."""
+    from mirrorgen.validators.servo import site_poses
+
+    space = dataset.action_space(json.loads(decode(grp.file["data"].attrs["env_args"])))
+    pos, rot = site_poses(env, states)
+    return pos, rot, np.asarray(space.output_max, dtype=np.float64), space.arm_dims
+
+
 def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
     from mirrorgen.scene.model import SceneModel
     from mirrorgen.scene.states import mirror_limit_slack
@@ -313,7 +330,7 @@ def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
 # workers
 # ---------------------------------------------------------------------------------------------
 def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str, xml0: str = "",
-          plane: dict | None = None) -> dict[str, Any]:
+          plane: dict | None = None, servo: str | None = None) -> dict[str, Any]:
     """Once per worker: the environment is built here, never per demo (only again after a
     simulator exception, see :func:`_task`), and the report's environment notes are read from
     it while it is fresh (the parent builds no env of its own; :data:`NOTES_ITEM`). A failure
@@ -326,7 +343,7 @@ def _init(env_args: dict, render: bool, cameras: Sequence[str], success_at: str,
     os.environ.setdefault("MUJOCO_GL", "egl")
     state = {"files": {}, "cameras": tuple(cameras), "success_at": success_at, "scenes": {},
              "env_args": env_args, "render": render, "mj_warning": mujoco.get_mju_user_warning(),
-             "env": None, "init_error": None}
+             "env": None, "init_error": None, "servo": servo}  # servo: the twin's path, or None
     mujoco.set_mju_user_warning(_mujoco_warning)
     try:
         state["env"] = _new_env(state)
@@ -378,7 +395,8 @@ def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
     if path not in files:
         files[path] = h5py.File(path, "r")
     row = replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
-                      cameras=state["cameras"] if keep else (), scene_cache=state["scenes"])
+                      cameras=state["cameras"] if keep else (), scene_cache=state["scenes"],
+                      servo=bool(state["servo"]) and path == state["servo"])
     if row.pop("_env_suspect", False):
         # an exception inside robosuite/MuJoCo can leave Python-side env state half-updated:
         # the next demo gets a new env (the same as every worker's, so results stay identical)
@@ -555,7 +573,8 @@ def _write_report(report_path, report: dict[str, Any]) -> None:
             Path(tmp).write_text(json.dumps(report, indent=2, default=str))
 
 
-def _plan_replay(twin: Path, kept, baseline, facts: _TwinFacts, render: bool, success_at: str):
+def _plan_replay(twin: Path, kept, baseline, facts: _TwinFacts, render: bool, success_at: str,
+                 servo: bool = False):
     """The cameras to re-render, the tasks (twin demos, then baseline demos), what the kept
     file records about the validation, and the workers' init arguments."""
     cameras = _render_cameras(facts.env_args, render)
@@ -563,9 +582,11 @@ def _plan_replay(twin: Path, kept, baseline, facts: _TwinFacts, render: bool, su
     tasks += [(str(baseline), n, False) for n in _baseline_names(baseline, facts.env_args, facts.names)]
     validation = {"replayed": str(twin.name), "success_at": success_at, "render": bool(render),
                   "cameras": list(cameras), "robosuite_version": _robosuite_version(),
-                  "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None}
+                  "mirrorgen_version": __version__, "baseline": str(Path(baseline).name) if baseline else None,
+                  "servo": bool(servo)}
     plane = facts.prov.get("plane") if facts.prov and isinstance(facts.prov.get("plane"), dict) else None
-    return cameras, tasks, validation, (facts.env_args, render, cameras, success_at, facts.xml0, plane)
+    return cameras, tasks, validation, (facts.env_args, render, cameras, success_at, facts.xml0, plane,
+                                        str(twin) if servo else None)
 
 
 def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str | Path | None = None,
@@ -573,7 +594,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
                 workers: int = 1, progress: bool = True, overwrite: bool = False,
                 demos: Sequence[str] | None = None, resume: bool = False,
                 min_success_rate: float | None = None, executor: str = "local",
-                ray_address: str | None = None) -> dict[str, Any]:
+                ray_address: str | None = None, servo: bool = False) -> dict[str, Any]:
     """Replay every demo of ``twin``; write the successful ones to ``kept``; return the report
     (also written to ``report_path`` as JSON).
 
@@ -591,7 +612,7 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     primary = _check_replay_args(twin, kept, report_path, baseline, success_at, resume, overwrite)
     facts = _read_twin(twin, demos)
     names = facts.names
-    cameras, tasks, validation, init_args = _plan_replay(twin, kept, baseline, facts, render, success_at)
+    cameras, tasks, validation, init_args = _plan_replay(twin, kept, baseline, facts, render, success_at, servo)
     with contextlib.ExitStack() as outer:
         ckpt, resumed, meta = _resume_or_start(
             outer, primary, resume, lambda: _checkpoint_meta(twin, baseline, kept, tasks, validation))
@@ -652,7 +673,7 @@ def _robosuite_version() -> str:
 
 
 def _probe_notes(env_args: dict, render: bool, cameras, success_at: str, xml0: str,
-                 plane: dict | None) -> dict[str, Any]:
+                 plane: dict | None, servo: str | None = None) -> dict[str, Any]:
     """Environment notes from a probe env in this process, for a resumed run that has no
     demo left to replay (so no worker that would report them)."""
     probe = build_env(env_args, render=False)
@@ -721,7 +742,8 @@ def _checkpoint_meta(twin: Path, baseline, kept, tasks: list[tuple[str, str, boo
         "baseline": str(Path(baseline).resolve()) if baseline else None,
         "baseline_digest": file_digest(baseline) if baseline else None,
         "kept": str(Path(kept).resolve()) if kept is not None else None,
-        **{k: validation[k] for k in ("success_at", "render", "cameras", "robosuite_version", "mirrorgen_version")},
+        **{k: validation[k] for k in ("success_at", "render", "cameras", "robosuite_version", "mirrorgen_version",
+                                      "servo")},
         "tasks": [["twin" if path == str(twin) else "baseline", name, bool(keep)] for path, name, keep in tasks],
     }
 

@@ -231,6 +231,10 @@ class TwinBuilder:
             "camera_check": first.camera_check,
             "tool_normals": {"grip_site": first.site_normal.tolist(), "hand": first.hand_normal.tolist()},
             "joint_signs": first.scene.joint_signs.tolist(),
+            "arm_mirror": first.scene.arm_mirror,
+            "arm_mirror_note": None if first.scene.ik_reason is None else (
+                f"{first.scene.ik_reason}; arm joints from IK of the mirrored grip-site pose (demo attrs "
+                "mirrorgen_ik_error_mm / _deg); the flipped images show a mirror-image arm its states do not hold"),
             "q_ref": np.asarray(first.scene.q_ref).tolist(),
             "action_space": self.space.name,
             "rules": list(opts.rules), "dropped": list(opts.drop),
@@ -301,6 +305,11 @@ class TwinBuilder:
             out.update(self.recentred(out, ctx.frames))
         attrs = dict(grp.attrs)
         attrs["model_file"] = self._mirror_xml(xml, ctx.frames, name)
+        if ctx.frames.scene.arm_mirror == "ik" and ctx.states is not None:
+            ctx.mirrored_states()
+            attrs["mirrorgen_arm_joints"] = "ik"   # not a joint map: see mirrorgen.scene.ik
+            attrs["mirrorgen_ik_error_mm"] = float(ctx.ik_stats["ik_error_mm"])
+            attrs["mirrorgen_ik_error_deg"] = float(ctx.ik_stats["ik_error_deg"])
         if self.options.centre:
             attrs["mirrorgen_centre_shift"] = int(ctx.centre_shift)
         return out, attrs, ctx, read

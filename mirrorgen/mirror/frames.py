@@ -36,6 +36,10 @@ class SceneFrames:
     hand_to_site: np.ndarray  # (3, 3) rotation of the grip site in the hand frame (constant)
     camera_check: dict[str, Any] = field(default_factory=dict)
     hand_sign: float = 1.0    # xquat_hand(q*) = hand_sign * (n ⊗ xquat_hand(q) ⊗ m_hand), for every q
+    #: IK arms: the grip site at ``q_ref`` (robosuite's init_qpos), position (3,) and rotation
+    #: (3, 3), which the OSC controller of a replay from ``model_file`` holds as its stale first
+    #: snapshot (see :func:`mirrorgen.mirror.rules.first_action_for_stale_snapshot`); None otherwise
+    init_site: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def site_flip(self) -> np.ndarray:
@@ -88,7 +92,8 @@ def frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFr
     """The scene's :class:`SceneFrames`, read at the robot's reference configuration."""
     m, d = scene.model, _kinematics_at_reference(scene)
     hid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
-    hand = d.xmat[hid].reshape(3, 3).T @ plane.normal if hid >= 0 else None
+    flip = scene.flip_normal_world if scene.arm_mirror == "ik" else plane.normal  # IK: the gripper's own
+    hand = d.xmat[hid].reshape(3, 3).T @ flip if hid >= 0 else None
     site = scene.tool_normal
     if site is None or hand is None:
         raise MirrorgenError(f"the model has no {'gripper0_grip_site' if site is None else HAND_BODY}",
@@ -98,8 +103,9 @@ def frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFr
     q_hand = np.roll(d.xquat[hid], -1)  # xyzw; q_ref is its own mirror image
     formula = mirror_pos_quat_xyzw(np.zeros((1, 3)), q_hand[None], plane, hand)[1][0]
     sign = 1.0 if float(formula @ q_hand) >= 0.0 else -1.0
+    init_site = (d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()) if scene.arm_mirror == "ik" else None
     return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site,
-                       camera_check(scene, d, plane, camera), sign)
+                       camera_check(scene, d, plane, camera), sign, init_site)
 
 
 @dataclass
@@ -117,6 +123,7 @@ class DemoContext:
     centre_key: str | None = None   # image key name (e.g. "frontview_image") rolled before the flip
     centre_shift: int = 0
     _mirrored: np.ndarray | None = field(default=None, repr=False)
+    ik_stats: dict = field(default_factory=dict)   # arms mirrored by IK: worst errors (mm, deg)
     _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -135,7 +142,7 @@ class DemoContext:
         of the quaternion keys both come from them)."""
         if self._mirrored is None:
             try:
-                self._mirrored = mirror_states(self.states, self.frames.scene, self.plane)
+                self._mirrored = mirror_states(self.states, self.frames.scene, self.plane, ik_stats=self.ik_stats)
             except MirrorgenError as exc:
                 raise self.place(exc, "states") from None
         return self._mirrored

@@ -18,6 +18,7 @@ from mirrorgen.geometry.recentre import RHO
 from mirrorgen.geometry.rotations import quat_xyzw_signs_like
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
+from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
 
 QUAT_TOL = 1e-3
@@ -47,6 +48,48 @@ def _arm(ctx: DemoContext, key: str, x: np.ndarray):
     s = ctx.frames.scene
     check_width(ctx, key, x, len(s.joint_signs))
     return s.q_ref, s.joint_signs
+
+
+def ik_arm_rows(ctx: DemoContext, key: str, x: np.ndarray, velocity: bool) -> np.ndarray | None:
+    """For an arm mirrored by IK: the twin's arm joint positions (or velocities) for the rows
+    of ``key``, read from the twin's own states (``obs/``: ``states[t]``, ``next_obs/``:
+    ``states[t + 1]``; the last ``next_obs`` row, which has no state, is the original's last
+    row solved by IK from the last state on). None for arms with a joint map."""
+    scene = ctx.frames.scene
+    if scene.arm_mirror != "ik":
+        return None
+    check_width(ctx, key, x, len(scene.arm_joints))
+    if ctx.states is None:
+        raise ctx.error(key, f"{scene.ik_reason}: the twin's arm joints come from IK of the demo's states, "
+                             "and this demo has none")
+    twin = ctx.mirrored_states()
+    base = 1 + (scene.nq if velocity else 0)
+    cols = [base + (j.qvel_adr if velocity else j.qpos_adr) for j in scene.arm_joints]
+    rows = twin[:, cols]
+    if not key.startswith("next_obs/"):
+        return rows
+    last = _ik_last_row(ctx, key, velocity)
+    return np.concatenate([rows[1:], last[None]])
+
+
+def _ik_last_row(ctx: DemoContext, key: str, velocity: bool) -> np.ndarray:
+    """The twin's arm joints after the last action: the original's last next_obs joints (and
+    velocities) mirrored by IK, seeded with the twin's last state."""
+    scene = ctx.frames.scene
+    try:
+        q = ctx.sibling("next_obs/robot0_joint_pos")[-1]
+        qd = ctx.sibling("next_obs/robot0_joint_vel")[-1]
+    except (KeyError, MirrorgenError):
+        raise ctx.error(key, "IK of the last next_obs row needs next_obs/robot0_joint_pos and "
+                             "next_obs/robot0_joint_vel") from None
+    nq = scene.nq
+    qpos, qvel = np.array(ctx.states[-1:, 1:1 + nq]), np.array(ctx.states[-1:, 1 + nq:])
+    qpos[0, [j.qpos_adr for j in scene.arm_joints]] = q
+    qvel[0, [j.qvel_adr for j in scene.arm_joints]] = qd
+    seed = ctx.mirrored_states()[-1, [1 + j.qpos_adr for j in scene.arm_joints]]
+    m = np.asarray(scene.tool_normal, dtype=np.float64)
+    sol = solve_mirrored_arm(scene, qpos, qvel, np.eye(3) - 2.0 * np.outer(m, m), seed=seed)
+    return sol.qd[0] if velocity else sol.q[0]
 
 
 def flip_width(x: np.ndarray) -> np.ndarray:
@@ -140,21 +183,33 @@ def rule_gripper(x, ctx, key):
 
 
 def rule_joint_pos(x, ctx, key):
+    rows = ik_arm_rows(ctx, key, x, velocity=False)
+    if rows is not None:
+        return rows
     q_ref, s = _arm(ctx, key, x)
     return mirror_joint_positions(x, q_ref, s)
 
 
 def rule_joint_vel(x, ctx, key):
+    rows = ik_arm_rows(ctx, key, x, velocity=True)
+    if rows is not None:
+        return rows
     _, s = _arm(ctx, key, x)
     return mirror_joint_velocities(x, s)
 
 
 def rule_joint_cos(x, ctx, key):
+    rows = ik_arm_rows(ctx, key, x, velocity=False)
+    if rows is not None:
+        return np.cos(rows)
     q_ref, s = _arm(ctx, key, x)
     return mirror_joint_cos_sin(x, ctx.sibling(key[: -len("_cos")] + "_sin"), q_ref, s)[0]
 
 
 def rule_joint_sin(x, ctx, key):
+    rows = ik_arm_rows(ctx, key, x, velocity=False)
+    if rows is not None:
+        return np.sin(rows)
     q_ref, s = _arm(ctx, key, x)
     return mirror_joint_cos_sin(ctx.sibling(key[: -len("_sin")] + "_cos"), x, q_ref, s)[1]
 
@@ -191,11 +246,43 @@ def rule_actions(x, ctx, key):
         raise ctx.error(key, f"{sp.name} actions need at least {sp.arm_dims} columns, got shape {x.shape}")
     if sp.controller == "OSC_POSE":
         if sp.delta:
-            return mirror_osc_pose_delta(x, ctx.plane.linear)
+            return first_action_for_stale_snapshot(mirror_osc_pose_delta(x, ctx.plane.linear), ctx)
         return mirror_osc_pose_absolute(x, ctx.plane, ctx.frames.site_flip)
     if sp.delta:
-        return mirror_osc_position(x, ctx.plane.linear)
+        return first_action_for_stale_snapshot(mirror_osc_position(x, ctx.plane.linear), ctx)
     return mirror_osc_position_absolute(x, ctx.plane)
+
+
+def first_action_for_stale_snapshot(a: np.ndarray, ctx: DemoContext) -> np.ndarray:
+    """The mirrored delta actions with the first one corrected for robosuite's stale snapshot.
+
+    A replay from ``model_file`` (robomimic's, robosuite's ``reset_from_xml_string``) builds its
+    OSC controller at ``init_qpos`` and computes the *first* goal from that snapshot, not from
+    ``states[0]``: goal ``e_init + dp``, ``exp(dw) R_init`` (the recorder gives its own
+    controller the same snapshot, so the original's first goal is that too). The twin's goal
+    must be the mirror of it, ``P(e_init) + S dp`` and ``exp(-S dw) S R_init C``, while its replay
+    starts from the same ``e_init``, ``R_init``. For arms with a joint map ``q_ref`` is its own
+    mirror, so nothing changes; for IK arms the first row gets ``dp += P(e_init) - e_init`` and
+    ``exp(dw*) = exp(-S dw) S R_init C R_init^T`` (in action units: ``output_max`` scaling). The
+    result is clipped to [-1, 1] as robosuite clips it; what clipping loses is not carried into
+    later rows, whose goals are relative to the pose reached, not to the snapshot (an arm far
+    from its own mirror at init_qpos, the Sawyer's 16 cm, jerks in the first step: see
+    ``mirrorgen.validators.servo`` for the replay that takes it back)."""
+    init = ctx.frames.init_site
+    if init is None or not len(a) or not ctx.space.output_max:
+        return a
+    out = a.copy()
+    e, r = init
+    scale = np.asarray(ctx.space.output_max, dtype=np.float64)
+    out[0, :3] += (ctx.plane.reflect_points(e[None])[0] - e) / scale[:3]
+    if ctx.space.arm_dims == 6:
+        from scipy.spatial.transform import Rotation
+
+        k = ctx.plane.linear @ r @ ctx.frames.site_flip @ r.T
+        w = Rotation.from_rotvec(out[0, 3:6] * scale[3:6]).as_matrix() @ k
+        out[0, 3:6] = Rotation.from_matrix(w).as_rotvec() / scale[3:6]
+    out[0, :ctx.space.arm_dims] = np.clip(out[0, :ctx.space.arm_dims], -1.0, 1.0)
+    return out
 
 
 def rule_states(x, ctx, key):

@@ -260,11 +260,13 @@ class _SceneReader:
         self.plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[self.root_id].copy())
         return self.plane
 
-    def symmetric_reference(self, q_ref: np.ndarray, arm_ids: list[int], robot_name: str | None) -> np.ndarray:
+    def symmetric_reference(self, q_ref: np.ndarray, arm_ids: list[int],
+                            robot_name: str | None) -> tuple[np.ndarray, str | None]:
         """``q_ref`` if the arm is mirror-symmetric there, else the nearest configuration where
-        it is (:func:`mirrorgen.scene.reference.find_reference`); raises when there is none."""
+        it is (:func:`mirrorgen.scene.reference.find_reference`); with no such configuration,
+        ``q_ref`` unchanged and why (the twin's arm joints then come from IK)."""
         if not arm_ids:
-            return q_ref
+            return q_ref, None
         fit = find_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point)
         if fit.ok(self.axis_atol, self.anchor_atol):
             if np.max(np.abs(fit.q - q_ref)) > 0:
@@ -272,21 +274,29 @@ class _SceneReader:
                                      f"using the symmetric configuration {np.round(fit.q, 6).tolist()}")
                 fit.q.setflags(write=False)
                 self.at_reference(fit.q, arm_ids)
-                return fit.q
-            return q_ref
-        raise MirrorgenError(
-            f"robot {robot_name or '?'} has no joint-space mirror: at the configuration nearest q_ref where its "
-            f"joint axes are in the mirror plane or along its normal, joint {fit.worst}'s axis is "
-            f"{fit.anchor_err * 1000:.1f} mm off the plane (axis error {np.degrees(np.arcsin(min(1, fit.axis_err))):.2f} "
-            "deg): the arm has lateral offsets between its joints, so no joint map mirrors it",
-            key="model_file", hint="its twins need inverse kinematics of the mirrored end-effector pose, which "
-            "mirrorgen does not do yet (issue #14); joint-space mirrors exist for the Panda and the IIWA")
+                return fit.q, None
+            return q_ref, None
+        self.at_reference(q_ref, arm_ids)
+        why = (f"robot {robot_name or '?'} has no joint-space mirror: where its joint axes come nearest to the "
+               f"mirror plane or its normal, joint {fit.worst}'s axis is {fit.anchor_err * 1000:.1f} mm off the plane "
+               "(lateral offsets between its joints)")
+        self.warnings.append(f"{why}; the twin's arm joints come from IK of the mirrored grip-site pose, so its "
+                             "flipped camera images show a mirror-image arm that its states do not hold (the tool, "
+                             "gripper and objects are exact; validate --replay --render gives the true images)")
+        return q_ref, why
 
-    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray) -> tuple[ArmJoint, ...]:
-        """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite)."""
+    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray, ik: bool = False) -> tuple[ArmJoint, ...]:
+        """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite);
+        sign 0 and the range as its own image for arms mirrored by IK."""
         if not arm_ids:
             return ()
         m, data = self.model, self.data
+        if ik:
+            return tuple(ArmJoint(mj_name(m, _J, j), _JOINT_KIND[int(m.jnt_type[j])], int(j), int(m.jnt_qposadr[j]),
+                                  int(m.jnt_dofadr[j]), _ro(data.xaxis[j]), _ro(data.xanchor[j]), 0,
+                                  *([(float(m.jnt_range[j][0]), float(m.jnt_range[j][1]))] * 2 if m.jnt_limited[j]
+                                    else [None, None]))
+                         for j in arm_ids)
         signs = joint_mirror_signs(np.array([data.xaxis[j] for j in arm_ids]), self.plane.normal,
                                    atol=self.axis_atol)
         # a slide joint is the opposite: a displacement along the normal flips, in-plane keeps
@@ -322,13 +332,22 @@ class _SceneReader:
                                   for j in grip_ids)
         return g
 
-    def tool(self) -> tuple[str | None, np.ndarray | None]:
-        """The grip site and the mirror normal in its frame at ``q_ref`` (None, None without one)."""
+    def flip_normal(self, gripper: GripperJoints | None, ik: bool) -> np.ndarray:
+        """The world normal of the tool flip ``C`` at ``q_ref``: the mirror normal itself for arms
+        with a joint map (the robot is its own mirror there); for IK arms the gripper's own
+        symmetry normal (the twin's hand is then the reflection of a real hand)."""
+        if not ik or gripper is None:
+            return self.plane.normal
+        root = mujoco.mj_name2id(self.model, _B, gripper.root)
+        return _ro(self.data.xmat[root].reshape(3, 3) @ np.asarray(gripper.normal))
+
+    def tool(self, flip_world: np.ndarray) -> tuple[str | None, np.ndarray | None]:
+        """The grip site and the tool flip's normal in its frame at ``q_ref`` (None, None without one)."""
         grip_site = f"{self.gripper_prefix}grip_site"
         sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, grip_site)
         if sid < 0:
             return None, None
-        return grip_site, _ro(self.data.site_xmat[sid].reshape(3, 3).T @ self.plane.normal)
+        return grip_site, _ro(self.data.site_xmat[sid].reshape(3, 3).T @ flip_world)
 
     # -- geoms and symmetry --------------------------------------------------------------------
     def _geom(self, g: int, r_top: np.ndarray, p_top: np.ndarray) -> Geom:
@@ -466,6 +485,12 @@ class SceneModel:
     tool_normal: np.ndarray | None
     warnings: tuple[str, ...]
     robot_body_ids: tuple[int, ...] = field(repr=False)
+    #: "joint_map" (``q* = q_ref + s (q - q_ref)``) or "ik" (no joint-space mirror: the twin's
+    #: arm joints are solved by :mod:`mirrorgen.scene.ik`); ``ik_reason`` says why
+    arm_mirror: str = "joint_map"
+    ik_reason: str | None = None
+    #: world normal of the tool flip ``C`` at ``q_ref`` (the plane's normal for a joint map)
+    flip_normal_world: np.ndarray | None = None
 
     # -- convenience ------------------------------------------------------------------------
     @property
@@ -550,10 +575,11 @@ class SceneModel:
         arm_ids, grip_ids, free_ids = r.classify_joints()
         q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
         plane = r.at_reference(q_ref, arm_ids)
-        q_ref = r.symmetric_reference(q_ref, arm_ids, robot_name)
-        arm_joints = r.arm_joints(arm_ids, q_ref)
+        q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name)
+        arm_joints = r.arm_joints(arm_ids, q_ref, ik=ik_reason is not None)
         gripper = r.gripper(grip_ids)
-        grip_site, tool_normal = r.tool()
+        flip = r.flip_normal(gripper, ik_reason is not None)
+        grip_site, tool_normal = r.tool(flip)
         free_objects = r.free_objects(free_ids)
         fixed, symmetric = r.fixed_bodies()
         r.world_warnings()
@@ -562,11 +588,15 @@ class SceneModel:
                    arm_joints=arm_joints, gripper=gripper, free_objects=free_objects,
                    fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
                    plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
-                   robot_body_ids=tuple(sorted(r.robot_ids)))
+                   robot_body_ids=tuple(sorted(r.robot_ids)), arm_mirror="ik" if ik_reason else "joint_map",
+                   ik_reason=ik_reason, flip_normal_world=flip)
 
     # -- checks -------------------------------------------------------------------------------
     def mirror_robot_qpos(self, qpos: np.ndarray) -> np.ndarray:
         """Arm and gripper part of a full ``qpos`` (nq,) mirrored; other entries unchanged."""
+        if self.arm_mirror == "ik":
+            raise MirrorgenError(f"{self.ik_reason}: the twin's arm joints come from IK (mirrorgen.scene.ik), "
+                                 "not from a joint map", key="q_ref")
         q = np.array(qpos, dtype=np.float64)
         adr = [j.qpos_adr for j in self.arm_joints]
         q[adr] = self.q_ref + self.joint_signs * (q[adr] - self.q_ref)

@@ -43,6 +43,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
+from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.symmetry import choose_axis
 
@@ -203,9 +204,20 @@ def _check_mirrorable(scene: SceneModel) -> None:
                              "SceneModel.from_xml(..., symmetry_geoms='collision') if only visual geoms differ")
 
 
-def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None:
-    """Arm joints by the joint map, gripper joints by their partners (into ``oq``/``ov``)."""
-    if scene.arm_joints:
+def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v, ik_stats: dict | None = None) -> None:
+    """Arm joints by the joint map (or IK, :mod:`mirrorgen.scene.ik`), gripper joints by their
+    partners (into ``oq``/``ov``)."""
+    if scene.arm_joints and scene.arm_mirror == "ik":
+        m = np.asarray(scene.tool_normal, dtype=np.float64)
+        sol = solve_mirrored_arm(scene, qpos, qvel, np.eye(3) - 2.0 * np.outer(m, m))
+        qa = [j.qpos_adr for j in scene.arm_joints]
+        va = [j.qvel_adr for j in scene.arm_joints]
+        oq[:, qa], ov[:, va] = sol.q, sol.qd
+        done_q[qa] = True
+        done_v[va] = True
+        if ik_stats is not None:
+            ik_stats.update(ik_error_mm=sol.max_pos_err * 1000.0, ik_error_deg=float(np.degrees(sol.max_rot_err)))
+    elif scene.arm_joints:
         s = scene.joint_signs
         qa = [j.qpos_adr for j in scene.arm_joints]
         va = [j.qvel_adr for j in scene.arm_joints]
@@ -246,14 +258,17 @@ def _object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normal
 
 
 def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
-                  axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
+                  axis_choice: str = "first", normals: dict | None = None,
+                  ik_stats: dict | None = None) -> np.ndarray:
     """Mirror flattened states ``(T, 1+nq+nv)`` (or one ``(1+nq+nv,)``) across ``plane``.
 
     ``plane`` must be the scene's robot plane (default ``scene.plane``). ``axis_choice``:
     ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
     the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
     -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
-    scene, when a joint is not covered by the mirror, or when a free object is chiral.
+    scene, when a joint is not covered by the mirror, or when a free object is chiral. For an
+    arm mirrored by IK (``scene.arm_mirror == "ik"``) a dict ``ik_stats`` receives the worst
+    IK errors (``ik_error_mm``, ``ik_error_deg``).
     """
     if axis_choice not in ("first", "each"):
         raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
@@ -268,7 +283,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     out = x.copy()
     oq, ov = out[:, 1:1 + nq], out[:, 1 + nq:]
     done_q, done_v = np.zeros(nq, bool), np.zeros(scene.nv, bool)
-    _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v)
+    _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v, ik_stats)
     for o in scene.free_objects:
         m = _object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
         _mirror_object(o, plane, qpos, qvel, oq, ov, m)

@@ -1,0 +1,166 @@
+"""The checks of issue #14 for one robot's recording and its twin, in real robosuite.
+
+Used in-process by tests/test_robots.py (main venv, mujoco 3) and run as a script in the
+mujoco 2.3.7 venv for the Sawyer (robosuite 1.4.1 loads its meshes only there)::
+
+    python tests/robot_checks.py --robot Sawyer --demos 2 --dir DIR    # prints one JSON row
+
+For each demo:
+
+* the original replays open loop in its own scene (``model_file``, ``states[0]``, ``actions``),
+  and the twin in the mirrored scene; success at any step, as robomimic counts it;
+* the twin's grip-site path against its own ``next_obs/robot0_eef_pos`` (the reflected path),
+  up to the first gripper-close action (the first contact with the cube);
+* every low-dim key of the twin against robosuite's own observation of the twin's states
+  (``obs[t]`` at ``states[t]``, ``next_obs[t]`` at ``states[t + 1]``): 1e-9 for float64
+  keys, 2e-6 for the float32 ``object`` components, as tests/test_sensor_exact.py.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+FLOAT64_TOL = 1e-9
+FLOAT32_TOL = 2e-6
+
+
+def tolerances(env_name: str, key: str, width: int) -> np.ndarray:
+    from mirrorgen.scene.object_state import load_object_layout
+
+    tol = np.full(width, FLOAT64_TOL)
+    if key == "object":
+        for c in load_object_layout(env_name).components:
+            if c.precision == "float32":
+                tol[c.slice] = FLOAT32_TOL
+    return tol
+
+
+def replay(env, grp, servo: bool = False) -> tuple[bool, float, float, np.ndarray, int]:
+    """(success, max grip-site deviation from ``next_obs/robot0_eef_pos`` before the first close
+    action and over the whole demo (m), the replayed grip-site path (T, 3), the first close step)."""
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    load_model_xml(env, grp.attrs["model_file"])
+    reset_to_state(env, grp["states"][0])
+    site = env.sim.model.site_name2id("gripper0_grip_site")
+    target, actions = grp["next_obs/robot0_eef_pos"][()], grp["actions"][()]
+    close = int(np.argmax(actions[:, 6] > 0)) if np.any(actions[:, 6] > 0) else len(actions)
+    ok, err, path = False, [], []
+    if servo:
+        from mirrorgen.io.dataset import action_space
+        from mirrorgen.validators.servo import servo_action, site_poses
+
+        space = action_space(json.loads(grp.file["data"].attrs["env_args"]))
+        poses = site_poses(env, grp["states"][()])
+        scale = np.asarray(space.output_max, dtype=np.float64)
+    for t, a in enumerate(actions):
+        if servo and t > 0:
+            a = servo_action(env, a, (poses[0][t], poses[1][t]), scale, space.arm_dims)
+        env.step(a)
+        env.sim.forward()
+        path.append(env.sim.data.site_xpos[site].copy())
+        err.append(float(np.linalg.norm(path[-1] - target[t])))
+        ok = ok or bool(env._check_success())
+    return ok, max(err[:close + 1]), max(err), np.array(path), close
+
+
+def reflected_gap(plane, orig_path: np.ndarray, twin_path: np.ndarray, close: int) -> float:
+    """Max distance (m) between the twin's replayed grip-site path and the reflection of the
+    original's replayed path, up to the first close action: what the mirror adds to what
+    replaying costs either demo (non-Panda originals do not replay bit for bit)."""
+    return float(np.linalg.norm(plane.reflect_points(orig_path[:close + 1]) - twin_path[:close + 1], axis=1).max())
+
+
+def sensor_error(env, grp, env_name: str) -> tuple[float, str]:
+    """Worst |twin - robosuite| over every low-dim key, relative to its tolerance (<= 1 passes),
+    and the key and row where it is."""
+    from mirrorgen.validators.record import load_model_xml, observation_at
+
+    load_model_xml(env, grp.attrs["model_file"])
+    rows = [observation_at(env, s) for s in grp["states"][()]]
+    worst, where = 0.0, ""
+    for key in rows[0]:
+        want = np.stack([r[key] for r in rows])
+        tol = tolerances(env_name, key, want.shape[1])
+        for part, got, ref in (("obs", grp[f"obs/{key}"][()], want), ("next_obs", grp[f"next_obs/{key}"][:-1], want[1:])):
+            rel = np.abs(got - ref) / tol
+            if rel.size and float(rel.max()) > worst:
+                worst, where = float(rel.max()), f"{part}/{key}[{int(np.argmax(rel.max(axis=1)))}]"
+    return worst, where
+
+
+def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) -> dict:
+    """Every check for one robot (its first ``demos`` demos): a JSON-serialisable row. With
+    ``servo`` the twins are also replayed goal-consistently (mirrorgen.validators.servo)."""
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.validators.envs import make_env
+
+    t0 = time.perf_counter()
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        env_args = json.loads(fs["data"].attrs["env_args"])
+        env = make_env(env_args, render_cameras=False)
+        try:
+            names = sorted(fs["data"], key=lambda n: int(n.split("_")[1]))[:demos]
+            orig = [replay(env, fs["data"][n]) for n in names]
+            twins = [replay(env, ft["data"][n]) for n in names]
+            servoed = [replay(env, ft["data"][n], servo=True) for n in names] if servo else []
+            plane = SceneModel.from_xml(fs["data"][names[0]].attrs["model_file"]).plane
+            gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, twins)]
+            servo_gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, servoed)]
+            sensors = [sensor_error(env, ft["data"][n], env_args["env_name"]) for n in names]
+        finally:
+            env.close()
+        attrs = [dict(ft["data"][n].attrs) for n in names]
+    worst = max(sensors, key=lambda s: s[0])
+    return {
+        "robot": env_args["env_kwargs"]["robots"][0], "demos": len(names),
+        "original_success": float(np.mean([o[0] for o in orig])),
+        "twin_success": float(np.mean([t[0] for t in twins])),
+        "pre_contact_mm": 1000 * max(t[1] for t in twins), "whole_demo_mm": 1000 * max(t[2] for t in twins),
+        "original_pre_contact_mm": 1000 * max(o[1] for o in orig),
+        "pre_contact_vs_reflected_replay_mm": 1000 * max(gaps),
+        "servo_success": float(np.mean([t[0] for t in servoed])) if servo else None,
+        "servo_pre_contact_vs_reflected_replay_mm": 1000 * max(servo_gaps) if servo else None,
+        "sensor_rel_err": worst[0], "sensor_worst_at": worst[1],
+        "arm_mirror": str(attrs[0].get("mirrorgen_arm_joints", "joint_map")),
+        "ik_error_mm": max(float(a.get("mirrorgen_ik_error_mm", 0.0)) for a in attrs),
+        "ik_error_deg": max(float(a.get("mirrorgen_ik_error_deg", 0.0)) for a in attrs),
+        "check_seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", required=True)
+    ap.add_argument("--demos", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dir", type=Path, required=True)
+    a = ap.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.validators.record import record_dataset
+
+    src, twin = a.dir / f"lift_{a.robot}.hdf5", a.dir / f"lift_{a.robot}_twin.hdf5"
+    rec = record_dataset(src, "Lift", a.demos, side="left", seed=a.seed, robot=a.robot, progress=False,
+                         overwrite=True)
+    t0 = time.perf_counter()
+    mirror_file(src, twin, progress=False)
+    mirror_seconds = time.perf_counter() - t0
+    row = check(src, twin)
+    import mujoco
+    import robosuite
+
+    row.update(record_seconds=round(rec["seconds"], 1), mirror_seconds=round(mirror_seconds, 1),
+               mujoco=mujoco.__version__, robosuite=robosuite.__version__)
+    json.dump(row, sys.stdout)
+
+
+if __name__ == "__main__":
+    main()
