@@ -276,3 +276,85 @@ def test_free_body_velocity_convention_by_integration():
     w = x0[1 + sc.nq + o.qvel_adr + 3:][:3]
     bad[1 + sc.nq + o.qvel_adr + 3:][:3] = -sc.plane.reflect_vectors(w)
     assert np.abs(run(bad)[:, sl] - ref[:, sl]).max() > 1e-3
+
+
+# An arm with a lateral offset between its shoulder and elbow (as the Sawyer, UR5e and Kinova3
+# have): no configuration makes it its own mirror, so its twin's joints come from IK.
+_OFFSET_ARM = """
+    <body name="robot0_base" pos="-0.5 0 0.8">
+      <geom type="cylinder" size="0.05 0.05"/>
+      <body name="robot0_l1" pos="0 0 0.1">
+        <joint name="robot0_j1" axis="0 0 1" range="-3 3"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+        <body name="robot0_l2" pos="0 0 0.3">
+          <joint name="robot0_j2" axis="0 1 0" range="-2 2"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+          <body name="robot0_l3" pos="0.3 0.06 0">
+            <joint name="robot0_j3" axis="0 1 0" range="-2.5 2.5"/>
+            <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+            <body name="robot0_l4" pos="0.3 0 0">
+              <joint name="robot0_j4" axis="1 0 0" range="-3 3"/>
+              <geom type="sphere" size="0.02"/>
+              <body name="robot0_l5" pos="0.05 0 0">
+                <joint name="robot0_j5" axis="0 1 0" range="-2 2"/>
+                <geom type="sphere" size="0.02"/>
+                <body name="robot0_l6" pos="0.05 0 0" quat="0.7071068 0 0.7071068 0">
+                  <joint name="robot0_j6" axis="0 0 1" range="-3 3"/>
+                  <geom type="box" size="0.02 0.04 0.02"/>
+                  <body name="gripper0_right_gripper" pos="0 0 0.02">
+                    <body name="gripper0_leftfinger" pos="0 0 0.03">
+                      <joint name="gripper0_finger_joint1" type="slide" axis="0 1 0" range="0 0.04"/>
+                      <geom type="box" size="0.01 0.005 0.03" pos="0 0.01 0.03"/>
+                    </body>
+                    <body name="gripper0_rightfinger" pos="0 0 0.03">
+                      <joint name="gripper0_finger_joint2" type="slide" axis="0 1 0" range="-0.04 0"/>
+                      <geom type="box" size="0.01 0.005 0.03" pos="0 -0.01 0.03"/>
+                    </body>
+                    <site name="gripper0_grip_site" pos="0 0 0.1"/>
+                  </body>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>"""
+
+
+def test_arm_without_joint_space_mirror_is_mirrored_by_ik():
+    objects = _OBJECTS[:_OBJECTS.index('    <body name="ell_main"')]   # no chiral object here
+    xml = _scene_xml(objects).replace(_ARM, _OFFSET_ARM)
+    q_ref = [0.0, 0.4, 1.2, 0.0, 0.4, 0.0]
+    sc = SceneModel.from_xml(xml, q_ref=q_ref)
+    assert sc.arm_mirror == "ik" and "no joint-space mirror" in sc.ik_reason, sc.ik_reason
+    assert any("mirror-image arm" in w for w in sc.warnings)
+    assert sc.gripper.partner == (1, 0) and sc.gripper.signs == (-1, -1)
+    T = 12
+    x = np.zeros((T, sc.state_size))
+    x[:, 1:1 + sc.nq] = sc.model.qpos0
+    path = np.linspace(0, 1, T)[:, None]
+    q = np.array(q_ref) + path * np.array([0.5, 0.2, -0.3, 0.4, 0.3, 0.6])  # a continuous arm path
+    for k, j in enumerate(sc.arm_joints):
+        x[:, 1 + j.qpos_adr] = q[:, k]
+        x[:, 1 + sc.nq + j.qvel_adr] = 0.1 * (k + 1)
+    stats = {}
+    tw = mirror_states(x, sc, ik_stats=stats)
+    assert stats["ik_error_mm"] < 1e-6 and stats["ik_error_deg"] < 1e-6, stats
+    m, d = sc.model, mujoco.MjData(sc.model)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    c = np.eye(3) - 2 * np.outer(sc.tool_normal, sc.tool_normal)
+    S = sc.plane.linear
+    qa = [1 + j.qpos_adr for j in sc.arm_joints]
+    for t in range(T):   # the twin's grip site is the mirror of the original's, pose and twist
+        d.qpos[:] = x[t, 1:1 + sc.nq]
+        mujoco.mj_kinematics(m, d)
+        p, r = sc.plane.reflect_points(d.site_xpos[sid][None])[0], S @ d.site_xmat[sid].reshape(3, 3) @ c
+        d.qpos[:] = tw[t, 1:1 + sc.nq]
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(d.site_xpos[sid], p, atol=1e-9)
+        np.testing.assert_allclose(d.site_xmat[sid].reshape(3, 3), r, atol=1e-9)
+    assert np.max(np.abs(np.diff(tw[:, qa], axis=0))) < 0.3          # continuous, no branch jumps
+    for k, j in enumerate(sc.arm_joints):                             # inside the limits
+        assert np.all(tw[:, qa[k]] >= j.range[0]) and np.all(tw[:, qa[k]] <= j.range[1])
+    with pytest.raises(MirrorgenError, match="IK"):
+        sc.mirror_robot_qpos(x[0, 1:1 + sc.nq])
