@@ -68,6 +68,13 @@ def test_arm_twins_replay_and_match_robosuite(twins, robot):
     if servo_bound is not None:
         assert row["servo_success"] >= 0.95 * row["original_success"], row
         assert row["servo_pre_contact_vs_reflected_replay_mm"] < servo_bound, row
+    if row["arm_mirror"] == "ik":   # inspect says the flipped images show a mirror-image arm
+        r = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src), "--json"], capture_output=True,
+                           text=True, timeout=300)
+        scene = json.loads(r.stdout)["scene"]
+        assert scene["robot"]["arm_mirror"] == "ik" and "mirror-image arm" in json.dumps(scene), scene
+        with h5py.File(twin, "r") as f:
+            assert json.loads(f["data"].attrs["mirrorgen"])["arm_mirror"] == "ik"
 
 
 def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):

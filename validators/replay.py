@@ -163,6 +163,11 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
     if scene is not None:
         notes["chiral_objects"] = list(scene.chiral_objects)
         notes["chiral_fixed_bodies"] = list(scene.chiral_fixed_bodies)
+        notes["arm_mirror"] = scene.arm_mirror
+        if scene.arm_mirror == "ik":
+            notes["images"] = (f"{scene.ik_reason}: the twin's arm joints come from IK, so its flipped camera images "
+                               "show a mirror-image arm that its states do not hold; --render re-renders the true "
+                               "images in the mirrored scene")
     return notes
 
 
@@ -826,4 +831,6 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         lines.append(f"objects without a mirror symmetry: {', '.join(env['chiral_objects'])}")
     if env.get("version"):
         lines.append(env["version"])
+    if env.get("images"):
+        lines.append(f"images: {env['images']}")
     return lines
