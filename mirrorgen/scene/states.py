@@ -8,8 +8,9 @@ The mirror acts on each block of the state (``P(x) = S x + d`` the plane's refle
 
 * time: unchanged;
 * arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.geometry.joints`);
-* parallel gripper fingers: ``(q1, q2) -> (k q2, k q1)``, velocities alike (Panda ``k = -1``:
-  ``(-q2, -q1)``, the fingers slide along the hand's y axis, which at ``q_ref`` is the normal);
+* gripper joints: ``q*[i] = sign_i q[partner_i]``, velocities alike, the partners and signs
+  read from the gripper's kinematic tree (:mod:`mirrorgen.scene.gripper`; Panda: ``(-q2, -q1)``,
+  Robotiq 2F-85 / 2F-140: the six joints swap sides);
 * free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
   frame]`` (MuJoCo's free joint convention): ``p* = P(p)``, orientation ``R* = S R C`` with the
   object's own mirror symmetry ``C = I - 2 m m^T`` (local normal ``m``), as the quaternion
@@ -39,9 +40,10 @@ import re
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities, mirror_parallel_gripper
+from mirrorgen.geometry.joints import mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
+from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.symmetry import choose_axis
 
@@ -202,9 +204,20 @@ def _check_mirrorable(scene: SceneModel) -> None:
                              "SceneModel.from_xml(..., symmetry_geoms='collision') if only visual geoms differ")
 
 
-def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None:
-    """Arm joints by the joint map, fingers swapped (into ``oq``/``ov``)."""
-    if scene.arm_joints:
+def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v, ik_stats: dict | None = None) -> None:
+    """Arm joints by the joint map (or IK, :mod:`mirrorgen.scene.ik`), gripper joints by their
+    partners (into ``oq``/``ov``)."""
+    if scene.arm_joints and scene.arm_mirror == "ik":
+        m = np.asarray(scene.tool_normal, dtype=np.float64)
+        sol = solve_mirrored_arm(scene, qpos, qvel, np.eye(3) - 2.0 * np.outer(m, m))
+        qa = [j.qpos_adr for j in scene.arm_joints]
+        va = [j.qvel_adr for j in scene.arm_joints]
+        oq[:, qa], ov[:, va] = sol.q, sol.qd
+        done_q[qa] = True
+        done_v[va] = True
+        if ik_stats is not None:
+            ik_stats.update(ik_error_mm=sol.max_pos_err * 1000.0, ik_error_deg=float(np.degrees(sol.max_rot_err)))
+    elif scene.arm_joints:
         s = scene.joint_signs
         qa = [j.qpos_adr for j in scene.arm_joints]
         va = [j.qvel_adr for j in scene.arm_joints]
@@ -215,12 +228,8 @@ def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v) -> None
     g = scene.gripper
     if g is not None:
         qa, va = list(g.qpos_adr), list(g.qvel_adr)
-        if g.k == -1:
-            oq[:, qa] = mirror_parallel_gripper(qpos[:, qa])
-            ov[:, va] = mirror_parallel_gripper(qvel[:, va])
-        else:  # fingers whose slide axes point opposite ways: a plain swap
-            oq[:, qa] = qpos[:, qa[::-1]]
-            ov[:, va] = qvel[:, va[::-1]]
+        oq[:, qa] = g.mirror(qpos[:, qa])
+        ov[:, va] = g.mirror(qvel[:, va])
         done_q[qa] = True
         done_v[va] = True
 
@@ -249,14 +258,17 @@ def _object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normal
 
 
 def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
-                  axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
+                  axis_choice: str = "first", normals: dict | None = None,
+                  ik_stats: dict | None = None) -> np.ndarray:
     """Mirror flattened states ``(T, 1+nq+nv)`` (or one ``(1+nq+nv,)``) across ``plane``.
 
     ``plane`` must be the scene's robot plane (default ``scene.plane``). ``axis_choice``:
     ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
     the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
     -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
-    scene, when a joint is not covered by the mirror, or when a free object is chiral.
+    scene, when a joint is not covered by the mirror, or when a free object is chiral. For an
+    arm mirrored by IK (``scene.arm_mirror == "ik"``) a dict ``ik_stats`` receives the worst
+    IK errors (``ik_error_mm``, ``ik_error_deg``).
     """
     if axis_choice not in ("first", "each"):
         raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
@@ -271,7 +283,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     out = x.copy()
     oq, ov = out[:, 1:1 + nq], out[:, 1 + nq:]
     done_q, done_v = np.zeros(nq, bool), np.zeros(scene.nv, bool)
-    _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v)
+    _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v, ik_stats)
     for o in scene.free_objects:
         m = _object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
         _mirror_object(o, plane, qpos, qvel, oq, ov, m)
