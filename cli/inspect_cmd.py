@@ -192,6 +192,17 @@ def _keys_section(info: dict, verbose: int = 0) -> list[str]:
     return lines
 
 
+def _layouts_section(info: dict, verbose: int = 0) -> list[str]:
+    """What each slice of obs/object and of each derived key is (the layout mirror uses)."""
+    lines: list[str] = []
+    for key, lay in (info.get("layouts") or {}).items():
+        lines += ["", f"{key}: layout {lay['source']}"]
+        for c in lay["components"]:
+            what = c["is"] or (f"{c['kind']} of {c['body']}" if c["body"] else c["kind"])
+            lines.append(f"  [{c['slice'][0]:>3}:{c['slice'][1]:<3}] {c['kind']:<18}  {what}")
+    return lines
+
+
 def _dry_run_section(info: dict, verbose: int = 0) -> list[str]:
     """What the dry run of the mirror found."""
     lines: list[str] = []
@@ -226,6 +237,6 @@ def render(info: dict, verbose: int = 0) -> list[str]:
     """Readable sections with aligned columns (``verbose``: each rule's meaning too)."""
     lines = [f"{info['file']} ({info['size_bytes'] / 1e6:.1f} MB)"]
     for section in (_dataset_section, _controller_section, _scene_section, _reference_section, _keys_section,
-                    _dry_run_section, _problems_section):
+                    _layouts_section, _dry_run_section, _problems_section):
         lines += section(info, verbose)
     return lines

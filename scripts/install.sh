@@ -17,4 +17,12 @@ $PIP install -q -e '.[sim,dev,ray,lerobot,bench]' 2>&1 | grep -v '^WARNING: Loca
 headless=$(.venv/bin/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))")
 $PIP uninstall -q -y opencv-python opencv-python-headless 2>&1 | grep -v '^WARNING' || true
 $PIP install -q --no-deps "opencv-python-headless==${headless}" 2>&1 | grep -v '^WARNING: Location' || true
+# MimicGen's tasks (StackThree, Coffee, ThreePieceAssembly, ...): the mimicgen package is not on
+# PyPI; CI lays a read-only copy of shared/ beside the repo with a wheel built from
+# github.com/NVlabs/mimicgen (shared/vendor/README.md). It needs only robosuite at import time,
+# so it goes in without its own requirements. Without the wheel the MimicGen tests skip (outside CI).
+MIMICGEN_WHEEL=../shared/vendor/mimicgen-1.0.0-py3-none-any.whl
+if [ -f "$MIMICGEN_WHEEL" ]; then
+  $PIP install -q --no-deps "$MIMICGEN_WHEEL" 2>&1 | grep -v '^WARNING: Location' || true
+fi
 .venv/bin/python -c "import cv2, robosuite, mirrorgen; print('installed mirrorgen', mirrorgen.__version__, 'robosuite', robosuite.__version__, 'cv2', cv2.__version__)" 2>&1 | grep -v 'robosuite WARNING'

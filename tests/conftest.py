@@ -47,12 +47,32 @@ FIXTURE_SPECS = {
     "stack_images": dict(task="Stack", n_demos=2, side="left", seed=1,
                          cameras=("agentview", "robot0_eye_in_hand"), image_size=84),
     "lift_lowdim": dict(task="Lift", n_demos=5, side="left", seed=0),
+    "stackthree_d1": dict(task="StackThree_D1", n_demos=3, side="any", seed=0),
 }
+#: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
+#: wheel from ../shared/vendor/ when it is there)
+MIMICGEN_FIXTURES = {"stackthree_d1"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "stack_images", "stack_lowdim", "lift_lowdim")
+_SUBMIT_ORDER = ("square_lowdim", "stackthree_d1", "stack_images", "stack_lowdim", "lift_lowdim")
+HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
+
+
+def require_mimicgen() -> None:
+    """Skip (outside CI) or fail (in CI, ``CI=true``) when the mimicgen package is missing."""
+    if HAVE_MIMICGEN:
+        return
+    msg = ("the mimicgen package is not installed: it is not on PyPI; `make install` installs "
+           "../shared/vendor/mimicgen-1.0.0-py3-none-any.whl when that is there (built from "
+           "github.com/NVlabs/mimicgen)")
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(msg)
+    pytest.skip(msg)
 
 #: name -> record_dataset summary (``seconds`` is the recording time inside its process)
 RECORDINGS: dict[str, dict] = {}
+#: task -> what the task tests measured (tests/test_mimicgen_tasks.py); written to
+#: $MIRRORGEN_TASKS_REPORT at the end of the session, the source of docs/tasks.md's table
+RESULTS: dict[str, dict] = {}
 
 
 def _wanted(item) -> set[str]:
@@ -78,7 +98,7 @@ class _Recorder:
         self.pool = None
         needed = {n for item in session.items for n in _wanted(item)}
         self.cache = os.environ.get("MIRRORGEN_FIXTURE_CACHE")
-        needed = {n for n in needed if self._cached(n) is None}
+        needed = {n for n in needed if self._cached(n) is None and (HAVE_MIMICGEN or n not in MIMICGEN_FIXTURES)}
         if jobs > 1 and len(needed) > 1:
             self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
             for name in _SUBMIT_ORDER:
@@ -158,6 +178,8 @@ def _recording(request, tmp_path_factory, name: str) -> Path:
     global _RECORDER
     if not HAVE_ROBOSUITE:
         pytest.skip("robosuite is not installed (pip install 'mirrorgen[sim]')")
+    if name in MIMICGEN_FIXTURES:
+        require_mimicgen()
     if _RECORDER is None:
         _RECORDER = _Recorder(request.session, tmp_path_factory)
     return _RECORDER.get(name)
@@ -185,6 +207,27 @@ def stack_images(request, tmp_path_factory) -> Path:
 def lift_lowdim(request, tmp_path_factory) -> Path:
     """5 Lift demos, cube on the left, no cameras."""
     return _recording(request, tmp_path_factory, "lift_lowdim")
+
+
+@pytest.fixture(scope="session")
+def stackthree_d1(request, tmp_path_factory) -> Path:
+    """3 MimicGen StackThree_D1 demos (scripted: cubeA onto cubeB, cubeC onto cubeA), no cameras."""
+    return _recording(request, tmp_path_factory, "stackthree_d1")
+
+
+@pytest.fixture(scope="session")
+def threepiece_d1_motion(request, tmp_path_factory) -> Path:
+    """2 MimicGen ThreePieceAssembly_D1 demos of arm motion without contact (no scripted solver):
+    every observable, MimicGen's object-centric ``robot0_eef_*_rel_*`` keys included."""
+    if not HAVE_ROBOSUITE:
+        pytest.skip("robosuite is not installed (pip install 'mirrorgen[sim]')")
+    require_mimicgen()
+    from mirrorgen.validators.record import record_motion
+
+    path = tmp_path_factory.mktemp("threepiece") / "threepiece_d1_motion.hdf5"
+    RECORDINGS["threepiece_d1_motion"] = dict(record_motion(path, "ThreePieceAssembly_D1", 2, steps=60),
+                                              attempts=2, success_rate=float("nan"), steps=120)
+    return path
 
 
 class _Twins:
@@ -264,6 +307,11 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_sessionfinish(session, exitstatus):
+    report = os.environ.get("MIRRORGEN_TASKS_REPORT")
+    if report and RESULTS:
+        old = json.loads(Path(report).read_text()) if Path(report).exists() else {}
+        old.update(RESULTS)
+        Path(report).write_text(json.dumps(old, indent=1, sort_keys=True))
     if _RECORDER is not None:
         _RECORDER.close()
 

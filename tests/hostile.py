@@ -236,7 +236,8 @@ def _mutations(out_dir: Path) -> dict[str, tuple[str, Callable, list[str], bool]
 
 
 #: robomimic's loader needs num_samples, but mirrorgen documents the fallback to len(actions)
-MAY_SUCCEED = {"no_num_samples"}
+#: odd but usable; an env name no table knows is one: the layouts come from model_file + states
+MAY_SUCCEED = {"no_num_samples", "unknown_env_name"}
 
 
 def _vlen(f: h5py.File, path: str) -> None:

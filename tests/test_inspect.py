@@ -147,10 +147,13 @@ def test_problems_are_collected_not_fatal(tmp_path):
     bad = _problem_file(tmp_path / "bad.hdf5")
     r = cli("inspect", bad, "--camera", "nocam")
     assert r.exit_code == 0, r.stderr
-    assert "NO RULE" in r.stdout and "mirror would fail" in r.stdout
+    assert "mirror would fail" in r.stdout
     info = inspect_json(bad, "--camera", "nocam")
     errs = errors(info)
-    assert any("key obs/my_key" in e and "--rule obs/my_key=ROLE" in e for e in errs), errs
+    # a low-dim key without a rule is identified from the scene; zeros are nothing of the scene
+    assert next(k for k in info["keys"] if k["path"] == "obs/my_key")["role"] == "derived"
+    assert any("key obs/my_key" in e and "match no quantity" in e and "--rule obs/my_key=ROLE" in e
+               for e in errs), errs
     # the dry run (with the unknown key left out) still finds the non-unit quaternion in demo_0
     assert any("demo demo_0" in e and "obs/robot0_eef_quat" in e and "norm" in e for e in errs), errs
     assert info["dry_run"]["failed"] == ["demo_0"]

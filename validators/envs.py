@@ -56,6 +56,39 @@ def import_robosuite():
     return robosuite
 
 
+#: how to get the mimicgen package, which is not on PyPI
+MIMICGEN_HINT = ("MimicGen datasets need its environments; mimicgen is not on PyPI, install it from its "
+                 "repository: git clone https://github.com/NVlabs/mimicgen && pip install --no-deps -e mimicgen "
+                 "(it needs robosuite 1.4.1)")
+
+
+def is_mimicgen_task(task: str) -> bool:
+    """Whether ``task`` is one of MimicGen's environments (registered by ``import mimicgen``)."""
+    from robosuite.environments.base import REGISTERED_ENVS
+
+    ensure_env_registered(task)
+    return REGISTERED_ENVS[task].__module__.startswith("mimicgen")
+
+
+def ensure_env_registered(task: str) -> None:
+    """Make ``task`` known to robosuite: MimicGen's tasks need ``import mimicgen`` first."""
+    robosuite = import_robosuite()
+    if task in robosuite.ALL_ENVIRONMENTS:
+        return
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            logging.getLogger("robosuite_logs").disabled = True
+            import mimicgen  # noqa: F401  (registers MimicGen's environments with robosuite)
+    except ImportError:
+        raise MirrorgenError(f"environment {task!r} is not a robosuite environment and the mimicgen package is "
+                             "not importable", key="env_args", hint=MIMICGEN_HINT) from None
+    finally:
+        logging.getLogger("robosuite_logs").disabled = False
+    if task not in robosuite.ALL_ENVIRONMENTS:
+        raise MirrorgenError(f"environment {task!r} is known to neither robosuite nor mimicgen", key="env_args")
+
+
 def default_controller_config(name: str = "OSC_POSE") -> dict:
     robosuite = import_robosuite()
     return robosuite.load_controller_config(default_controller=name)
@@ -70,6 +103,10 @@ def env_args_for(task: str, cameras: Iterable[str] = (), image_size: int = 84, *
     robomimic's ``low_dim`` files. ``extra_kwargs`` are merged into ``env_kwargs``.
     """
     robosuite = import_robosuite()
+    try:
+        ensure_env_registered(task)
+    except MirrorgenError:
+        pass
     if task not in robosuite.ALL_ENVIRONMENTS:
         raise UsageError(f"unknown robosuite task {task!r}",
                          hint=f"known scripted tasks: {', '.join(KNOWN_TASKS)}")
@@ -132,6 +169,7 @@ def make_env(env_args: dict, *, render_cameras: bool, **overrides: Any):
         raise MirrorgenError(f"env_args is not a robomimic env description ({exc!r})", key="env_args") from exc
     if env_args.get("type", ROBOSUITE_ENV_TYPE) != ROBOSUITE_ENV_TYPE:
         raise MirrorgenError(f"env_args type {env_args.get('type')} is not robosuite (1)", key="env_args")
+    ensure_env_registered(name)
     if name not in robosuite.ALL_ENVIRONMENTS:
         raise MirrorgenError(f"unknown robosuite environment {name!r}", key="env_args")
     kwargs.pop("env_name", None)

@@ -348,6 +348,30 @@ class StackPolicy(ScriptedPolicy, _PickMixin):
         return np.array([0, 0, 0, 0, 0, 0, OPEN], dtype=float)
 
 
+class StackThreePolicy(StackPolicy):
+    """MimicGen's StackThree: cubeA onto cubeB, then cubeC onto cubeA (Stack's pick-and-place
+    twice; the second starts when the first has released and retreated)."""
+
+    task = "StackThree_D1"
+
+    def reset(self) -> None:
+        super().reset()
+        self.stage = 0
+
+    def _act(self):
+        if self.phase == "idle" and self.stage == 0:
+            self.stage = 1
+            self.a_id, self.b_id = self.sim.model.body_name2id(self.env.cubeC.root_body), self.a_id
+            self.a_half, self.b_half = float(self.env.cubeC.size[2]), self.a_half
+            self.regrasps = 0
+            self.goto("approach")
+        return super()._act()
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "idle" and self.stage == 1
+
+
 class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     """NutAssemblySquare: grasp the square nut by its handle, put it over peg1, drop it.
 
@@ -506,6 +530,8 @@ POLICIES = {
     "Lift": LiftPolicy,
     "Stack": StackPolicy,
     "NutAssemblySquare": NutAssemblySquarePolicy,
+    "StackThree_D0": StackThreePolicy,
+    "StackThree_D1": StackThreePolicy,
 }
 
 

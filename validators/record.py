@@ -51,10 +51,22 @@ LOW_DIM_KEYS = (
     "robot0_joint_vel",
 )
 
+
+def low_dim_keys(env, raw) -> tuple[str, ...]:
+    """The low-dim keys stored for ``env``: :data:`LOW_DIM_KEYS`, and for MimicGen's envs every
+    other ``robot0_*`` observable too, as robomimic's ``EnvRobosuite.get_observation`` stores
+    them (MimicGen's object-centric ``robot0_eef_pos_rel_pod`` and friends, the eef velocities)."""
+    if not type(env).__module__.startswith("mimicgen"):
+        return LOW_DIM_KEYS
+    extra = sorted(k for k in raw if k.startswith("robot0_") and k not in LOW_DIM_KEYS
+                   and not k.endswith(("proprio-state", "_image", "_depth")))
+    return LOW_DIM_KEYS + tuple(extra)
+
+
 SIDES = ("any", "left", "right")
 
 #: Episode step limits per task (the scripted policies finish well within these).
-MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400}
+MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
@@ -192,7 +204,7 @@ def observation_at(env, state, cameras: Sequence[str] = ()) -> dict[str, np.ndar
     reset_to_state(env, state)
     raw = env._get_observations(force_update=True)
     out = {}
-    for key in LOW_DIM_KEYS:
+    for key in low_dim_keys(env, raw):
         src = "object-state" if key == "object" else key
         if src not in raw:
             raise MirrorgenError(f"robosuite observation {src!r} missing (observables not activated?)",
@@ -419,3 +431,48 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
         "demos": n_demos, "attempts": attempts, "success_rate": n_demos / attempts if attempts else math.nan,
         "steps": int(total_steps), "mean_steps": total_steps / n_demos, "seconds": time.perf_counter() - t_start,
     }
+
+
+def _motion_actions(steps: int, rng: np.random.Generator) -> np.ndarray:
+    """Smooth OSC_POSE deltas: the eef rises 5 cm, then sweeps on a Lissajous path (no contact)."""
+    t = np.arange(steps, dtype=np.float64)
+    ph = rng.uniform(0, 2 * np.pi, size=6)
+    a = np.zeros((steps, 7))
+    a[:, 0] = 0.25 * np.sin(t / 9.0 + ph[0])
+    a[:, 1] = 0.25 * np.sin(t / 7.0 + ph[1])
+    a[:, 2] = np.where(t < 10, 0.1, 0.05 * np.sin(t / 5.0 + ph[2]))
+    a[:, 3:6] = 0.15 * np.sin(t[:, None] / np.array([6.0, 8.0, 5.0]) + ph[3:6])
+    a[:, 6] = -1.0
+    return a
+
+
+def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: int = 0,
+                  overwrite: bool = False) -> dict:
+    """Demos of arm motion without contact, for tasks without a scripted solver: they exercise
+    every observation (robot and objects) and a twin's replay before any contact. Observations
+    are extracted from the states as :func:`record_dataset` does; rewards are the env's."""
+    t_start = time.perf_counter()
+    out_path = Path(out_path)
+    import_robosuite()
+    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84)
+    rng = np.random.default_rng(seed)
+    try:
+        with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
+            for i in range(int(n_demos)):
+                np.random.seed(_attempt_seed(seed, i))
+                env.reset()
+                align_controller_with_xml_reset(env)
+                actions = _motion_actions(int(steps), rng)
+                states = [env.sim.get_state().flatten()]
+                for a in actions:
+                    env.step(a)
+                    env.sim.forward()
+                    states.append(env.sim.get_state().flatten())
+                states = np.array(states)
+                obs, next_obs, rewards, dones = extract_observations(env, states, ())
+                writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
+                                  rewards=rewards, dones=dones, model_file=model_xml)
+            writer.write_train_valid_masks(val_ratio=0.5, seed=seed)
+    finally:
+        env.close()
+    return {"path": str(out_path), "task": task, "demos": int(n_demos), "seconds": time.perf_counter() - t_start}

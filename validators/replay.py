@@ -62,19 +62,9 @@ KNOWN_NOTES = {
 
 def build_env(env_args: dict, *, render: bool):
     """The replay env for ``env_args``; envs robosuite does not know are looked up in mimicgen."""
-    from mirrorgen.validators.envs import import_robosuite, make_env
+    from mirrorgen.validators.envs import ensure_env_registered, make_env
 
-    robosuite = import_robosuite()
-    name = env_args.get("env_name")
-    if name not in robosuite.ALL_ENVIRONMENTS:
-        try:
-            import mimicgen  # noqa: F401  (registers MimicGen's environments with robosuite)
-        except ImportError:
-            raise MirrorgenError(f"environment {name!r} is not a robosuite environment and the mimicgen package "
-                                 "is not importable", key="env_args",
-                                 hint="pip install mimicgen (MimicGen datasets need its environments)") from None
-        if name not in robosuite.ALL_ENVIRONMENTS:
-            raise MirrorgenError(f"environment {name!r} is known to neither robosuite nor mimicgen", key="env_args")
+    ensure_env_registered(env_args.get("env_name"))
     return make_env(env_args, render_cameras=render, hard_reset=False)
 
 

@@ -24,6 +24,7 @@ from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
 from mirrorgen.io import dataset
 from mirrorgen.io.hdf5 import decode
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.mirror.layouts import derivable_shape
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.progress import progress_bar
 from mirrorgen.scene.states import mirror_limit_slack
@@ -148,6 +149,8 @@ def _key_rows(f: h5py.File, names: list[str], registry, problems: _Problems, fil
                 source = "--drop"
             else:
                 source = "default" if role is not None else None
+            if role is None and derivable_shape(k.path, k.shape, k.dtype):
+                role, source = "derived", "model_file + states"
             if role is None:
                 rule = "NO RULE"
                 problems.add(ERROR, f"{file}: demo {name}: key {k.path}: no mirror rule, mirror refuses to copy it "
@@ -201,16 +204,22 @@ def _scene_info(frames, options) -> dict[str, Any]:
     }
 
 
-def _plan(planner, f: h5py.File, problems: _Problems, file: str) -> bool:
-    """Mirror's own plan of the file; whether it succeeded."""
-    try:
-        planner.plan(f)
-        return True
-    except MirrorgenError as exc:
-        problems.error(exc)
-    except Exception as exc:  # noqa: BLE001 - inspect reports, it does not crash
-        problems.error(_unexpected(exc, f"{file}: plan"))
-    return False
+def _plan_around(path, options, drop: tuple, derived: set, f: h5py.File, problems: _Problems, file: str):
+    """Mirror's plan; a derived key that cannot be identified is reported, left out, and the
+    plan retried, so the rest of the file is still checked."""
+    while True:
+        planner = TwinBuilder(path, dataclasses.replace(options, drop=drop))
+        try:
+            planner.plan(f)
+            return planner, True
+        except MirrorgenError as exc:
+            problems.error(exc)
+            if exc.key not in derived or exc.key in drop:
+                return planner, False
+            drop = drop + (exc.key, "next_" + exc.key)
+        except Exception as exc:  # noqa: BLE001 - inspect reports, it does not crash
+            problems.error(_unexpected(exc, f"{file}: plan"))
+            return planner, False
 
 
 def _scene(planner, first: h5py.Group, name: str, options, problems: _Problems, file: str):
@@ -339,6 +348,17 @@ def _facts(f: h5py.File, names: list[str], builder, problems: _Problems, file: s
     }
 
 
+def _layouts(planner) -> dict[str, Any]:
+    """The layout of ``obs/object`` and of every derived key, as mirror uses them."""
+    out = {}
+    for key, lay in sorted(planner.layouts.items()):
+        out[key] = {"source": lay.source, "components": [
+            {"slice": [c.start, c.stop], "name": c.name, "kind": c.kind, "body": c.body,
+             "frame": list(c.frame) if c.frame else None, "ref_frame": list(c.ref_frame) if c.ref_frame else None,
+             "precision": c.precision, "is": c.derived_from} for c in lay.components]}
+    return out
+
+
 def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
                     progress: bool = False) -> dict[str, Any]:
     """Describe ``path`` and what ``mirror`` would do with it under ``options``
@@ -356,13 +376,14 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
         facts = _facts(f, names, builder, problems, file)
         # the mirror's own plan, with keys that have no rule left out so it can check the rest
         unknown = tuple(k["path"] for k in facts["keys"] if k["role"] is None)
-        planner = TwinBuilder(path, dataclasses.replace(options, drop=tuple(options.drop) + unknown))
-        planned = _plan(planner, f, problems, file)
+        derived = {k["path"] for k in facts["keys"] if k["role"] == "derived"}
+        planner, planned = _plan_around(path, options, tuple(options.drop) + unknown, derived, f, problems, file)
         scene_info = _scene(planner, f["data"][names[0]], names[0], options, problems, file)
         reference = _reference(planner, f, options, problems, file) if planned else None
         dry = (_dry_run(planner, f, names, check_all, progress, problems, file) if planned else
                {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None})
         size = path.stat().st_size
+    facts["layouts"] = _layouts(planner) if planned else {}
     settings = {"camera": options.camera, "normal": options.normal, "point": options.point,
                 "rules": list(options.rules), "drop": list(options.drop), "recentre": options.recentre,
                 "centre": options.centre, "object_layout": options.object_layout}

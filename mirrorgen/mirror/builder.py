@@ -30,7 +30,8 @@ from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.mirror.rules import centred
 from mirrorgen.scene.centring import camera_from_model, centring_shift
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.object_state import load_object_layout
+from mirrorgen.mirror.layouts import derivable, resolve_layouts
+from mirrorgen.scene.derived_layout import fixed_body_normals
 from mirrorgen.scene.states import mirror_model_xml, object_symmetry_normals
 
 
@@ -117,7 +118,7 @@ class TwinBuilder:
         self.options = options
         self.registry = RoleRegistry.from_options(options.rules, options.drop)
         self._scenes: dict[str, SceneFrames] = {}
-        self._layout = None
+        self.layouts: dict[str, Any] = {}
         self.reference = None
 
     # -- planning ----------------------------------------------------------------------------
@@ -132,8 +133,7 @@ class TwinBuilder:
         for name in names:
             roles.update(self._plan_demo(f["data"][name], name))
         self.names, self.roles = names, roles
-        if "object" in roles.values():
-            self._load_layout()
+        self._resolve_layouts(f)
         if self.options.recentre:
             self.reference = reference if reference is not None else self.reference_frame(f)
         return {"demos": len(names), "roles": roles}
@@ -161,12 +161,19 @@ class TwinBuilder:
         if "model_file" not in grp.attrs and "states" in grp:
             raise MirrorgenError("demo has states but no model_file attribute", file=file, demo=name,
                                  key="model_file", hint="re-record it, or --drop states")
-        return {path: self.registry.require(path, file=file, demo=name) for path, _ in datasets(grp)}
+        return {path: self._role(path, ds, name) for path, ds in datasets(grp)}
+
+    def _role(self, path: str, ds, demo: str) -> str:
+        """The key's role; a low-dim key without one is identified from the scene (``derived``)."""
+        role = self.registry.role_of(path)
+        if role is None and derivable(path, ds):
+            return "derived"
+        return self.registry.require(path, file=self.file, demo=demo)
 
     def planned(self) -> dict[str, Any]:
         """The checked plan, for workers (:meth:`adopt`)."""
         return {"names": self.names, "roles": self.roles, "env_args": self.env_args, "space": self.space,
-                "reference": self.reference}
+                "reference": self.reference, "layouts": self.layouts}
 
     def adopt(self, f: h5py.File, planned: dict[str, Any]) -> None:
         """Take the parent's plan instead of :meth:`plan`, which reads every demo's metadata
@@ -177,8 +184,7 @@ class TwinBuilder:
                                  "differs on this node)", file=self.file)
         self.names, self.roles = planned["names"], planned["roles"]
         self.env_args, self.space, self.reference = planned["env_args"], planned["space"], planned["reference"]
-        if "object" in self.roles.values():
-            self._load_layout()
+        self.layouts = planned["layouts"]
 
     def reference_frame(self, f: h5py.File):
         """``--recentre``: one reference frame for the dataset, from the initial site poses of
@@ -198,11 +204,13 @@ class TwinBuilder:
         both = np.concatenate([X, mirror_pose_matrices(X, frames.plane, frames.site_flip)])
         return reference_frame(both[:, :3, 3], both[:, :3, :3], frames.plane)
 
-    def _load_layout(self) -> None:
+    def _resolve_layouts(self, f: h5py.File) -> None:
+        """The layouts of ``obs/object`` and of the ``derived`` keys (:mod:`mirrorgen.mirror.layouts`)."""
+        self.layouts = {}
         try:
-            self._layout = load_object_layout(self.env_args["env_name"], path=self.options.object_layout)
+            self.layouts = resolve_layouts(self, f, self._context)
         except MirrorgenError as exc:
-            raise exc.at(file=self.file, key="obs/object") from None
+            raise exc.at(file=self.file) from None
 
     def frames_for(self, xml: str, demo: str) -> SceneFrames:
         """The frames of the scene ``xml`` (analysed once per distinct ``model_file``)."""
@@ -278,7 +286,9 @@ class TwinBuilder:
             normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
         except MirrorgenError as exc:
             raise exc.at(file=self.file, demo=name, key="states") from None
-        ctx = DemoContext(self.file, name, frames, self.space, states, normals, read, self._layout)
+        normals = {**fixed_body_normals(frames.scene), **normals}
+        ctx = DemoContext(self.file, name, frames, self.space, states, normals, read,
+                          self.layouts.get("obs/object"), layouts=self.layouts)
         if self.options.centre:
             ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
         return ctx

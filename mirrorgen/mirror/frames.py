@@ -116,6 +116,7 @@ class DemoContext:
     object_layout: Any = None
     centre_key: str | None = None   # image key name (e.g. "frontview_image") rolled before the flip
     centre_shift: int = 0
+    layouts: dict[str, Any] = field(default_factory=dict)   # key (obs/...) -> derived ObjectLayout
     _mirrored: np.ndarray | None = field(default=None, repr=False)
     _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 

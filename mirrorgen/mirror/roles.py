@@ -65,6 +65,8 @@ ROLES: dict[str, Role] = _table(
          rules.rule_world_pseudovector),
     Role("object", "robosuite object-state vector: each component by its meaning (layout table)",
          rules.rule_object),
+    Role("derived", "low-dim key identified from model_file + states: each component by what it is "
+         "(mirrorgen inspect shows the derived layout)", rules.rule_derived),
     Role("actions", "controller actions per env_args (OSC_POSE delta/absolute, OSC_POSITION); gripper unchanged",
          rules.rule_actions),
     Role("states", "flattened MuJoCo state: joints by the joint map, objects reflected with their symmetry",

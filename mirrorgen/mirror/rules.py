@@ -157,20 +157,37 @@ def rule_world_pseudovector(x, ctx, key):
     return -ctx.plane.reflect_vectors(x)
 
 
+def mirror_with_layout(x, ctx, key, layout):
+    """``x`` (rows of ``key``) mirrored component by component by ``layout``, quaternion signs
+    as the twin's own states give them."""
+    try:
+        refs = {}
+        for name, body in sensor_quat_bodies(layout).items():
+            ref = ctx.simulated_quats_xyzw(key, body)
+            if ref is not None:
+                refs[name] = ref
+        return mirror_object_obs(x, layout, ctx.plane, object_normals=ctx.object_normals,
+                                 eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs,
+                                 eef_site_normal=ctx.frames.site_normal)
+    except MirrorgenError as exc:
+        raise ctx.place(exc, key) from None
+
+
 def rule_object(x, ctx, key):
     if ctx.object_layout is None:
         raise ctx.error(key, "the object-state layout of this environment is unknown",
                         hint="pass --object-layout FILE.json, or --drop obs/object")
-    try:
-        refs = {}
-        for name, body in sensor_quat_bodies(ctx.object_layout).items():
-            ref = ctx.simulated_quats_xyzw(key, body)
-            if ref is not None:
-                refs[name] = ref
-        return mirror_object_obs(x, ctx.object_layout, ctx.plane, object_normals=ctx.object_normals,
-                                 eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs)
-    except MirrorgenError as exc:
-        raise ctx.place(exc, key) from None
+    return mirror_with_layout(x, ctx, key, ctx.object_layout)
+
+
+def rule_derived(x, ctx, key):
+    """A low-dim key without a default rule, identified from the scene (its derived layout)."""
+    path = "obs/" + key[len("next_obs/"):] if key.startswith("next_obs/") else key
+    layout = ctx.layouts.get(path)
+    if layout is None:
+        raise ctx.error(key, "no mirror rule for this key and no layout derived for it",
+                        hint=f"give it one with --rule {key}=ROLE or leave it out with --drop {key}")
+    return mirror_with_layout(x, ctx, key, layout)
 
 
 def rule_actions(x, ctx, key):

@@ -14,6 +14,9 @@ flip ``C_eef = I - 2 m_eef m_eef^T``, the mirrored scene shows (quaternions xyzw
 ``world_displacement``  a - b       -> S (a - b)
 ``eef_frame_position``  R_e^T (p - p_e)  -> C_eef v
 ``eef_frame_quat``      R_e^T R_F   -> C_eef R C_F          q -> (m_eef,0) ⊗ q ⊗ (m_F,0)
+``frame_position``      R_B^T (p_F - p_B)  -> C_B v     (a point in another frame B: MimicGen's
+                        ``robot0_eef_pos_rel_pod``, ``piece_1_pos_rel_base``)
+``frame_quat``          R_B^T R_F   -> C_B R C_F            q -> (m_B,0) ⊗ q ⊗ (m_F,0), w >= 0
 ``hinge_angle``         theta       -> -theta (axis in the body's symmetry plane) / +theta (along m)
 ``scalar_unchanged``    s           -> s
 
@@ -70,10 +73,14 @@ KIND_WIDTHS: dict[str, int] = {
     "world_displacement": 3,
     "eef_frame_position": 3,
     "eef_frame_quat": 4,
+    "frame_position": 3,
+    "frame_quat": 4,
     "hinge_angle": 1,
     "scalar_unchanged": 1,
 }
 _NEED_BODY = {"world_quat", "eef_frame_quat", "hinge_angle"}
+#: frame type of the end effector's control frame (the grip site, with the site's own orientation)
+EEF_SITE = "eef_site"
 _OFFSET_TOL = 1e-9      # metres: |m . t| below this is "on the symmetry plane"
 _AXIS_TOL = 1e-6
 _LAYOUT_HINT = ("pass --object-layout FILE.json with this env's layout (same schema as "
@@ -93,6 +100,8 @@ class ObjectComponent:
     orientations, hinges and off-origin points); ``None`` for displacements (see ``of_points``)
     and derived quantities. ``frame`` is ``(type, name)`` with type body/geom/site/derived;
     ``frame_pos_in_body`` / ``frame_quat_in_body_xyzw`` place a geom or site in its body.
+    ``ref_*`` describe the reference frame ``B`` of the ``frame_*`` kinds the same way; a frame
+    of type ``eef_site`` is the grip site (position and orientation of the OSC control frame).
     """
 
     name: str
@@ -108,6 +117,11 @@ class ObjectComponent:
     of: tuple[str, ...] = ()
     of_points: tuple[tuple[str | None, tuple[float, float, float] | None], ...] = ()
     precision: str = "float64"
+    ref_body: str | None = None
+    ref_frame: tuple[str, str] | None = None
+    ref_frame_pos_in_body: tuple[float, float, float] | None = None
+    ref_frame_quat_in_body_xyzw: tuple[float, float, float, float] | None = None
+    derived_from: str | None = None   # the scene quantity a derived layout matched this slice to
 
     @property
     def width(self) -> int:
@@ -151,6 +165,8 @@ class ObjectLayout:
             for body, t in c.of_points:
                 if t is not None and any(t):
                     out.append(body)
+            if c.ref_body is not None:
+                out.append(c.ref_body)
         return tuple(sorted({b for b in out if b is not None}))
 
 
@@ -203,6 +219,13 @@ def _component_from_dict(d: Mapping[str, Any], where: str) -> ObjectComponent:
     axis = _vec(d.get("joint_axis"), 3, f"{where}: {name}.joint_axis")
     if kind == "hinge_angle" and axis is None:
         raise _err(f"{where}: component {name!r} (hinge_angle) needs joint_axis (in its body frame)")
+    ref = d.get("ref_frame")
+    if ref is not None:
+        if not isinstance(ref, Mapping) or "type" not in ref or "name" not in ref:
+            raise _err(f"{where}: component {name!r} ref_frame must be {{\"type\", \"name\"}}")
+        ref = (str(ref["type"]), str(ref["name"]))
+    if kind in ("frame_position", "frame_quat") and ref is None:
+        raise _err(f"{where}: component {name!r} ({kind}) needs its reference frame (ref_frame, ref_body)")
     of_points = []
     for p in d.get("of_points") or ():
         of_points.append((p.get("body"), _vec(p.get("frame_pos_in_body"), 3, f"{where}: {name}.of_points")))
@@ -213,6 +236,11 @@ def _component_from_dict(d: Mapping[str, Any], where: str) -> ObjectComponent:
                                      f"{where}: {name}.frame_quat_in_body_xyzw"),
         joint=d.get("joint"), joint_axis=axis, of=tuple(str(x) for x in d.get("of") or ()),
         of_points=tuple(of_points), precision=str(d.get("precision", "float64")),
+        ref_body=str(d["ref_body"]) if d.get("ref_body") else None, ref_frame=ref,
+        ref_frame_pos_in_body=_vec(d.get("ref_frame_pos_in_body"), 3, f"{where}: {name}.ref_frame_pos_in_body"),
+        ref_frame_quat_in_body_xyzw=_vec(d.get("ref_frame_quat_in_body_xyzw"), 4,
+                                         f"{where}: {name}.ref_frame_quat_in_body_xyzw"),
+        derived_from=str(d["derived_from"]) if d.get("derived_from") else None,
     )
 
 
@@ -337,10 +365,22 @@ def _reflect(v: np.ndarray, m: np.ndarray) -> np.ndarray:
 
 
 class _Normals:
-    def __init__(self, layout: ObjectLayout, normals, eef):
+    def __init__(self, layout: ObjectLayout, normals, eef, site=None):
         self.layout = layout
         self.normals = dict(normals or {})
         self.eef_raw = eef
+        self.site_raw = site
+
+    def of_frame(self, comp: ObjectComponent, frame, body, quat_in_body) -> np.ndarray:
+        """Local mirror normal of any frame: the grip site's (``eef_site``) or ``R_BF^T m_B``."""
+        if frame is not None and frame[0] == EEF_SITE:
+            if self.site_raw is None:
+                raise _err(f"component {comp.name} ({comp.kind}) refers to the grip site and needs its tool normal")
+            return _unit(self.site_raw, "grip site tool normal")
+        m = self.body(comp, body)
+        if quat_in_body is not None:
+            m = quat_xyzw_to_matrix(np.asarray(quat_in_body)).T @ m
+        return m
 
     def body(self, comp: ObjectComponent, body: str | None = None) -> np.ndarray:
         body = body or comp.body
@@ -455,11 +495,31 @@ def _scalar_unchanged(c, v, x, layout, plane, nm):
     return v.copy()
 
 
+def _on_planes(c, nm) -> None:
+    """The ``frame_*`` kinds need both frames' origins on their bodies' symmetry planes."""
+    for body, t, frame in ((c.body, c.frame_pos_in_body, c.frame), (c.ref_body, c.ref_frame_pos_in_body, c.ref_frame)):
+        if frame is not None and frame[0] != EEF_SITE and abs(nm.offset(c, body, t)) > _OFFSET_TOL:
+            raise _err(f"component {c.name}: frame {frame[1]!r} lies off the symmetry plane of body {body!r}; "
+                       "its mirror in another frame is not a function of this component alone")
+
+
+def _frame_position(c, v, x, layout, plane, nm):
+    _on_planes(c, nm)
+    return _reflect(v, nm.of_frame(c, c.ref_frame, c.ref_body, c.ref_frame_quat_in_body_xyzw))
+
+
+def _frame_quat(c, v, x, layout, plane, nm):
+    _on_planes(c, nm)
+    m_ref = nm.of_frame(c, c.ref_frame, c.ref_body, c.ref_frame_quat_in_body_xyzw)
+    m_f = nm.of_frame(c, c.frame, c.body, c.frame_quat_in_body_xyzw)
+    return quat_xyzw_multiply(quat_xyzw_multiply(_pure(m_ref), v), _pure(m_f))
+
+
 #: component kind -> how it mirrors: ``rule(component, values, whole rows, layout, plane, normals)``
 COMPONENT_RULES = {
     "world_position": _world_position, "world_quat": _world_quat, "world_displacement": _world_displacement,
     "eef_frame_position": _eef_frame_position, "eef_frame_quat": _eef_frame_quat, "hinge_angle": _hinge_angle,
-    "scalar_unchanged": _scalar_unchanged,
+    "scalar_unchanged": _scalar_unchanged, "frame_position": _frame_position, "frame_quat": _frame_quat,
 }
 
 
@@ -488,7 +548,8 @@ def _object_rows(obj, layout: ObjectLayout, plane: Plane) -> tuple[np.ndarray, n
 def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
                       object_normals: Mapping[str, Any] | None = None,
                       eef_tool_normal=None,
-                      sensor_quats_xyzw: Mapping[str, Any] | None = None) -> np.ndarray:
+                      sensor_quats_xyzw: Mapping[str, Any] | None = None,
+                      eef_site_normal=None) -> np.ndarray:
     """Mirror ``obs/object`` rows ``(T, D)`` (or any ``(..., D)``) component by component
     (:data:`COMPONENT_RULES`).
 
@@ -501,10 +562,11 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
     the others read MuJoCo's ``xquat``, whose sign only the twin's state decides, so
     ``sensor_quats_xyzw`` maps such a component's name to ``(T, 4)`` quaternions of the same
     rotations with that sign (NaN rows: unknown, continue the previous row's sign). Without
-    it the formula's sign is kept. Returns a new array of the input's float dtype.
+    it the formula's sign is kept. ``eef_site_normal`` is the grip site's own ``m`` (frames of
+    type ``eef_site``). Returns a new array of the input's float dtype.
     """
     x_in, x = _object_rows(obj, layout, plane)
-    nm = _Normals(layout, object_normals, eef_tool_normal)
+    nm = _Normals(layout, object_normals, eef_tool_normal, eef_site_normal)
     out = np.empty_like(x)
     for c in layout.components:
         rule = COMPONENT_RULES.get(c.kind)
@@ -512,7 +574,7 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
             raise _err(f"component {c.name} has kind {c.kind!r}: mirrorgen does not know how it mirrors",
                        "pass --object-layout with a kind for it, or --drop obs/object")
         res = rule(c, x[..., c.slice], x, layout, plane, nm)
-        if c.kind in ("world_quat", "eef_frame_quat"):
+        if c.kind in ("world_quat", "eef_frame_quat", "frame_quat"):
             res = _sensor_sign(c, res, sensor_quats_xyzw)
         out[..., c.slice] = res
     if np.issubdtype(x_in.dtype, np.floating):

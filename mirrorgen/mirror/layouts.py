@@ -1,0 +1,152 @@
+"""Which layout each structured low-dim key gets: derived from the data, checked against the table.
+
+``obs/object`` and every low-dim key without a default rule (MimicGen's ``robot0_eef_pos_rel_pod``,
+``piece_1_pos_rel_base``, ...) are identified from the first demo's ``model_file`` and
+``states`` (:mod:`mirrorgen.scene.derived_layout`). Precedence, for ``obs/object``:
+
+1. ``--object-layout FILE.json``: used as given, nothing derived;
+2. the derived layout; where the shipped table (``mirrorgen/data/object_layouts.json``) also knows
+   the env, both must mirror the first demo identically, or the run fails naming the slice;
+3. without ``states`` nothing can be derived: the shipped table, as before.
+
+The result is checked once more against the twin itself: each derived component, mirrored by the
+rule of its kind, must equal the quantity it was matched to recomputed in the twin's own states
+(so a rule that does not hold for this scene, e.g. a frame off its body's symmetry plane, is an
+error here, not a wrong twin).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.scene.derived_layout import MATCH_TOL, derive_layout, scene_candidates
+from mirrorgen.scene.mjcf import kinematic_model
+from mirrorgen.scene.object_state import ObjectLayout, load_object_layout
+from mirrorgen.scene.states import mirror_model_xml
+
+OBJECT_KEY = "obs/object"
+#: |mirrored by the rule - recomputed in the twin| allowed (float32 sensors)
+TWIN_TOL = 1e-5
+
+
+def derivable(path: str, ds: h5py.Dataset) -> bool:
+    """A low-dim observation a layout can be derived for: ``(T, D)`` floats under obs/ or next_obs/."""
+    return isinstance(ds, h5py.Dataset) and derivable_shape(path, ds.shape, ds.dtype)
+
+
+def derivable_shape(path: str, shape, dtype) -> bool:
+    shape = tuple(shape)
+    return (path.startswith(("obs/", "next_obs/")) and len(shape) == 2 and np.dtype(dtype).kind == "f"
+            and 0 < shape[1] <= 512)
+
+
+def keys_to_derive(roles: dict[str, str]) -> list[str]:
+    """The ``obs/`` paths whose role needs a layout (``next_obs/`` keys share theirs)."""
+    out = {("obs/" + p[len("next_obs/"):]) if p.startswith("next_obs/") else p
+           for p, r in roles.items() if r in ("object", "derived")}
+    return sorted(out)
+
+
+def shipped_layout(env_name: str) -> ObjectLayout | None:
+    try:
+        return load_object_layout(env_name)
+    except MirrorgenError:
+        return None
+
+
+def _candidates(grp: h5py.Group, xml: str, frames, ctx):
+    scene = frames.scene
+    twin_model = kinematic_model(mirror_model_xml(xml, scene, frames.plane))
+    return scene_candidates(scene, twin_model, ctx.states, ctx.mirrored_states())
+
+
+def _check_twin(key: str, layout: ObjectLayout, mirrored: np.ndarray, cands) -> None:
+    """Each derived component's rule against its quantity recomputed in the twin."""
+    by_label = {c.label: c for c in cands}
+    for comp in layout.components:
+        c = by_label.get(comp.derived_from)
+        if c is None:
+            continue
+        got, want = mirrored[:, comp.slice], c.twin
+        err = np.abs(got - want)
+        if c.signless:
+            err = np.minimum(err, np.abs(got + want))
+        worst = float(np.nanmax(err, initial=0.0))
+        if worst > TWIN_TOL:
+            raise MirrorgenError(f"slice [{comp.start}:{comp.stop}] is {c.label}, but its {comp.kind} rule gives "
+                                 f"the twin a value {worst:.2g} away from the same quantity in the twin's states",
+                                 key=key, hint=f"pass --object-layout FILE.json, --rule {key}=ROLE or --drop {key}")
+
+
+def _check_table(key: str, derived: ObjectLayout, shipped: ObjectLayout, mine: np.ndarray, theirs: np.ndarray) -> None:
+    """Derived and shipped layouts must mirror the same rows identically, slice by slice."""
+    if shipped.width != derived.width:
+        raise MirrorgenError(f"the derived layout has {derived.width} columns, the shipped table's "
+                             f"{shipped.env_name} layout {shipped.width}", key=key,
+                             hint="pass --object-layout FILE.json to choose one")
+    for comp in shipped.components:
+        err = float(np.abs(mine[:, comp.slice] - theirs[:, comp.slice]).max(initial=0.0))
+        if err > TWIN_TOL:
+            der = [c for c in derived.components if c.start < comp.stop and c.stop > comp.start]
+            raise MirrorgenError(
+                f"slice [{comp.start}:{comp.stop}]: the shipped table's {comp.name} ({comp.kind}) and the derived "
+                f"{', '.join(f'{c.derived_from} ({c.kind})' for c in der)} mirror differently (by {err:.2g})",
+                key=key, hint="pass --object-layout FILE.json to choose one")
+
+
+def resolve_layouts(builder, f: h5py.File, context) -> dict[str, ObjectLayout]:
+    """Every needed layout, by ``obs/`` key (see the module docstring). ``context(grp, name, xml,
+    read)`` is the builder's per-demo context factory."""
+    from mirrorgen.io import dataset
+    from mirrorgen.mirror.builder import DemoReader
+    from mirrorgen.mirror.rules import mirror_with_layout
+
+    keys = keys_to_derive(builder.roles)
+    env_name = builder.env_args.get("env_name", "")
+    layouts: dict[str, ObjectLayout] = {}
+    if OBJECT_KEY in keys and builder.options.object_layout:
+        layouts[OBJECT_KEY] = load_object_layout(env_name, path=builder.options.object_layout)
+        keys.remove(OBJECT_KEY)
+    if not keys:
+        return layouts
+    name = builder.names[0]
+    grp = f["data"][name]
+    if "states" not in grp:
+        return _without_states(keys, layouts, env_name, builder.file, name)
+    read = DemoReader(grp, builder.file, name, int(grp["actions"].shape[0]))
+    xml = dataset.model_xml(grp, file=builder.file, demo=name)
+    ctx = context(grp, name, xml, read)
+    cands = _candidates(grp, xml, ctx.frames, ctx)
+    for key in keys:
+        if key not in grp:
+            continue
+        x = read(key).astype(np.float64)
+        try:
+            layout = derive_layout(key, x, cands, env_name)
+            _check_twin(key, layout, mirror_with_layout(x, ctx, key, layout), cands)
+            shipped = shipped_layout(env_name) if key == OBJECT_KEY else None
+            if shipped is not None:
+                _check_table(key, layout, shipped, mirror_with_layout(x, ctx, key, layout),
+                             mirror_with_layout(x, ctx, key, shipped))
+                layout = dataclasses.replace(layout, source=f"{layout.source}; agrees with {shipped.source}")
+        except MirrorgenError as exc:
+            raise exc.at(file=builder.file, demo=name, key=key) from None
+        layouts[key] = layout
+    return layouts
+
+
+def _without_states(keys: list[str], layouts: dict[str, Any], env_name: str, file: str, demo: str):
+    for key in keys:
+        if key != OBJECT_KEY:
+            raise MirrorgenError("no mirror rule for this key, and the demo has no states to identify it from",
+                                 file=file, demo=demo, key=key,
+                                 hint=f"give it one with --rule {key}=ROLE or leave it out with --drop {key}")
+        try:
+            layouts[key] = load_object_layout(env_name)
+        except MirrorgenError as exc:
+            raise exc.at(file=file, key=key) from None
+    return layouts

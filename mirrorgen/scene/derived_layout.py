@@ -1,0 +1,465 @@
+"""What each low-dim observation *is*, found from the dataset itself: ``model_file`` + ``states``.
+
+A per-task table cannot keep up with the field (every MimicGen task adds observables), but a
+dataset carries everything needed to recognise its observations: robosuite computed them from
+the MuJoCo state, so the same quantities recomputed by forward kinematics from ``states`` match
+them. :func:`derive_layout` builds the candidate quantities of the scene (no robosuite or
+mimicgen import), matches them to the columns of one key (``obs/object`` or any low-dim key such
+as MimicGen's ``robot0_eef_pos_rel_pod``) and returns an :class:`ObjectLayout` whose components
+have the kind, and so the mirror rule, of what they are.
+
+Candidates, per frame ``F`` (every named body, site and primitive geom outside the robot; mesh
+geoms are excluded because the kinematic model replaces their meshes, which moves their frames):
+
+* ``world_position`` ``p_F``; ``world_quat`` (xyzw) with MuJoCo's ``xquat`` sign (bodies,
+  float64) or canonical ``w >= 0`` (``transform_utils.mat2quat``, float32);
+* ``eef_frame_position`` ``R_hand^T (p_F - p_site)`` and ``eef_frame_quat`` (robosuite's
+  ``*_to_robot0_eef_*``: position of the grip site, orientation of the hand body);
+* ``frame_position`` ``R_B^T (p_F - p_B)`` and ``frame_quat`` for each body ``B``, ``F`` also the
+  grip site with its own orientation (MimicGen's object-centric ``*_rel_*`` observables);
+* ``world_displacement`` ``p_A - p_B`` between any two points (the grip site included);
+* ``hinge_angle`` of each hinge/slide joint outside the robot;
+* ``scalar_unchanged``: distances ``|p_A - p_B|``, which the mirror keeps.
+
+Relative quantities between two frames of one top-level body are left out: they are constants
+of the model and would match any constant column.
+
+Matching is exact up to float32 rounding (``MATCH_TOL``), on the first demo. Two candidates that
+both match a slice *and* differ in the twin (their values recomputed from the mirrored states in
+the mirrored model) make the slice ambiguous: a one-line error names the key, the slice and the
+candidates, as does a slice that matches nothing. Candidates that agree in the twin are the same
+thing for the mirror; the first (bodies before sites before geoms) names the component.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import mujoco
+import numpy as np
+
+from mirrorgen.errors import MirrorgenError
+from mirrorgen.geometry.rotations import matrix_to_quat_xyzw
+from mirrorgen.scene.mjcf import PLACEHOLDER, mj_name
+from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.object_state import EEF_SITE, ObjectLayout, layout_from_dict
+from mirrorgen.scene.symmetry import choose_axis
+
+__all__ = ["MATCH_TOL", "Candidate", "scene_candidates", "match_columns", "derive_layout",
+           "fixed_body_normals", "HAND_BODY"]
+
+#: |data - candidate| allowed for a match: float32 rounding of robosuite's transform_utils
+MATCH_TOL = 2e-5
+HAND_BODY = "robot0_right_hand"
+_WIDTHS = (3, 4, 1)
+_NEAREST = 3
+_B, _S, _G = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_GEOM
+
+
+@dataclass
+class Candidate:
+    """One quantity of the scene: its values in the source demo and in its twin, both ``(T, w)``,
+    and the component fields (:func:`mirrorgen.scene.object_state.layout_from_dict` schema).
+    ``signless``: quaternions compared up to sign per row (canonicalised by their sensor)."""
+
+    label: str
+    values: np.ndarray
+    twin: np.ndarray
+    fields: dict[str, Any]
+    signless: bool = False
+
+    @property
+    def width(self) -> int:
+        return int(self.values.shape[1])
+
+
+@dataclass
+class _Frame:
+    """A frame of the scene (``type``, ``name``), its top-level body and its place in it."""
+
+    type: str
+    name: str
+    idx: int
+    top: str
+    pos_in_top: np.ndarray
+    quat_in_top: np.ndarray
+
+    def fields(self, prefix: str = "") -> dict[str, Any]:
+        on_origin = not np.any(np.abs(self.pos_in_top) > 1e-12)
+        identity = np.allclose(np.abs(self.quat_in_top), [0, 0, 0, 1], atol=1e-12)
+        out = {f"{prefix}body" if prefix else "body": self.top,
+               f"{prefix}frame": {"type": self.type, "name": self.name}}
+        if self.type != "body" or not (on_origin and identity):
+            out[f"{prefix}frame_pos_in_body"] = self.pos_in_top.tolist()
+            out[f"{prefix}frame_quat_in_body_xyzw"] = self.quat_in_top.tolist()
+        return out
+
+
+@dataclass
+class _Kinematics:
+    """Frame poses over a demo: positions ``(T, N, 3)``, rotations ``(T, N, 3, 3)``, body
+    ``xquat`` as xyzw ``(T, N, 4)`` (NaN for non-body frames), joint values ``(T, J)``."""
+
+    pos: np.ndarray
+    rot: np.ndarray
+    xquat: np.ndarray
+    eef_pos: np.ndarray
+    hand_rot: np.ndarray
+    site_rot: np.ndarray
+    joints: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+
+def _top_of(model, b: int) -> int:
+    while model.body_parentid[b] != 0:
+        b = int(model.body_parentid[b])
+    return b
+
+
+def _frames(scene: SceneModel) -> list[_Frame]:
+    """Named bodies, sites and primitive geoms outside the robot, bodies first."""
+    m, robot = scene.model, set(scene.robot_body_ids)
+    out = []
+    for b in range(1, m.nbody):
+        if b not in robot and mj_name(m, _B, b):
+            out.append(("body", mj_name(m, _B, b), b, b))
+    for s in range(m.nsite):
+        b = int(m.site_bodyid[s])
+        if b != 0 and b not in robot and mj_name(m, _S, s):
+            out.append(("site", mj_name(m, _S, s), s, b))
+    for g in range(m.ngeom):
+        b = int(m.geom_bodyid[g])
+        placeholder = np.allclose(m.geom_size[g], PLACEHOLDER, rtol=0, atol=1e-12)
+        if b != 0 and b not in robot and mj_name(m, _G, g) and not placeholder:
+            out.append(("geom", mj_name(m, _G, g), g, b))
+    return [_Frame(t, n, i, mj_name(m, _B, _top_of(m, b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
+            for t, n, i, b in out]
+
+
+def _ids(model, name: str, obj) -> int:
+    i = mujoco.mj_name2id(model, obj, name)
+    if i < 0:
+        raise MirrorgenError(f"model_file has no {name!r}", key="model_file")
+    return i
+
+
+def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneModel, joints) -> _Kinematics:
+    """Forward kinematics of every state; frame poses gathered per type."""
+    d = mujoco.MjData(model)
+    T, N = len(states), len(frames)
+    groups = {t: ([k for k, f in enumerate(frames) if f.type == t], [f.idx for f in frames if f.type == t])
+              for t in ("body", "site", "geom")}
+    pos, rot = np.empty((T, N, 3)), np.empty((T, N, 3, 3))
+    xquat = np.full((T, N, 4), np.nan)
+    sid, hid = _ids(model, scene.grip_site, _S), _ids(model, HAND_BODY, _B)
+    eef, hand, site = np.empty((T, 3)), np.empty((T, 3, 3)), np.empty((T, 3, 3))
+    jq = np.empty((T, len(joints)))
+    adr = [int(model.jnt_qposadr[j]) for j in joints]
+    for t, row in enumerate(states):
+        d.qpos[:] = row[1:1 + model.nq]
+        mujoco.mj_kinematics(model, d)
+        for typ, xp, xm in (("body", d.xpos, d.xmat), ("site", d.site_xpos, d.site_xmat),
+                            ("geom", d.geom_xpos, d.geom_xmat)):
+            k, i = groups[typ]
+            pos[t, k], rot[t, k] = xp[i], xm[i].reshape(-1, 3, 3)
+        k, i = groups["body"]
+        xquat[t, k] = d.xquat[i][:, [1, 2, 3, 0]]
+        eef[t], hand[t], site[t] = d.site_xpos[sid], d.xmat[hid].reshape(3, 3), d.site_xmat[sid].reshape(3, 3)
+        jq[t] = d.qpos[adr]
+    return _Kinematics(pos, rot, xquat, eef, hand, site, jq)
+
+
+def _place_frames(frames: list[_Frame], kin: _Kinematics) -> None:
+    """Each frame's constant pose in its top-level body (read at the first state)."""
+    index = {f.name: k for k, f in enumerate(frames) if f.type == "body"}
+    for f in frames:
+        k, kt = frames.index(f), index[f.top]
+        r_top = kin.rot[0, kt]
+        f.pos_in_top = np.round(r_top.T @ (kin.pos[0, k] - kin.pos[0, kt]), 12)
+        f.quat_in_top = np.round(matrix_to_quat_xyzw(r_top.T @ kin.rot[0, k]), 12)
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    """xyzw with ``w >= 0`` (``transform_utils.mat2quat``'s convention)."""
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def _scene_joints(scene: SceneModel) -> list[int]:
+    """Hinge and slide joints outside the robot."""
+    m, robot = scene.model, set(scene.robot_body_ids)
+    return [j for j in range(m.njnt) if int(m.jnt_bodyid[j]) not in robot
+            and m.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+
+
+def _pose_candidates(frames, k0: _Kinematics, k1: _Kinematics) -> list[Candidate]:
+    """World and eef-frame positions and quaternions of every frame."""
+    out = []
+    for k, f in enumerate(frames):
+        what = f"{f.type} {f.name}"
+        base = f.fields()
+        out.append(Candidate(f"world_position of {what}", k0.pos[:, k], k1.pos[:, k],
+                             {**base, "kind": "world_position", "name": f"{f.name}_pos"}))
+        if f.type == "body":
+            out.append(Candidate(f"world_quat (xquat) of {what}", k0.xquat[:, k], k1.xquat[:, k],
+                                 {**base, "kind": "world_quat", "name": f"{f.name}_quat"}))
+        qc = [_canonical(matrix_to_quat_xyzw(kk.rot[:, k])) for kk in (k0, k1)]
+        out.append(Candidate(f"world_quat (w >= 0) of {what}", qc[0], qc[1],
+                             {**base, "kind": "world_quat", "name": f"{f.name}_quat", "precision": "float32"},
+                             signless=True))
+        rel = [np.einsum("tji,tj->ti", kk.hand_rot, kk.pos[:, k] - kk.eef_pos) for kk in (k0, k1)]
+        out.append(Candidate(f"eef_frame_position of {what}", rel[0], rel[1],
+                             {**base, "kind": "eef_frame_position", "name": f"{f.name}_to_robot0_eef_pos",
+                              "precision": "float32"}))
+        rq = [_canonical(matrix_to_quat_xyzw(np.einsum("tji,tjk->tik", kk.hand_rot, kk.rot[:, k])))
+              for kk in (k0, k1)]
+        out.append(Candidate(f"eef_frame_quat of {what}", rq[0], rq[1],
+                             {**base, "kind": "eef_frame_quat", "name": f"{f.name}_to_robot0_eef_quat",
+                              "precision": "float32"}, signless=True))
+    return out
+
+
+def _with_eef(kin: _Kinematics) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and rotations of the frames plus the grip site as the last one."""
+    return (np.concatenate([kin.pos, kin.eef_pos[:, None]], axis=1),
+            np.concatenate([kin.rot, kin.site_rot[:, None]], axis=1))
+
+
+def _relative_candidates(frames, k0: _Kinematics, k1: _Kinematics, grip_site: str) -> list[Candidate]:
+    """``R_B^T (p_F - p_B)`` and ``R_B^T R_F`` for every body ``B`` and frame ``F`` (grip site too)."""
+    eef = _Frame(EEF_SITE, grip_site, -1, "", np.zeros(3), np.array([0, 0, 0, 1.0]))
+    every = frames + [eef]
+    (p0, r0), (p1, r1) = _with_eef(k0), _with_eef(k1)
+    out = []
+    for b, fb in enumerate(frames):
+        if fb.type != "body":
+            continue
+        rel_p = [np.einsum("tji,tfj->tfi", r[:, b], p - p[:, b:b + 1]) for p, r in ((p0, r0), (p1, r1))]
+        rel_r = [np.einsum("tji,tfjk->tfik", r[:, b], r) for r in (r0, r1)]
+        rel_q = [_canonical(matrix_to_quat_xyzw(x)) for x in rel_r]
+        ref = fb.fields("ref_")
+        for k, f in enumerate(every):
+            if k == b or f.top == fb.top:  # two frames of one rigid object: a constant, matches any constant
+                continue
+            base = {**ref, **({"frame": {"type": EEF_SITE, "name": grip_site}} if f is eef else f.fields())}
+            what = f"{'grip site' if f is eef else f.type + ' ' + f.name} in body {fb.name}"
+            stem = "robot0_eef" if f is eef else f.name
+            out.append(Candidate(f"frame_position of {what}", rel_p[0][:, k], rel_p[1][:, k],
+                                 {**base, "kind": "frame_position", "name": f"{stem}_pos_rel_{fb.name}",
+                                  "precision": "float32"}))
+            out.append(Candidate(f"frame_quat of {what}", rel_q[0][:, k], rel_q[1][:, k],
+                                 {**base, "kind": "frame_quat", "name": f"{stem}_quat_rel_{fb.name}",
+                                  "precision": "float32"}, signless=True))
+    return out
+
+
+def _point_candidates(frames, k0: _Kinematics, k1: _Kinematics) -> list[Candidate]:
+    """Displacements ``p_A - p_B`` and distances between bodies, sites and the grip site."""
+    keep = [k for k, f in enumerate(frames) if f.type != "geom"]
+    names = [frames[k] for k in keep] + [None]
+    (p0, _), (p1, _) = _with_eef(k0), _with_eef(k1)
+    idx = keep + [p0.shape[1] - 1]
+    p0, p1 = p0[:, idx], p1[:, idx]
+    out = []
+    for a, fa in enumerate(names):
+        for b, fb in enumerate(names):
+            if a == b or (fa is not None and fb is not None and fa.top == fb.top):
+                continue
+            pts = [_point_fields(f) for f in (fa, fb)]
+            la, lb = (("grip site" if f is None else f"{f.type} {f.name}") for f in (fa, fb))
+            na, nb = (("robot0_eef" if f is None else f.name) for f in (fa, fb))
+            d0, d1 = p0[:, a] - p0[:, b], p1[:, a] - p1[:, b]
+            out.append(Candidate(f"world_displacement {la} - {lb}", d0, d1,
+                                 {"kind": "world_displacement", "name": f"{nb}_to_{na}", "body": None,
+                                  "of_points": pts}))
+            if a < b:
+                out.append(Candidate(f"distance {la} - {lb}", np.linalg.norm(d0, axis=1, keepdims=True),
+                                     np.linalg.norm(d1, axis=1, keepdims=True),
+                                     {"kind": "scalar_unchanged", "name": f"{na}_{nb}_dist", "body": None}))
+    return out
+
+
+def _point_fields(f: _Frame | None) -> dict[str, Any]:
+    if f is None:
+        return {"body": None, "frame": {"type": "eef", "name": "eef"}}
+    d = f.fields()
+    out = {"body": d["body"], "frame": d["frame"]}
+    if "frame_pos_in_body" in d:
+        out["frame_pos_in_body"] = d["frame_pos_in_body"]
+    return out
+
+
+def _joint_candidates(scene: SceneModel, joints, k0: _Kinematics, k1: _Kinematics) -> list[Candidate]:
+    m, out = scene.model, []
+    for c, j in enumerate(joints):
+        name = mj_name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint {j}"
+        b = int(m.jnt_bodyid[j])
+        out.append(Candidate(f"hinge_angle of joint {name}", k0.joints[:, c:c + 1], k1.joints[:, c:c + 1],
+                             {"kind": "hinge_angle", "name": name, "body": mj_name(m, _B, b), "joint": name,
+                              "joint_axis": np.asarray(m.jnt_axis[j], float).tolist()}))
+    return out
+
+
+def scene_candidates(scene: SceneModel, twin_model, states: np.ndarray, twin_states: np.ndarray) -> list[Candidate]:
+    """Every candidate quantity of the scene over one demo, with its value in the twin
+    (``twin_model``: the compiled mirrored ``model_file``; ``twin_states``: the mirrored states)."""
+    frames = _frames(scene)
+    joints = _scene_joints(scene)
+    k0 = _kinematics(scene.model, states, frames, scene, joints)
+    k1 = _kinematics(twin_model, twin_states, frames, scene, joints)
+    _place_frames(frames, k0)
+    return (_pose_candidates(frames, k0, k1) + _relative_candidates(frames, k0, k1, scene.grip_site)
+            + _point_candidates(frames, k0, k1) + _joint_candidates(scene, joints, k0, k1))
+
+
+# ---------------------------------------------------------------------------------------
+# matching
+# ---------------------------------------------------------------------------------------
+
+def _errors(data: np.ndarray, cands: Sequence[Candidate]) -> np.ndarray:
+    """Max |data - candidate| of each candidate (up to sign per row for ``signless`` ones)."""
+    vals = np.stack([c.values for c in cands])
+    err = np.abs(vals - data[None])
+    signless = np.array([c.signless for c in cands])
+    if signless.any():
+        flipped = np.abs(-vals - data[None]).max(axis=2)
+        rows = np.where(signless[:, None], np.minimum(err.max(axis=2), flipped), err.max(axis=2))
+    else:
+        rows = err.max(axis=2)
+    return np.where(np.isfinite(rows), rows, np.inf).max(axis=1)
+
+
+class _Matcher:
+    """Tiles a ``(T, D)`` array with candidates, left to right, backtracking on dead ends."""
+
+    def __init__(self, key: str, data: np.ndarray, candidates: Sequence[Candidate], tol: float):
+        self.key, self.data, self.tol = key, data, tol
+        self.by_width = {w: [c for c in candidates if c.width == w] for w in _WIDTHS}
+        self.memo: dict[int, list | None] = {}
+        self.furthest = 0
+
+    def at(self, start: int, width: int) -> tuple[list[Candidate], list[tuple[float, Candidate]]]:
+        """Candidates matching columns ``[start, start + width)``, and the nearest ones."""
+        cands = self.by_width[width]
+        if not cands or start + width > self.data.shape[1]:
+            return [], []
+        err = _errors(self.data[:, start:start + width], cands)
+        order = np.argsort(err, kind="stable")
+        hits = [cands[i] for i in order if err[i] <= self.tol]
+        return hits, [(float(err[i]), cands[i]) for i in order[:_NEAREST]]
+
+    def tile(self, start: int) -> list | None:
+        if start == self.data.shape[1]:
+            return []
+        if start in self.memo:
+            return self.memo[start]
+        self.furthest = max(self.furthest, start)
+        result = None
+        for w in _WIDTHS:
+            hits, _ = self.at(start, w)
+            if not hits:
+                continue
+            rest = self.tile(start + w)
+            if rest is not None:
+                result = [(start, start + w, hits)] + rest
+                break
+        self.memo[start] = result
+        return result
+
+    def unmatched_error(self) -> MirrorgenError:
+        s = self.furthest
+        near = []
+        for w in _WIDTHS:
+            near += self.at(s, w)[1]
+        near = sorted(near, key=lambda t: t[0])[:_NEAREST]
+        text = "; ".join(f"{c.label} [{s}:{s + c.width}] off by {e:.2g}" for e, c in near) or "none"
+        return MirrorgenError(f"columns from {s} on ({self.data.shape[1]} in all) match no quantity of the scene "
+                              f"(nearest candidates: {text})", key=self.key,
+                              hint=f"pass --rule {self.key}=ROLE or --drop {self.key}, or --object-layout FILE.json "
+                                   "for obs/object")
+
+
+def _bodies(c: Candidate) -> set[str]:
+    return {b for b in (c.fields.get("body"), c.fields.get("ref_body")) if b}
+
+
+def _stem(body: str) -> str:
+    for tail in ("_root", "_main"):
+        body = body[: -len(tail)] if body.endswith(tail) else body
+    return body
+
+
+def _preferred(key: str, hits: list[Candidate], previous: Candidate | None) -> list[Candidate]:
+    """Hits that mirror alike are one thing; name it after the body the key names, else the body
+    of the slice before (robosuite groups an object's observables), else the first."""
+    def score(c: Candidate) -> int:
+        named = any(_stem(b) in key for b in _bodies(c))
+        near = previous is not None and bool(_bodies(c) & _bodies(previous))
+        return 2 * named + near
+
+    return sorted(hits, key=score, reverse=True)
+
+
+def _pick(key: str, start: int, stop: int, hits: list[Candidate], tol: float,
+          previous: Candidate | None = None) -> Candidate:
+    """The one candidate of a slice; an error when matching ones differ in the twin."""
+    hits = _preferred(key, hits, previous)
+    first = hits[0]
+    for other in hits[1:]:
+        diff = np.abs(other.twin - first.twin)
+        if other.signless or first.signless:
+            diff = np.minimum(diff, np.abs(other.twin + first.twin))
+        if np.nanmax(diff, initial=0.0) > tol:
+            raise MirrorgenError(f"slice [{start}:{stop}] matches {first.label} and {other.label}, which mirror "
+                                 "differently", key=key,
+                                 hint=f"pass --object-layout FILE.json, --rule {key}=ROLE or --drop {key}")
+    return first
+
+
+def match_columns(key: str, data, candidates: Sequence[Candidate], tol: float = MATCH_TOL) -> list[tuple[int, int, Candidate]]:
+    """``(start, stop, candidate)`` tiling the columns of ``data`` ``(T, D)``; raises naming the key,
+    the slice and the candidates when a slice matches nothing or matches things that mirror apart."""
+    x = np.asarray(data, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] == 0:
+        raise MirrorgenError(f"expected a (T, D) array to identify, got shape {x.shape}", key=key)
+    m = _Matcher(key, x, candidates, tol)
+    tiles = m.tile(0)
+    if tiles is None:
+        raise m.unmatched_error()
+    out, prev = [], None
+    for a, b, hits in tiles:
+        prev = _pick(key, a, b, hits, tol, prev)
+        out.append((a, b, prev))
+    return out
+
+
+def derive_layout(key: str, data, candidates: Sequence[Candidate], env_name: str) -> ObjectLayout:
+    """The layout of ``key``'s columns (see :func:`match_columns`), each named after what it is."""
+    comps, seen = [], set()
+    for a, b, c in match_columns(key, data, candidates):
+        d = dict(c.fields, start=a, stop=b)
+        name, n = d["name"], 2
+        while d["name"] in seen:
+            d["name"], n = f"{name}_{n}", n + 1
+        seen.add(d["name"])
+        d["derived_from"] = c.label
+        comps.append(d)
+    lay = layout_from_dict(env_name, {"components": comps}, source=f"derived from {key}, model_file and states",
+                           verified_in_sim=False)
+    return lay
+
+
+def fixed_body_normals(scene: SceneModel) -> dict[str, np.ndarray]:
+    """Body-frame mirror normals of the scene's fixed bodies, as their mirrored ``model_file``
+    uses them (:func:`mirrorgen.scene.states.mirror_model_xml`); bodies symmetric in place map
+    onto themselves, ``m = R^T n``."""
+    n, out = scene.plane.normal, {}
+    from mirrorgen.scene.states import quat_wxyz_to_matrix
+
+    for b in scene.fixed_bodies:
+        if not b.chiral:
+            out[b.body] = np.asarray(choose_axis(b.preferred_axes, quat_wxyz_to_matrix(b.quat_wxyz).T @ n), float)
+    m = scene.model
+    for name in scene.symmetric_bodies:
+        bid = mujoco.mj_name2id(m, _B, name)
+        if bid > 0:
+            out[name] = quat_wxyz_to_matrix(m.body_quat[bid]).T @ n
+    return out

@@ -1,0 +1,189 @@
+"""MimicGen's tasks, recorded and mirrored with default settings (no ``--rule``, no ``--drop``).
+
+Each task's demos come from a scripted solver (:mod:`mirrorgen.validators.policies`), are
+recorded once per test run (session fixtures in ``conftest.py``) and mirrored once
+(``twins``). Per task:
+
+1. **replay**: the source and its twin are each played open loop in their own scene; the twin's
+   grip site and every free body follow the reflection of the source's within 1 mm until the
+   first gripper-object contact, and within 5 mm for the 20 steps after it;
+2. **sensors**: every low-dim key of the twin equals what robosuite computes from the twin's own
+   states (1e-9; 2e-6 for the components robosuite computes in float32);
+3. **success**: the twins succeed on replay at >= 95% of the sources' rate.
+
+Tasks without a scripted solver (``MOTION``) are recorded as arm motion without contact
+(:func:`mirrorgen.validators.record.record_motion`): checks 1 (the whole demo is before contact)
+and 2; MimicGen's object-centric keys (``robot0_eef_pos_rel_base`` ...) are derived ones.
+
+The numbers are kept in :data:`RESULTS`; with ``MIRRORGEN_TASKS_REPORT=FILE.json`` the session
+writes them there, and ``scripts/gen_tasks_table.py FILE.json`` regenerates the supported-tasks
+table of ``docs/tasks.md`` from them. Without the mimicgen package these tests skip (outside CI)
+or fail (``CI=true``): ``conftest.require_mimicgen``.
+"""
+from __future__ import annotations
+
+import json
+
+import h5py
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import RESULTS, require_mimicgen
+from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.scene.model import SceneModel
+
+pytestmark = pytest.mark.sim
+
+#: fixture -> MimicGen task
+TASKS = {"stackthree_d1": "StackThree_D1", "threepiece_d1_motion": "ThreePieceAssembly_D1"}
+#: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
+MOTION = {"threepiece_d1_motion"}
+PRE_CONTACT_TOL = 1e-3
+POST_CONTACT_TOL = 5e-3
+POST_CONTACT_STEPS = 20
+FLOAT64_TOL, FLOAT32_TOL = 1e-9, 2e-6
+
+
+def _tracked(env) -> tuple[int, list[tuple[str, int]]]:
+    """The grip site id and the free bodies (name, body id) of the env's current model."""
+    m = env.sim.model._model
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    bodies = [(m.body(int(m.jnt_bodyid[j])).name, int(m.jnt_bodyid[j])) for j in range(m.njnt)
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    return site, bodies
+
+
+def _gripper_touches_object(env, objects: set[int]) -> bool:
+    m, d = env.sim.model._model, env.sim.data._data
+    for c in d.contact[:d.ncon]:
+        b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+        for g, o in ((b1, b2), (b2, b1)):
+            if m.body(g).name.startswith("gripper0_") and int(m.body_rootid[o]) in objects:
+                return True
+    return False
+
+
+def _replay(env, grp) -> dict:
+    """Open-loop replay of one demo in its own scene: grip site and free-body positions per
+    state ``(T + 1, 1 + K, 3)``, the first step with a gripper-object contact, success."""
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    load_model_xml(env, grp.attrs["model_file"])
+    reset_to_state(env, grp["states"][0])
+    site, bodies = _tracked(env)
+    ids = {b for _, b in bodies}
+
+    def snap():
+        d = env.sim.data._data
+        return np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]])
+
+    traj, contact, success = [snap()], None, False
+    for t, a in enumerate(grp["actions"][()]):
+        env.step(a)
+        env.sim.forward()
+        traj.append(snap())
+        if contact is None and _gripper_touches_object(env, ids):
+            contact = t + 1
+        success = success or bool(env._check_success())
+    return {"traj": np.array(traj), "names": [n for n, _ in bodies], "contact": contact, "success": success}
+
+
+@pytest.fixture(scope="module")
+def replays(twins, replay_env):
+    """Per task: (source replays, twin replays, plane), each demo played once for the module."""
+    out = {}
+
+    def get(name):
+        if name not in out:
+            src, twin = twins.twin(name)
+            env = replay_env(src)
+            with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+                scene = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"])
+                out[name] = ([_replay(env, fs["data"][d]) for d in fs["data"]],
+                             [_replay(env, ft["data"][d]) for d in fs["data"]], scene.plane)
+        return out[name]
+    return get
+
+
+def _record(name: str, **numbers) -> None:
+    RESULTS.setdefault(TASKS[name], {"fixture": name}).update(numbers)
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_twin_replays_as_the_reflection_of_the_source(replays, name):
+    require_mimicgen()
+    sources, twins, plane = replays(name)
+    pre = post = 0.0
+    for s, t in zip(sources, twins):
+        assert s["names"] == t["names"]
+        want = plane.reflect_points(s["traj"])
+        err = np.linalg.norm(t["traj"] - want, axis=-1).max(axis=1)  # worst tracked point per state
+        c = s["contact"] if s["contact"] is not None else len(err)
+        pre = max(pre, float(err[:c].max(initial=0.0)))
+        post = max(post, float(err[c:c + POST_CONTACT_STEPS + 1].max(initial=0.0)))
+    _record(name, replay_pre_contact_mm=pre * 1e3,
+            replay_post_contact_mm=None if name in MOTION else post * 1e3)
+    print(f"\n{name}: twin vs reflected source, before contact {pre * 1e3:.3f} mm, "
+          f"{POST_CONTACT_STEPS} steps after {post * 1e3:.3f} mm")
+    if name in MOTION:
+        assert all(s["contact"] is None for s in sources), "an arm-motion demo touches an object"
+    else:
+        assert all(s["contact"] is not None for s in sources), "a demo never touches an object"
+    assert pre <= PRE_CONTACT_TOL and post <= POST_CONTACT_TOL
+
+
+@pytest.mark.parametrize("name", [t for t in TASKS if t not in MOTION])
+def test_twins_succeed_like_their_sources(replays, name):
+    require_mimicgen()
+    sources, twins, _ = replays(name)
+    rs = np.mean([s["success"] for s in sources])
+    rt = np.mean([t["success"] for t in twins])
+    _record(name, demos=len(sources), source_success=float(rs), twin_success=float(rt), solver="scripted")
+    assert rs > 0 and rt >= 0.95 * rs, (rs, rt)
+
+
+def _tolerances(layouts: dict, key: str, width: int) -> np.ndarray:
+    tol = np.full(width, FLOAT64_TOL)
+    lay = layouts.get(f"obs/{key}")
+    if lay is not None:
+        for c in lay.components:
+            if c.precision == "float32":
+                tol[c.slice] = FLOAT32_TOL
+    return tol
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_env, name):
+    require_mimicgen()
+    from mirrorgen.validators.record import load_model_xml, observation_at
+
+    src, twin = twins.twin(name)
+    builder = TwinBuilder(src, MirrorOptions())
+    with h5py.File(src, "r") as f:
+        builder.plan(f)
+    env = replay_env(twin)
+    worst: dict[str, float] = {}
+    with h5py.File(twin, "r") as f:
+        roles = json.loads(f["data"].attrs["mirrorgen"])["roles"]
+        assert not any(r == "drop" for r in roles.values())
+        for demo in f["data"]:
+            grp = f["data"][demo]
+            load_model_xml(env, grp.attrs["model_file"])
+            rows = [observation_at(env, s) for s in grp["states"][()]]
+            for key in rows[0]:
+                want = np.stack([r[key] for r in rows])
+                got = grp[f"obs/{key}"][()]
+                tol = _tolerances(builder.layouts, key, want.shape[1])
+                bad = np.argwhere(np.abs(got - want) > tol)
+                assert not bad.size, (f"{demo} obs/{key}[{bad[0][0]}, {bad[0][1]}] = {got[tuple(bad[0])]!r}, "
+                                      f"robosuite reports {want[tuple(bad[0])]!r} for the twin's state")
+                nxt = np.abs(grp[f"next_obs/{key}"][()][:-1] - want[1:])
+                assert not np.argwhere(nxt > tol).size, f"{demo} next_obs/{key} differs from states[t + 1]"
+                worst[key] = max(worst.get(key, 0.0), float(np.abs(got - want).max()))
+    _record(name, sensor_keys=len(worst), sensor_worst=max(worst.values()),
+            derived_keys=sorted(k for k, r in roles.items() if r == "derived" and k.startswith("obs/")))
+    if name in MOTION:
+        _record(name, demos=len(builder.names), solver="arm motion, no contact")
+    print(f"\n{name}: worst |twin - robosuite| per key: " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
+    assert "object" in worst
