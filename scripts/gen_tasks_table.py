@@ -19,7 +19,7 @@ START, END = "<!-- tasks-table:start -->", "<!-- tasks-table:end -->"
 
 def _row(task: str, r: dict) -> str:
     post = r.get("replay_post_contact_mm")
-    replay = (f"{r['replay_pre_contact_mm']:.3f} / {'no contact' if post is None else f'{post:.3f}'} mm"
+    replay = (f"{r['replay_pre_contact_mm']:.3f} mm / {'no contact' if post is None else f'{post:.3f} mm'}"
               if "replay_pre_contact_mm" in r else "not run")
     sensors = (f"{r['sensor_keys']} keys, worst {r['sensor_worst']:.0e}" if "sensor_keys" in r else "not run")
     success = (f"{r['source_success']:.0%} -> {r['twin_success']:.0%}" if "twin_success" in r else "no solver")
@@ -30,8 +30,9 @@ def _row(task: str, r: dict) -> str:
 
 def table(report: dict) -> str:
     lines = ["| task | demos | (1) twin vs reflected source, before / 20 steps after first contact | "
-             "(2) low-dim keys vs robosuite on the twin's states | (3) replay success, sources -> twins |",
-             "|---|---|---|---|---|"]
+             "(2) low-dim keys vs robosuite on the twin's states | (3) replay success, sources -> twins | "
+             "keys identified from the scene besides obs/object |",
+             "|---|---|---|---|---|---|"]
     lines += [_row(task, r) for task, r in sorted(report.items())]
     return "\n".join(lines)
 
