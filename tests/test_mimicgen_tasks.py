@@ -187,3 +187,21 @@ def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_
         _record(name, demos=len(builder.names), solver="arm motion, no contact")
     print(f"\n{name}: worst |twin - robosuite| per key: " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
     assert "object" in worst
+
+
+def test_coffee_is_refused_in_one_line(tmp_path):
+    """Coffee_D2's lid is hinged (and its pod and machine are meshes): articulated objects are
+    not mirrored yet, so mirror refuses with one line naming the joint, and writes nothing."""
+    require_mimicgen()
+    from click.testing import CliRunner
+
+    from mirrorgen.cli.main import main
+    from mirrorgen.validators.record import record_motion
+
+    src = tmp_path / "coffee.hdf5"
+    record_motion(src, "Coffee_D2", 1, steps=20)
+    r = CliRunner().invoke(main, ["--no-config", "mirror", str(src), str(tmp_path / "twin.hdf5")],
+                           catch_exceptions=False)
+    assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "coffee_machine_lid_main_joint0" in r.stderr and "articulated" in r.stderr
+    assert not (tmp_path / "twin.hdf5").exists()
