@@ -139,7 +139,7 @@ def mirror_settings_options(func: Callable) -> Callable:
         click.option("--rule", "rules", multiple=True, metavar="KEY=ROLE", help="Mirror KEY by ROLE (repeatable)."),
         click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable)."),
         click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
-                     help="JSON layout of obs/object for environments mirrorgen does not know."),
+                     help="JSON layout of obs/object, used instead of the one derived from model_file + states."),
     ]
     for option in reversed(options):
         func = option(func)
