@@ -13,7 +13,6 @@ from typing import Any, Iterator
 import h5py
 import numpy as np
 
-from mirrorgen.executor import ordered_map
 from mirrorgen.io import dataset
 from mirrorgen.io.content_digest import DigestThread, demo_digest
 from mirrorgen.io.hdf5 import DemoTree, demo_image
@@ -144,6 +143,8 @@ def mirrored_demos(builder: TwinBuilder, f: h5py.File, workers: int, want_origin
         return
     args = (str(builder.src), builder.options, builder.reference, want_original, packing,
             builder.planned() if packing is not None else None)
+    from mirrorgen.executor import ordered_map  # multiprocessing's import: only when there are workers
+
     # mirror workers never render: MuJoCo imports without its OpenGL backend (half its import)
     yield from ordered_map(worker_init, args, worker_pack if packing is not None else worker_mirror,
                            builder.names, workers=workers, close=worker_close, executor=executor,
