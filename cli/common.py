@@ -5,6 +5,7 @@ Exit codes (documented in docs/commands.md): 0 success, 1 error in the data or t
 """
 from __future__ import annotations
 
+import ctypes
 import errno
 import functools
 import json
@@ -46,6 +47,23 @@ def setup_logging(verbose: int, quiet: bool) -> None:
     if verbose >= 1 and not quiet:
         for line in settings_lines():
             log.debug(line)
+
+
+def free_large_arrays_to_the_os() -> None:
+    """Have glibc return every freed block of 1 MiB or more to the system at once.
+
+    A run allocates and frees a demo's arrays (megabytes each) over and over. glibc serves
+    blocks that large with mmap only until the first ones are freed; then it raises its
+    threshold and serves them from the heap, where a long run's freed demos stay resident as
+    fragments (peak RSS grew from 235 to 446 MB between two runs of the same 500-demo mirror).
+    A fixed threshold keeps memory flat at about one demo's arrays. Elsewhere (musl, macOS)
+    nothing is changed."""
+    try:
+        if not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+            return
+        ctypes.CDLL(None).mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD (malloc.h)
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 def import_mujoco_without_rendering() -> None:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import (import_mujoco_without_rendering, emit_json, handle_errors, lerobot_options, setup_logging, verbosity_options,
+from mirrorgen.cli.common import (free_large_arrays_to_the_os, import_mujoco_without_rendering, emit_json, handle_errors, lerobot_options, setup_logging, verbosity_options,
                                   zarr_options)
 
 
@@ -52,6 +52,7 @@ def merge_command(source, twin, output, zarr_path, image_codec, lerobot_path, le
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --filter-key few=50,10 --zarr merged.zarr
       mirrorgen merge demo.hdf5 twin.hdf5 merged.hdf5 --lerobot lerobot_dataset/
     """
+    free_large_arrays_to_the_os()
     import_mujoco_without_rendering()
     from mirrorgen.commands.merge import MergeOptions, merge_files, parse_filter_key
 

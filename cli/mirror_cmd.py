@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from mirrorgen.cli.common import (import_mujoco_without_rendering, emit_json, executor_options, handle_errors, lerobot_options,
+from mirrorgen.cli.common import (free_large_arrays_to_the_os, import_mujoco_without_rendering, emit_json, executor_options, handle_errors, lerobot_options,
                                   mirror_settings_options, setup_logging, verbosity_options, zarr_options)
 from mirrorgen.errors import UsageError
 
@@ -51,6 +51,7 @@ def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot
       mirrorgen mirror demo.hdf5 twin.hdf5 --lerobot lerobot_dataset/
       mirrorgen mirror demo.hdf5 twin.hdf5 --drop obs/robot0_proprio-state
     """
+    free_large_arrays_to_the_os()
     import_mujoco_without_rendering()
     from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
