@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from mirrorgen.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = ["site_poses", "servo_action"]
 
@@ -54,7 +55,7 @@ def servo_action(env, action: np.ndarray, pose: tuple[np.ndarray, np.ndarray], s
     a = np.array(action, dtype=np.float64)
     a[:3] += (pose[0] - e_now) / scale[:3]
     if arm_dims == 6:
-        w = Rotation.from_rotvec(a[3:6] * scale[3:6]).as_matrix() @ pose[1] @ r_now.T
-        a[3:6] = Rotation.from_matrix(w).as_rotvec() / scale[3:6]
+        w = rotvec_to_matrix(a[3:6] * scale[3:6]) @ pose[1] @ r_now.T
+        a[3:6] = matrix_to_rotvec(w) / scale[3:6]
     a[:arm_dims] = np.clip(a[:arm_dims], -1.0, 1.0)
     return a

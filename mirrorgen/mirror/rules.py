@@ -15,7 +15,7 @@ from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positi
                                        mirror_parallel_gripper)
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.geometry.recentre import RHO
-from mirrorgen.geometry.rotations import quat_xyzw_signs_like
+from mirrorgen.geometry.rotations import matrix_to_rotvec, quat_xyzw_signs_like, rotvec_to_matrix
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
 from mirrorgen.scene.ik import solve_mirrored_arm
@@ -293,11 +293,9 @@ def first_action_for_stale_snapshot(a: np.ndarray, ctx: DemoContext) -> np.ndarr
     scale = np.asarray(ctx.space.output_max, dtype=np.float64)
     out[0, :3] += (ctx.plane.reflect_points(e[None])[0] - e) / scale[:3]
     if ctx.space.arm_dims == 6:
-        from scipy.spatial.transform import Rotation
-
         k = ctx.plane.linear @ r @ ctx.frames.site_flip @ r.T
-        w = Rotation.from_rotvec(out[0, 3:6] * scale[3:6]).as_matrix() @ k
-        out[0, 3:6] = Rotation.from_matrix(w).as_rotvec() / scale[3:6]
+        w = rotvec_to_matrix(out[0, 3:6] * scale[3:6]) @ k
+        out[0, 3:6] = matrix_to_rotvec(w) / scale[3:6]
     out[0, :ctx.space.arm_dims] = np.clip(out[0, :ctx.space.arm_dims], -1.0, 1.0)
     return out
 

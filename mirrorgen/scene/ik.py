@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from mirrorgen.geometry.rotations import matrix_to_rotvec
+
 __all__ = ["IKSolution", "solve_mirrored_arm"]
 
 _TOL = 1e-12
@@ -46,9 +48,7 @@ class IKSolution:
 
 def _rotvec(r: np.ndarray) -> np.ndarray:
     """The rotation vector of rotation matrix ``r`` (world frame), accurate near 0 and pi."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(r).as_rotvec()
+    return matrix_to_rotvec(r)
 
 
 class _Arm:

@@ -70,8 +70,6 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point)
 
     The base body does not move with the arm joints, so the plane is fixed while searching.
     Joints already symmetric at ``q0`` stay put (zero residual, zero gradient)."""
-    from scipy.optimize import least_squares
-
     data = mujoco.MjData(model)
     data.qpos[:] = model.qpos0
     q0 = np.asarray(q0, dtype=np.float64)
@@ -87,6 +85,8 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point)
     start = np.clip(q0, lo + 1e-9, hi - 1e-9)
     q = start
     if np.max(np.abs(fun(start)[:-len(q0)])) > 1e-12:
+        from scipy.optimize import least_squares  # only when searching: its import costs 0.3-0.6 s
+
         q = least_squares(fun, start, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14).x
     ax, an = reference_residuals(model, data, arm_ids, q, signs, n, p)
     worst = int(np.argmax(np.maximum(ax, an * 10.0)))
