@@ -19,39 +19,14 @@ from mirrorgen.commands.merge import MergeOptions, merge_files
 from mirrorgen.commands.twin import MirrorOptions, mirror_file
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.io.content_digest import file_content_digest, source_matches
-from mirrorgen.io.hdf5 import creation_kwargs, file_digest
+from mirrorgen.io.hdf5 import file_digest
 
-SAMPLE = Path(__file__).resolve().parents[1] / "mirrorgen" / "data" / "sample_stack.hdf5"
+from h5rewrite import SAMPLE, rewrite as _rewrite
 
 
 def _recorded(twin: Path) -> str:
     with h5py.File(twin, "r") as f:
         return json.loads(f["data"].attrs["mirrorgen"])["source_digest"]
-
-
-def _rewrite(src: Path, dst: Path, compression=None, edit=None) -> Path:
-    """``src`` copied dataset by dataset (values read and written again, as h5repack does),
-    with other compression, and ``edit(path, array)`` applied to the values."""
-    def copy(s: h5py.Group, d: h5py.Group, prefix: str) -> None:
-        for k, v in s.attrs.items():
-            d.attrs[k] = v
-        for key, obj in s.items():
-            if isinstance(obj, h5py.Group):
-                copy(obj, d.create_group(key, track_order=True), prefix + key + "/")
-                continue
-            x = obj[()]
-            if edit is not None:
-                x = edit(prefix + key, x)
-            kw = {"compression": compression} if compression and x.ndim else {}
-            if "compression" not in kw and obj.chunks and x.ndim:
-                kw = {k: v for k, v in creation_kwargs(obj).items() if k in ("chunks",)}
-            ds = d.create_dataset(key, data=x, **kw)
-            for k, v in obj.attrs.items():
-                ds.attrs[k] = v
-
-    with h5py.File(src, "r") as fs, h5py.File(dst, "w", track_order=True) as fd:
-        copy(fs, fd, "")
-    return dst
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -12,26 +12,11 @@ from click.testing import CliRunner
 from mirrorgen.cli.main import main
 from mirrorgen.commands.twin import mirror_file
 
-SAMPLE = Path(__file__).resolve().parents[1] / "mirrorgen" / "data" / "sample_stack.hdf5"
-
-
-def _uncompressed(dst: Path) -> Path:
-    def copy(s: h5py.Group, d: h5py.Group) -> None:
-        for k, v in s.attrs.items():
-            d.attrs[k] = v
-        for key, obj in s.items():
-            if isinstance(obj, h5py.Group):
-                copy(obj, d.create_group(key, track_order=True))
-            else:
-                d.create_dataset(key, data=obj[()])
-
-    with h5py.File(SAMPLE, "r") as fs, h5py.File(dst, "w", track_order=True) as fd:
-        copy(fs, fd)
-    return dst
+from h5rewrite import SAMPLE, rewrite
 
 
 def test_uncompressed_input_runs_in_one_process_and_says_so(tmp_path):
-    src = _uncompressed(tmp_path / "plain.hdf5")
+    src = rewrite(SAMPLE, tmp_path / "plain.hdf5")  # no filters: nothing for workers to share out
     r = CliRunner().invoke(main, ["--no-config", "mirror", str(src), str(tmp_path / "t.hdf5"), "--workers", "2",
                                   "--json"], catch_exceptions=False)
     assert r.exit_code == 0, r.output

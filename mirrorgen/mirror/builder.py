@@ -299,11 +299,6 @@ class TwinBuilder:
         demo = self.mirror(grp, name)
         return demo.arrays, demo.attrs
 
-    def mirror_demo_with_original(self, grp: h5py.Group, name: str):
-        """Like :meth:`mirror_demo`, plus the source arrays with the twin's keys (:meth:`mirror`)."""
-        demo = self.mirror(grp, name, with_original=True)
-        return demo.arrays, demo.attrs, demo.original
-
     def _demo_length(self, grp: h5py.Group, name: str, tree: DemoTree) -> int:
         actions = tree.datasets.get("actions")
         T = (int(actions.shape[0]) if actions is not None and actions.ndim
