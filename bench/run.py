@@ -62,6 +62,16 @@ def _env(**extra) -> dict:
     return env
 
 
+def _compile_sources() -> None:
+    """Byte-compile the project's sources first, as ``pip install`` does: an editable checkout
+    under ``PYTHONDONTWRITEBYTECODE`` would otherwise compile every mirrorgen module from source
+    in every measured process (about 0.1 s of start-up that no installed copy pays)."""
+    import compileall
+
+    for folder in ("mirrorgen", "cli", "validators", "bench"):
+        compileall.compile_dir(str(HERE.parent / folder), quiet=1)
+
+
 def _clean(*paths: Path) -> None:
     for p in paths:
         if p.is_dir():
@@ -337,6 +347,7 @@ def main(argv=None) -> int:
     work = synth.CACHE / "work"
     work.mkdir(parents=True, exist_ok=True)
     inputs = _inputs(args, parts, log)
+    _compile_sources()
     results = {"parts": sorted(parts), **_run_parts(args, parts, inputs, work, log)}
     results["ratios"] = _ratios(results)
     results["seconds"] = round(time.perf_counter() - t0, 1)

@@ -34,7 +34,7 @@ DOCTEST_MODULES = [
     "mirrorgen.geometry.rotations", "mirrorgen.geometry.reflection", "mirrorgen.geometry.alignment",
     "mirrorgen.geometry.poses", "mirrorgen.geometry.actions", "mirrorgen.geometry.joints",
     "mirrorgen.geometry.recentre", "mirrorgen.geometry.controller_targets",
-    "mirrorgen.mirror.rules",
+    "mirrorgen.mirror.rules", "mirrorgen.io.buffers",
 ]
 
 

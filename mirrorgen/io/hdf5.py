@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
+from mirrorgen.io.buffers import large_arrays
 
 
 def decode(x: Any) -> Any:
@@ -182,11 +183,27 @@ def _memory_bytes() -> int:
 
 def check_loadable(ds: h5py.Dataset, file: str, demo: str, key: str) -> None:
     """A key is loaded whole: refuse declared sizes no machine can hold (hostile or corrupt files)."""
-    nbytes = int(ds.size) * ds.dtype.itemsize
+    shape, dtype = ds.id.shape, ds.id.dtype
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if shape else dtype.itemsize
     if nbytes > _memory_bytes() // 2:
-        raise MirrorgenError(f"declares {ds.shape} {ds.dtype} = {nbytes / 2**30:.1f} GiB, more than half this "
+        raise MirrorgenError(f"declares {shape} {dtype} = {nbytes / 2**30:.1f} GiB, more than half this "
                              "machine's memory", file=file, demo=demo, key=key,
                              hint="the file is corrupt or hostile")
+
+
+def read_whole(ds: h5py.Dataset) -> np.ndarray:
+    """The whole of a numeric ``ds`` as an array, read with one HDF5 call into memory of its
+    own dtype and shape: a demo-sized array in recycled memory (:mod:`mirrorgen.io.buffers`).
+    A demo's datasets are each opened once and read once, so h5py's per-object caches (its
+    fast reader, shape and dtype properties) cost more than they save; scalars, empty and
+    non-simple dataspaces go through h5py's own reading."""
+    dsid = ds.id
+    space = dsid.get_space()
+    if space.get_simple_extent_type() != h5py.h5s.SIMPLE or not space.get_simple_extent_npoints():
+        return ds[()]
+    out = large_arrays().empty(space.shape, dsid.dtype)
+    dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    return out
 
 
 # -- writing a demo with its source's schema ----------------------------------------------------

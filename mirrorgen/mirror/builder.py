@@ -8,6 +8,7 @@ is bounded by the largest demo.
 from __future__ import annotations
 
 import hashlib
+from concurrent.futures import CancelledError, Future
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -24,7 +25,7 @@ from mirrorgen.geometry.recentre import recentred_vectors, reference_frame
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.io import dataset
 from mirrorgen.io.dataset import RECENTRED_KEYS
-from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_paths, json_attr
+from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_paths, json_attr, read_whole
 from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.mirror.rules import centred
@@ -92,9 +93,11 @@ class MirroredDemo:
 class DemoReader:
     """A demo's datasets, each read whole once and checked (numbers, ``T`` rows, loadable, finite)."""
 
-    def __init__(self, grp: h5py.Group, file: str, demo: str, T: int, tree: DemoTree | None = None):
+    def __init__(self, grp: h5py.Group, file: str, demo: str, T: int, tree: DemoTree | None = None,
+                 preread: dict[str, Future] | None = None):
         self.grp, self.file, self.demo, self.T = grp, file, demo, T
         self.tree = tree or DemoTree(grp)  # every member opened once, shared with the writer and the digest
+        self.preread = preread or {}  # path -> Future of its array, read ahead (mirrorgen.io.prefetch)
         self.cache: dict[str, np.ndarray] = {}
 
     def __call__(self, path: str) -> np.ndarray:
@@ -105,18 +108,32 @@ class DemoReader:
     def _error(self, path: str, message: str, hint: str | None = None) -> MirrorgenError:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=path, hint=hint)
 
+    def _read_ahead(self, path: str) -> np.ndarray | None:
+        """The array read ahead for ``path``, or None (not read ahead, or the read failed:
+        h5py reads it again and reports what is wrong)."""
+        future = self.preread.pop(path, None)
+        if future is None:
+            return None
+        try:
+            return future.result()
+        except (OSError, CancelledError):
+            return None
+
     def _load(self, path: str) -> np.ndarray:
         ds = self.tree.get(path)
         if not isinstance(ds, h5py.Dataset):
             raise self._error(path, "needed by its sibling key but missing")
-        if ds.dtype.kind not in "fiub":
-            raise self._error(path, f"unsupported dtype {ds.dtype} (expected numbers)")
-        if ds.ndim == 0 or ds.shape[0] != self.T:
-            raise self._error(path, f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {self.T}",
+        dtype, shape = ds.id.dtype, ds.id.shape  # the low-level ID's: h5py's properties cost more
+        if dtype.kind not in "fiub":
+            raise self._error(path, f"unsupported dtype {dtype} (expected numbers)")
+        if not shape or shape[0] != self.T:
+            raise self._error(path, f"has {shape[0] if shape else 0} rows but actions has {self.T}",
                               hint="lengths of a demo's keys must agree")
         check_loadable(ds, self.file, self.demo, path)
         try:
-            x = ds[()]
+            x = self._read_ahead(path)
+            if x is None:
+                x = read_whole(ds)
         except MemoryError:
             raise self._error(path, f"too large to load ({ds.size * ds.dtype.itemsize / 2**30:.1f} GiB)") from None
         if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
@@ -281,12 +298,14 @@ class TwinBuilder:
         }
 
     # -- one demo ----------------------------------------------------------------------------
-    def mirror(self, grp: h5py.Group, name: str, *, with_original: bool = False) -> MirroredDemo:
+    def mirror(self, grp: h5py.Group, name: str, *, with_original: bool = False, tree: DemoTree | None = None,
+               preread: dict[str, Future] | None = None) -> MirroredDemo:
         """One demo mirrored: the twin's arrays and attrs, the source arrays as read (for the
         content digest), and with ``with_original`` the source arrays with the twin's keys
         (centred and re-centred as the twin's) for the zarr store and ``--centred-source``.
-        Nothing is read twice."""
-        out, attrs, ctx, read = self._mirror(grp, name)
+        Nothing is read twice. ``tree`` is the demo's walk and ``preread`` its arrays read
+        ahead (:mod:`mirrorgen.io.prefetch`), when the caller has them."""
+        out, attrs, ctx, read = self._mirror(grp, name, tree, preread)
         original = None
         if with_original:
             original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
@@ -324,9 +343,10 @@ class TwinBuilder:
             ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
         return ctx
 
-    def _mirror(self, grp: h5py.Group, name: str):
-        tree = DemoTree(grp)
-        read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree)
+    def _mirror(self, grp: h5py.Group, name: str, tree: DemoTree | None = None,
+                preread: dict[str, Future] | None = None):
+        tree = tree or DemoTree(grp)
+        read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree, preread)
         xml = dataset.model_xml(grp, file=self.file, demo=name)
         ctx = self._context(grp, name, xml, read)
         out: dict[str, np.ndarray] = {}
@@ -338,7 +358,7 @@ class TwinBuilder:
             if x.dtype.kind == "b" and role != "unchanged":
                 raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=self.file,
                                      demo=name, key=path, hint=f"--rule {path}=unchanged if they really are flags")
-            out[path] = np.asarray(ROLES[role].rule(x, ctx, path)).astype(ds.dtype, copy=False)
+            out[path] = np.asarray(ROLES[role].rule(x, ctx, path)).astype(ds.id.dtype, copy=False)
         if self.reference is not None:
             out.update(self.recentred(out, ctx.frames))
         attrs = dict(grp.attrs)

@@ -16,6 +16,7 @@ from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positi
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.geometry.recentre import RHO
 from mirrorgen.geometry.rotations import matrix_to_rotvec, quat_xyzw_signs_like, rotvec_to_matrix
+from mirrorgen.io.buffers import large_arrays
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
 from mirrorgen.scene.ik import solve_mirrored_arm
@@ -104,7 +105,9 @@ def flip_width(x: np.ndarray) -> np.ndarray:
         import cv2
 
         T, H, W, C = x.shape
-        return cv2.flip(x.reshape(T * H, W, C), 1).reshape(T, H, W, C)
+        out = large_arrays().empty(x.shape, x.dtype)
+        cv2.flip(x.reshape(T * H, W, C), 1, dst=out.reshape(T * H, W, C))
+        return out
     return np.ascontiguousarray(x[:, :, ::-1])
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from mirrorgen.io import dataset
 from mirrorgen.io.content_digest import DigestThread, demo_digest
 from mirrorgen.io.hdf5 import DemoTree, demo_image
+from mirrorgen.io.prefetch import Prefetcher
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 
 
@@ -51,12 +52,14 @@ def worker_close(state: dict[str, Any]) -> None:
     state["file"].close()
 
 
-def mirror_with_digest(state: dict[str, Any], name: str):
+def mirror_with_digest(state: dict[str, Any], name: str, ahead: tuple | None = None):
     """One demo mirrored (:class:`~mirrorgen.mirror.builder.MirroredDemo`) and its source's
     :func:`~mirrorgen.io.content_digest.demo_digest`, hashed from the arrays the mirror read:
-    here, or (in the parent's own loop, ``state["digests"]``) a future of its hashing thread."""
+    here, or (in the parent's own loop, ``state["digests"]``) a future of its hashing thread.
+    ``ahead``: the demo's (tree, arrays read ahead), from :func:`read_ahead`."""
     builder, grp = state["builder"], state["file"]["data"][name]
-    demo = builder.mirror(grp, name, with_original=state["want_original"])
+    tree, preread = ahead or (None, None)
+    demo = builder.mirror(grp, name, with_original=state["want_original"], tree=tree, preread=preread)
     digests = state.get("digests")
     digest = (digests.submit(demo.tree, demo.source) if digests is not None
               else demo_digest(grp, demo.source, demo.tree))
@@ -122,6 +125,37 @@ def choose_workers(builder: TwinBuilder, f: h5py.File, requested: int, executor:
                "is bound by reading and writing, which the parent does anyway; using one process")
 
 
+def read_ahead(prefetch: Prefetcher, f: h5py.File, name: str, wanted) -> tuple | None:
+    """Demo ``name``'s walk and its uncompressed arrays, being read on the prefetch thread;
+    None if it cannot be walked now (the demo's own turn then reports why, in order)."""
+    try:
+        tree = DemoTree(f["data"][name])
+    except Exception:  # noqa: BLE001 - reported when the demo itself is mirrored
+        return None
+    return tree, prefetch.submit(tree, wanted)
+
+
+def _mirrored_here(builder: TwinBuilder, f: h5py.File, want_original: bool) -> Iterator:
+    """The parent's own loop: each demo's uncompressed datasets are read ahead on one thread
+    while the one before is mirrored and written, and hashed on another."""
+    digests = DigestThread()
+    state = {"builder": builder, "file": f, "want_original": want_original, "digests": digests}
+    wanted = {p for p, role in builder.roles.items() if role != "drop"}
+    names = builder.names
+    with Prefetcher(f, builder.src) as prefetch:
+        try:
+            ahead = read_ahead(prefetch, f, names[0], wanted) if names else None
+            for i, name in enumerate(names):
+                current, ahead = ahead, (read_ahead(prefetch, f, names[i + 1], wanted) if i + 1 < len(names)
+                                         else None)
+                demo, digest = mirror_with_digest(state, name, current)
+                yield name, demo.arrays, demo.attrs, demo.original, digest, demo.tree
+        except BaseException:
+            digests.close(cancel=True)
+            raise
+    digests.close()
+
+
 def mirrored_demos(builder: TwinBuilder, f: h5py.File, workers: int, want_original: bool,
                    executor: str = "local", ray_address: str | None = None,
                    packing: Packing | None = None) -> Iterator:
@@ -130,16 +164,7 @@ def mirrored_demos(builder: TwinBuilder, f: h5py.File, workers: int, want_origin
     original or None, digest, None). ``digest`` is the demo's content digest (bytes, or a
     future of it); ``tree`` the source demo's :class:`~mirrorgen.io.hdf5.DemoTree`."""
     if workers <= 1 and executor == "local":  # reuse the parent's open file and plan
-        digests = DigestThread()
-        state = {"builder": builder, "file": f, "want_original": want_original, "digests": digests}
-        try:
-            for name in builder.names:
-                demo, digest = mirror_with_digest(state, name)
-                yield name, demo.arrays, demo.attrs, demo.original, digest, demo.tree
-        except BaseException:
-            digests.close(cancel=True)
-            raise
-        digests.close()
+        yield from _mirrored_here(builder, f, want_original)
         return
     args = (str(builder.src), builder.options, builder.reference, want_original, packing,
             builder.planned() if packing is not None else None)

@@ -317,14 +317,14 @@ def body_quats_xyzw(states, scene: SceneModel, bodies) -> dict[str, np.ndarray]:
             raise MirrorgenError(f"model_file has no body {name!r}", key="model_file")
         ids[name] = bid
     data = mujoco.MjData(model)
-    out = {name: np.empty((len(x), 4)) for name in ids}
-    for t, row in enumerate(x):
-        data.qpos[:] = row[1:1 + scene.nq]
+    rows = np.fromiter(ids.values(), dtype=np.intp, count=len(ids))
+    wxyz = np.empty((len(x), len(ids), 4))
+    for t, qpos in enumerate(x[:, 1:1 + scene.nq]):
+        data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
-        for name, bid in ids.items():
-            w, a, b, c = data.xquat[bid]
-            out[name][t] = (a, b, c, w)
-    return out
+        wxyz[t] = data.xquat[rows]
+    xyzw = np.roll(wxyz, -1, axis=-1)
+    return {name: np.ascontiguousarray(xyzw[:, i]) for i, name in enumerate(ids)}
 
 
 def mirror_limit_slack(states, scene: SceneModel) -> np.ndarray:
