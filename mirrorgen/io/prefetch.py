@@ -83,20 +83,20 @@ def _plain_file(f: h5py.File) -> bool:
 
 
 def raw_span(ds: h5py.Dataset) -> tuple[int, tuple[int, ...], np.dtype] | None:
-    """(file offset, shape, dtype) of a dataset stored as its array's bytes, or None."""
+    """(file offset, shape, dtype) of a dataset stored as its array's bytes, or None.
+
+    HDF5 has an offset only for contiguous storage in the file itself (none for chunked,
+    compact, external or unallocated data), and a storage size equal to the array's only when
+    nothing (a filter, a fill) stands between them: three metadata calls per dataset."""
     dsid = ds.id
     dtype = dsid.dtype
     if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None:
         return None
-    dcpl = dsid.get_create_plist()
-    if dcpl.get_layout() != h5py.h5d.CONTIGUOUS or dcpl.get_external_count():
-        return None
-    space = dsid.get_space()
-    if space.get_simple_extent_type() != h5py.h5s.SIMPLE:
-        return None
-    shape = space.shape
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     offset = dsid.get_offset()
-    if not nbytes or offset is None or dsid.get_storage_size() != nbytes:
+    if offset is None:
+        return None
+    shape = dsid.shape
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if not nbytes or dsid.get_storage_size() != nbytes:
         return None
     return int(offset), shape, dtype
