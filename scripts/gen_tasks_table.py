@@ -29,8 +29,8 @@ def _row(task: str, r: dict) -> str:
 
 
 def table(report: dict) -> str:
-    lines = ["| task | demos | (1) twin vs reflected source, before / 20 steps after first contact | "
-             "(2) low-dim keys vs robosuite on the twin's states | (3) replay success, sources -> twins | "
+    lines = ["| task | demos | (1) twin replayed vs reflected source, before / 20 steps after first contact | "
+             "(2) low-dim keys vs robosuite on the twin's states | (3) success, sources as recorded -> twins replayed | "
              "keys identified from the scene besides obs/object |",
              "|---|---|---|---|---|---|"]
     lines += [_row(task, r) for task, r in sorted(report.items())]

@@ -53,13 +53,20 @@ FIXTURE_SPECS = {
     "lift_kinova3": dict(task="Lift", n_demos=2, side="left", seed=0, robot="Kinova3"),
     "lift_ur5e": dict(task="Lift", n_demos=2, side="left", seed=0, robot="UR5e"),
     "lift_jaco": dict(task="Lift", n_demos=1, side="left", seed=0, robot="Jaco"),
-    "stackthree_d1": dict(task="StackThree_D1", n_demos=3, side="any", seed=0),
+    "stackthree_d1": dict(task="StackThree_D1", n_demos=2, side="any", seed=0),
+    "stackthree_d0": dict(task="StackThree_D0", n_demos=2, side="any", seed=0),
+    "stack_d0": dict(task="Stack_D0", n_demos=2, side="any", seed=0),
+    "stack_d1": dict(task="Stack_D1", n_demos=2, side="any", seed=2),
+    "square_d0": dict(task="Square_D0", n_demos=2, side="any", seed=0),
+    "square_d1": dict(task="Square_D1", n_demos=2, side="any", seed=0),
+    "square_d2": dict(task="Square_D2", n_demos=2, side="any", seed=3),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
-MIMICGEN_FIXTURES = {"stackthree_d1"}
+MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "stackthree_d1", "stack_images", "stack_lowdim", "lift_ur5e",
+_SUBMIT_ORDER = ("square_lowdim", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1", "square_d0", "stack_d1", "stack_d0",
+                 "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "lift_jaco")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
@@ -243,8 +250,44 @@ def lift_jaco(request, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def stackthree_d1(request, tmp_path_factory) -> Path:
-    """3 MimicGen StackThree_D1 demos (scripted: cubeA onto cubeB, cubeC onto cubeA), no cameras."""
+    """2 MimicGen StackThree_D1 demos (scripted: cubeA onto cubeB, cubeC onto cubeA), no cameras."""
     return _recording(request, tmp_path_factory, "stackthree_d1")
+
+
+@pytest.fixture(scope="session")
+def stackthree_d0(request, tmp_path_factory) -> Path:
+    """2 MimicGen StackThree_D0 demos (scripted, as StackThree_D1; the cubes placed over a smaller range)."""
+    return _recording(request, tmp_path_factory, "stackthree_d0")
+
+
+@pytest.fixture(scope="session")
+def stack_d0(request, tmp_path_factory) -> Path:
+    """2 MimicGen Stack_D0 demos (scripted: cubeA onto cubeB), no cameras."""
+    return _recording(request, tmp_path_factory, "stack_d0")
+
+
+@pytest.fixture(scope="session")
+def stack_d1(request, tmp_path_factory) -> Path:
+    """2 MimicGen Stack_D1 demos (cubes placed and turned over a wider range), no cameras."""
+    return _recording(request, tmp_path_factory, "stack_d1")
+
+
+@pytest.fixture(scope="session")
+def square_d0(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D0 demos (scripted: the square nut onto peg1), no cameras."""
+    return _recording(request, tmp_path_factory, "square_d0")
+
+
+@pytest.fixture(scope="session")
+def square_d1(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D1 demos (peg1 placed at random in the model, peg2 out of the scene)."""
+    return _recording(request, tmp_path_factory, "square_d1")
+
+
+@pytest.fixture(scope="session")
+def square_d2(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D2 demos (peg1 placed and turned at random, the nut over the whole table)."""
+    return _recording(request, tmp_path_factory, "square_d2")
 
 
 @pytest.fixture(scope="session")

@@ -4,12 +4,16 @@ Each task's demos come from a scripted solver (:mod:`mirrorgen.validators.polici
 recorded once per test run (session fixtures in ``conftest.py``) and mirrored once
 (``twins``). Per task:
 
-1. **replay**: the source and its twin are each played open loop in their own scene; the twin's
-   grip site and every free body follow the reflection of the source's within 1 mm until the
-   first gripper-object contact, and within 5 mm for the 20 steps after it;
+1. **replay**: the twin, played open loop in its own mirrored scene, has its grip site and every
+   free body follow the reflection of the source's recorded states within 1 mm until the first
+   gripper-object contact, and within 5 mm for the 20 steps after it (the recorder starts its
+   controller as a replay does, so replaying the source reproduces its states bit for bit: the
+   source is read out, not replayed);
 2. **sensors**: every low-dim key of the twin equals what robosuite computes from the twin's own
    states (1e-9; 2e-6 for the components robosuite computes in float32);
 3. **success**: the twins succeed on replay at >= 95% of the sources' rate.
+
+Each task has 2-3 short demos (the CI budget): the checks are exact per demo, not statistics.
 
 Tasks without a scripted solver (``MOTION``) are recorded as arm motion without contact
 (:func:`mirrorgen.validators.record.record_motion`): checks 1 (the whole demo is before contact)
@@ -36,7 +40,9 @@ from mirrorgen.scene.model import SceneModel
 pytestmark = pytest.mark.sim
 
 #: fixture -> MimicGen task
-TASKS = {"stackthree_d1": "StackThree_D1", "threepiece_d1_motion": "ThreePieceAssembly_D1"}
+TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0", "stack_d1": "Stack_D1",
+         "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
+         "threepiece_d1_motion": "ThreePieceAssembly_D1"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {"threepiece_d1_motion"}
 PRE_CONTACT_TOL = 1e-3
@@ -64,34 +70,52 @@ def _gripper_touches_object(env, objects: set[int]) -> bool:
     return False
 
 
-def _replay(env, grp) -> dict:
-    """Open-loop replay of one demo in its own scene: grip site and free-body positions per
-    state ``(T + 1, 1 + K, 3)``, the first step with a gripper-object contact, success."""
-    from mirrorgen.validators.record import load_model_xml, reset_to_state
-
-    load_model_xml(env, grp.attrs["model_file"])
-    reset_to_state(env, grp["states"][0])
+def _walk(env, states) -> dict:
+    """Grip site and free-body positions per state ``(len(states), 1 + K, 3)``, the first state
+    with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
+    that puts the sim in each state in turn (``env`` is in the demo's own scene)."""
     site, bodies = _tracked(env)
     ids = {b for _, b in bodies}
-
-    def snap():
+    traj, contact, success = [], None, False
+    for t, _ in enumerate(states):
         d = env.sim.data._data
-        return np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]])
-
-    traj, contact, success = [snap()], None, False
-    for t, a in enumerate(grp["actions"][()]):
-        env.step(a)
-        env.sim.forward()
-        traj.append(snap())
+        traj.append(np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]]))
         if contact is None and _gripper_touches_object(env, ids):
-            contact = t + 1
+            contact = t
         success = success or bool(env._check_success())
     return {"traj": np.array(traj), "names": [n for n, _ in bodies], "contact": contact, "success": success}
 
 
+def _recorded(env, grp) -> dict:
+    """The source as recorded: its ``states`` read out in its own scene (forward kinematics and
+    collision detection; no stepping). The recorder's controller starts as a replay's does, so a
+    replay of the source reproduces these states bit for bit: replaying it would only repeat them."""
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    load_model_xml(env, grp.attrs["model_file"])
+    return _walk(env, (reset_to_state(env, s) for s in grp["states"][()]))
+
+
+def _replay(env, grp) -> dict:
+    """Open-loop replay of one demo in its own scene from its first state: the state before
+    every action and the one after the last."""
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
+
+    load_model_xml(env, grp.attrs["model_file"])
+    reset_to_state(env, grp["states"][0])
+
+    def steps():
+        yield
+        for a in grp["actions"][()]:
+            env.step(a)
+            env.sim.forward()
+            yield
+    return _walk(env, steps())
+
+
 @pytest.fixture(scope="module")
 def replays(twins, replay_env):
-    """Per task: (source replays, twin replays, plane), each demo played once for the module."""
+    """Per task: (the sources as recorded, the twins replayed open loop, plane), each once per module."""
     out = {}
 
     def get(name):
@@ -100,7 +124,7 @@ def replays(twins, replay_env):
             env = replay_env(src)
             with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
                 scene = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"])
-                out[name] = ([_replay(env, fs["data"][d]) for d in fs["data"]],
+                out[name] = ([_recorded(env, fs["data"][d]) for d in fs["data"]],
                              [_replay(env, ft["data"][d]) for d in fs["data"]], scene.plane)
         return out[name]
     return get
@@ -117,8 +141,8 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
     pre = post = 0.0
     for s, t in zip(sources, twins):
         assert s["names"] == t["names"]
-        want = plane.reflect_points(s["traj"])
-        err = np.linalg.norm(t["traj"] - want, axis=-1).max(axis=1)  # worst tracked point per state
+        want = plane.reflect_points(s["traj"])  # the twin's replay has one state more (after the last action)
+        err = np.linalg.norm(t["traj"][:len(want)] - want, axis=-1).max(axis=1)  # worst tracked point per state
         c = s["contact"] if s["contact"] is not None else len(err)
         pre = max(pre, float(err[:c].max(initial=0.0)))
         post = max(post, float(err[c:c + POST_CONTACT_STEPS + 1].max(initial=0.0)))

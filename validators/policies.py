@@ -387,7 +387,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     The gripper closes across the handle (yaw from the nut's orientation), at the middle of
     the part of the handle that sticks out of the nut's ring so the fingers clear the ring.
     While carrying, the gripper turns so that the nut's sides line up with the square peg
-    (nut yaw a multiple of 90 degrees), and the nut's *centre* (its body origin, not the
+    (nut yaw the peg's yaw plus a multiple of 90 degrees), and the nut's *centre* (its body origin, not the
     handle) is servoed above peg1 before descending. A failed grasp (fingers closed on
     nothing) restarts from the approach; a nut that sits on the peg top instead of sliding
     down is lifted and lined up again.
@@ -414,7 +414,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     def choose_nut_yaw(self, nut_yaw: float) -> float:
         """Nut yaw to carry with: its sides parallel to the square peg's.
 
-        Of the four multiples of 90 degrees, take the cheapest: the turn (rad) plus a reach
+        Of the peg's yaw plus the four multiples of 90 degrees, take the cheapest: the turn (rad) plus a reach
         penalty for where the gripper must be when the nut is on peg1 (the handle points
         along the nut's yaw). The handle pointing towards the robot (-x) keeps the gripper
         6 cm closer than peg1; pointing away (+x) puts it at the edge of the Panda's
@@ -433,7 +433,9 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         peg = self.body_pos(self.peg_id)[:2]
         base = np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(self.robot.robot_model.root_body)])[:2]
         best, best_cost = None, None
-        for target in (math.pi, math.pi / 2, -math.pi / 2, 0.0):
+        peg_yaw = body_yaw(self.body_mat(self.peg_id))  # 0 but in MimicGen's Square_D2
+        for side in (math.pi, math.pi / 2, -math.pi / 2, 0.0):
+            target = wrap(side + peg_yaw)
             turn = wrap(target - nut_yaw)
             final = grasp_yaw + turn
             grip_xy = peg + self.grasp_along_handle * np.array([math.cos(target), math.sin(target)])
@@ -541,6 +543,11 @@ POLICIES = {
     "NutAssemblySquare": NutAssemblySquarePolicy,
     "StackThree_D0": StackThreePolicy,
     "StackThree_D1": StackThreePolicy,
+    "Stack_D0": StackPolicy,
+    "Stack_D1": StackPolicy,
+    "Square_D0": NutAssemblySquarePolicy,
+    "Square_D1": NutAssemblySquarePolicy,
+    "Square_D2": NutAssemblySquarePolicy,
 }
 
 
