@@ -60,13 +60,15 @@ FIXTURE_SPECS = {
     "square_d0": dict(task="Square_D0", n_demos=2, side="any", seed=0),
     "square_d1": dict(task="Square_D1", n_demos=2, side="any", seed=0),
     "square_d2": dict(task="Square_D2", n_demos=2, side="any", seed=3),
+    "nutassembly_d0": dict(task="NutAssembly_D0", n_demos=2, side="any", seed=1),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
-MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2"}
+MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
+                     "nutassembly_d0"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1", "square_d0", "stack_d1", "stack_d0",
-                 "stack_images", "stack_lowdim", "lift_ur5e",
+_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1",
+                 "square_d0", "stack_d1", "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "lift_jaco")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
@@ -288,6 +290,12 @@ def square_d1(request, tmp_path_factory) -> Path:
 def square_d2(request, tmp_path_factory) -> Path:
     """2 MimicGen Square_D2 demos (peg1 placed and turned at random, the nut over the whole table)."""
     return _recording(request, tmp_path_factory, "square_d2")
+
+
+@pytest.fixture(scope="session")
+def nutassembly_d0(request, tmp_path_factory) -> Path:
+    """2 MimicGen NutAssembly_D0 demos (scripted: the square nut onto peg1, then the round nut onto peg2)."""
+    return _recording(request, tmp_path_factory, "nutassembly_d0")
 
 
 @pytest.fixture(scope="session")

@@ -40,9 +40,9 @@ from mirrorgen.scene.model import SceneModel
 pytestmark = pytest.mark.sim
 
 #: fixture -> MimicGen task
-TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0", "stack_d1": "Stack_D1",
-         "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
-         "threepiece_d1_motion": "ThreePieceAssembly_D1"}
+TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
+         "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
+         "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {"threepiece_d1_motion"}
 PRE_CONTACT_TOL = 1e-3

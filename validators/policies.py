@@ -537,6 +537,43 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         return self.servo(eef, self.eef_yaw(), OPEN, max_pos=0.0)
 
 
+class NutAssemblyPolicy(NutAssemblySquarePolicy):
+    """NutAssembly (both nuts): the square nut onto peg1 as :class:`NutAssemblySquarePolicy`
+    does, then the round nut onto peg2 the same way (its handle sticks out of the ring from
+    5.4 to 8.5 cm along its local x; the round peg needs no yaw, but lining the nut up as for
+    the square one costs nothing)."""
+
+    task = "NutAssembly_D0"
+    round_grasp_along_handle = 0.07
+
+    def reset(self) -> None:
+        ScriptedPolicy.reset(self)
+        self._select(0)
+        self.stage = 0
+
+    def _select(self, i: int) -> None:
+        nut = self.env.nuts[i]
+        self.nut_id = self.sim.model.body_name2id(nut.root_body)
+        self.handle_sid = self.sim.model.site_name2id(nut.important_sites["handle"])
+        self.peg_id = (self.env.peg1_body_id, self.env.peg2_body_id)[i]
+        self.grasp_along_handle = (NutAssemblySquarePolicy.grasp_along_handle, self.round_grasp_along_handle)[i]
+        self._target_nut_yaw = None
+        self._grasp_flip = None
+        self.reinserts = 0
+
+    def _act(self):
+        if self.phase == "idle" and self.stage == 0:
+            self.stage = 1
+            self._select(1)
+            self.regrasps = 0
+            self.goto("approach")
+        return super()._act()
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "idle" and self.stage == 1
+
+
 POLICIES = {
     "Lift": LiftPolicy,
     "Stack": StackPolicy,
@@ -548,6 +585,7 @@ POLICIES = {
     "Square_D0": NutAssemblySquarePolicy,
     "Square_D1": NutAssemblySquarePolicy,
     "Square_D2": NutAssemblySquarePolicy,
+    "NutAssembly_D0": NutAssemblyPolicy,
 }
 
 
