@@ -387,7 +387,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     The gripper closes across the handle (yaw from the nut's orientation), at the middle of
     the part of the handle that sticks out of the nut's ring so the fingers clear the ring.
     While carrying, the gripper turns so that the nut's sides line up with the square peg
-    (nut yaw a multiple of 90 degrees), and the nut's *centre* (its body origin, not the
+    (nut yaw the peg's yaw plus a multiple of 90 degrees), and the nut's *centre* (its body origin, not the
     handle) is servoed above peg1 before descending. A failed grasp (fingers closed on
     nothing) restarts from the approach; a nut that sits on the peg top instead of sliding
     down is lifted and lined up again.
@@ -414,7 +414,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     def choose_nut_yaw(self, nut_yaw: float) -> float:
         """Nut yaw to carry with: its sides parallel to the square peg's.
 
-        Of the four multiples of 90 degrees, take the cheapest: the turn (rad) plus a reach
+        Of the peg's yaw plus the four multiples of 90 degrees, take the cheapest: the turn (rad) plus a reach
         penalty for where the gripper must be when the nut is on peg1 (the handle points
         along the nut's yaw). The handle pointing towards the robot (-x) keeps the gripper
         6 cm closer than peg1; pointing away (+x) puts it at the edge of the Panda's
@@ -433,7 +433,9 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         peg = self.body_pos(self.peg_id)[:2]
         base = np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(self.robot.robot_model.root_body)])[:2]
         best, best_cost = None, None
-        for target in (math.pi, math.pi / 2, -math.pi / 2, 0.0):
+        peg_yaw = body_yaw(self.body_mat(self.peg_id))  # 0 but in MimicGen's Square_D2
+        for side in (math.pi, math.pi / 2, -math.pi / 2, 0.0):
+            target = wrap(side + peg_yaw)
             turn = wrap(target - nut_yaw)
             final = grasp_yaw + turn
             grip_xy = peg + self.grasp_along_handle * np.array([math.cos(target), math.sin(target)])
@@ -535,12 +537,55 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         return self.servo(eef, self.eef_yaw(), OPEN, max_pos=0.0)
 
 
+class NutAssemblyPolicy(NutAssemblySquarePolicy):
+    """NutAssembly (both nuts): the square nut onto peg1 as :class:`NutAssemblySquarePolicy`
+    does, then the round nut onto peg2 the same way (its handle sticks out of the ring from
+    5.4 to 8.5 cm along its local x; the round peg needs no yaw, but lining the nut up as for
+    the square one costs nothing)."""
+
+    task = "NutAssembly_D0"
+    round_grasp_along_handle = 0.07
+
+    def reset(self) -> None:
+        ScriptedPolicy.reset(self)
+        self._select(0)
+        self.stage = 0
+
+    def _select(self, i: int) -> None:
+        nut = self.env.nuts[i]
+        self.nut_id = self.sim.model.body_name2id(nut.root_body)
+        self.handle_sid = self.sim.model.site_name2id(nut.important_sites["handle"])
+        self.peg_id = (self.env.peg1_body_id, self.env.peg2_body_id)[i]
+        self.grasp_along_handle = (NutAssemblySquarePolicy.grasp_along_handle, self.round_grasp_along_handle)[i]
+        self._target_nut_yaw = None
+        self._grasp_flip = None
+        self.reinserts = 0
+
+    def _act(self):
+        if self.phase == "idle" and self.stage == 0:
+            self.stage = 1
+            self._select(1)
+            self.regrasps = 0
+            self.goto("approach")
+        return super()._act()
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "idle" and self.stage == 1
+
+
 POLICIES = {
     "Lift": LiftPolicy,
     "Stack": StackPolicy,
     "NutAssemblySquare": NutAssemblySquarePolicy,
     "StackThree_D0": StackThreePolicy,
     "StackThree_D1": StackThreePolicy,
+    "Stack_D0": StackPolicy,
+    "Stack_D1": StackPolicy,
+    "Square_D0": NutAssemblySquarePolicy,
+    "Square_D1": NutAssemblySquarePolicy,
+    "Square_D2": NutAssemblySquarePolicy,
+    "NutAssembly_D0": NutAssemblyPolicy,
 }
 
 
