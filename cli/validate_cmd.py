@@ -54,7 +54,8 @@ def _given(ctx: click.Context, name: str) -> bool:
                    "--resume a run discards an earlier checkpoint.")
 @click.option("--servo", is_flag=True,
               help="With --replay: goal-consistent replay, each action after the first re-expressed against the "
-                   "pose reached so every OSC goal is the mirror of the original's (for arms whose twins drift "
+                   "pose reached so every OSC goal is the mirror of the original's, and for IK arms the "
+                   "controller holding the twin of init_qpos in its null space (for arms whose twins drift "
                    "open loop: docs/tasks.md#robots); KEPT holds the actions stepped.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @verbosity_options

@@ -55,8 +55,9 @@ def replay(env, grp, servo: bool = False) -> tuple[bool, float, float, np.ndarra
     ok, err, path = False, [], []
     if servo:
         from mirrorgen.io.dataset import action_space
-        from mirrorgen.validators.servo import servo_action, site_poses
+        from mirrorgen.validators.servo import hold_nullspace_posture, servo_action, site_poses, twin_nullspace_posture
 
+        hold_nullspace_posture(env, twin_nullspace_posture(grp.attrs["model_file"], grp["states"][0]))
         space = action_space(json.loads(grp.file["data"].attrs["env_args"]))
         poses = site_poses(env, grp["states"][()])
         scale = np.asarray(space.output_max, dtype=np.float64)
@@ -99,8 +100,8 @@ def sensor_error(env, grp, env_name: str) -> tuple[float, str]:
 def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) -> dict:
     """Every check for one robot (its first ``demos`` demos): a JSON-serialisable row. With
     ``servo`` the twins are also replayed goal-consistently (mirrorgen.validators.servo)."""
-    from mirrorgen.scene.model import SceneModel
     from mirrorgen.validators.envs import make_env
+    from mirrorgen.validators.servo import scene_of
 
     t0 = time.perf_counter()
     with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
@@ -111,7 +112,7 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
             orig = [replay(env, fs["data"][n]) for n in names]
             twins = [replay(env, ft["data"][n]) for n in names]
             servoed = [replay(env, ft["data"][n], servo=True) for n in names] if servo else []
-            plane = SceneModel.from_xml(fs["data"][names[0]].attrs["model_file"]).plane
+            plane = scene_of(fs["data"][names[0]].attrs["model_file"]).plane
             gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, twins)]
             servo_gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, servoed)]
             sensors = [sensor_error(env, ft["data"][n], env_args["env_name"]) for n in names]
@@ -142,6 +143,7 @@ def main() -> None:
     ap.add_argument("--demos", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", type=Path, required=True)
+    ap.add_argument("--servo", action="store_true", help="also replay the twins goal-consistently")
     a = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from mirrorgen.commands.twin import mirror_file
@@ -153,7 +155,7 @@ def main() -> None:
     t0 = time.perf_counter()
     mirror_file(src, twin, progress=False)
     mirror_seconds = time.perf_counter() - t0
-    row = check(src, twin)
+    row = check(src, twin, servo=a.servo)
     import mujoco
     import robosuite
 

@@ -4,7 +4,9 @@ Recorded once per run (session fixtures ``lift_<robot>`` in conftest.py; the Pan
 ``lift_lowdim``), the Sawyer in the mujoco 2.3.7 venv (robosuite 1.4.1 loads its meshes only
 under mujoco 2.3). For each arm (tests/robot_checks.py):
 
-* the twins replay open loop on the mirrored side at >= 95% of the originals' rate;
+* the twins replay open loop on the mirrored side at >= 95% of the originals' rate (the
+  Sawyer's goal-consistently, ``--servo``: open loop its first goal is beyond one action's
+  reach, docs/tasks.md);
 * the twin's grip-site path before the first close action (the first contact with the cube)
   stays within 2 mm of the reflection of the original's replayed path, for arms whose model is
   mirror-symmetric down to its dynamics; the arms mirrored by IK carry a mirror-image *posture*
@@ -26,6 +28,7 @@ import sys
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 
 import robot_checks
@@ -45,6 +48,9 @@ ARMS = {
     "Kinova3": ("lift_kinova3", 2, 8.0, 2.0),
     "UR5e": ("lift_ur5e", 2, 25.0, None),
 }
+#: the Sawyer's goal-consistent replay (measured 26 mm: its base joint is held by the contact of
+#: its first link with the base, which OSC's model of the arm does not know)
+SAWYER_SERVO_BOUND = 30.0
 ROWS: dict[str, dict] = {}
 
 
@@ -79,21 +85,26 @@ def test_arm_twins_replay_and_match_robosuite(twins, robot):
 
 def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     """The Sawyer, recorded, mirrored and checked in the mujoco 2.3.7 venv (its own process).
-    Its twin is exact as data (IK to 1e-9 mm, every sensor), but does not replay: the arm is
-    16 cm off its own mirror at init_qpos, and robosuite's OSC holds init_qpos in its null
-    space and starts from a snapshot there (docs/tasks.md)."""
+    Its twin is exact as data (IK to 1e-9 mm, every sensor). Open loop it does not replay, and
+    cannot: at init_qpos its grip site is 16 cm left of the mirror plane, so the twin's first OSC
+    goal (relative to the controller's snapshot at init_qpos) is ~30 cm from where it starts, 6x
+    what one action can ask for. Replayed goal-consistently, with the controller holding the twin
+    of init_qpos in its null space (mirrorgen.validators.servo), every twin succeeds."""
     proc = subprocess.run([mujoco23_env["python"], str(REPO / "tests" / "robot_checks.py"), "--robot", "Sawyer",
-                           "--demos", "2", "--dir", str(tmp_path)], capture_output=True, text=True, timeout=900,
-                          cwd=REPO / "tests", env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+                           "--demos", "2", "--dir", str(tmp_path), "--servo"], capture_output=True, text=True,
+                          timeout=900, cwd=REPO / "tests",
+                          env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
     assert proc.returncode == 0, proc.stderr[-3000:]
     row = json.loads(proc.stdout)
     ROWS["Sawyer"] = row
     print(f"\nSawyer: {json.dumps(row)}")
     assert row["mujoco"] == "2.3.7"
     _exact(row)
-    if row["twin_success"] < 0.95 * row["original_success"]:
-        pytest.xfail(f"Sawyer twins replay {row['twin_success']:.0%} (originals {row['original_success']:.0%}), "
-                     f"pre-contact gap {row['pre_contact_vs_reflected_replay_mm']:.0f} mm: issue #14 open part")
+    assert row["servo_success"] >= 0.95 * row["original_success"], row
+    assert row["servo_pre_contact_vs_reflected_replay_mm"] < SAWYER_SERVO_BOUND, row
+    with h5py.File(tmp_path / "lift_Sawyer_twin.hdf5", "r") as f:   # why open loop fails, measured
+        first = np.stack([f["data"][n]["actions"][0, :3] for n in f["data"]])
+    assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
 
 
 def test_jaco_hand_is_refused_in_one_line(lift_jaco, tmp_path):
@@ -115,7 +126,7 @@ def _row_line(robot: str, r: dict) -> str:
         return f"| {name} | refused: the hand has no mirror symmetry (its thumb has no partner joint) | - | - | - | - | - |"
     joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"
     servo = "-" if r.get("servo_pre_contact_vs_reflected_replay_mm") is None else \
-        f"{r['servo_pre_contact_vs_reflected_replay_mm']:.1f} mm"
+        f"{r['servo_pre_contact_vs_reflected_replay_mm']:.1f} mm, {r['servo_success']:.0%} replayed"
     stack = "mujoco 2.3.7 (robosuite 1.4.1)" if robot == "Sawyer" else "mujoco 3.3.7 (robosuite 1.4.1)"
     return (f"| {name} | {joints} | {r['twin_success']:.0%} / {r['original_success']:.0%} ({r['demos']} demos) | "
             f"{r['pre_contact_vs_reflected_replay_mm']:.1f} mm | {servo} | "

@@ -275,6 +275,10 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
+        if servo:
+            from mirrorgen.validators.servo import hold_nullspace_posture, twin_nullspace_posture
+
+            hold_nullspace_posture(env, twin_nullspace_posture(xml, states[0]))
         rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None)
         _judge(row, succ_steps, len(actions), success_at)
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None

@@ -16,16 +16,29 @@ tracking difference. The first step is left as the file has it (its goal comes f
 controller's snapshot at ``init_qpos``, which the mirror already accounts for). Actions are
 clipped to [-1, 1] as robosuite clips them. The result is an ordinary action sequence: replayed
 open loop from ``states[0]`` it reproduces this run exactly (the simulator is deterministic),
-so the KEPT file of ``validate --replay`` with ``servo`` is an exact, executable twin.
+so the KEPT file of ``validate --replay`` with ``servo`` is an exact, executable twin (for an IK
+arm: under the same controller set-up, below; robomimic's playback holds ``init_qpos`` instead).
+
+For an arm mirrored by IK the controller's own posture target is mirrored too
+(:func:`twin_nullspace_posture`): robosuite's OSC holds ``init_qpos`` in its null space, the
+posture the original starts near; the twin starts near the IK twin of ``init_qpos`` instead, far
+from ``init_qpos`` in joint space (the Sawyer's base joint 0.6 rad away). Holding ``init_qpos``
+there pulls the arm off the twin's posture, and where a joint cannot follow (the Sawyer's base
+joint is held by the contact of its first link with the base) the pull leaks into the grip site's
+motion (the Sawyer: 0% of its twins replayed, 50 mm off the reflected path). The twin's
+controller holds the twin of the original's target: the IK solution of the mirrored grip-site
+pose at ``init_qpos``, seeded from the twin's first state.
 """
 from __future__ import annotations
+
+import functools
 
 import mujoco
 import numpy as np
 
 from mirrorgen.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
-__all__ = ["site_poses", "servo_action"]
+__all__ = ["site_poses", "servo_action", "twin_nullspace_posture", "hold_nullspace_posture", "scene_of"]
 
 GRIP_SITE = "gripper0_grip_site"
 
@@ -59,3 +72,40 @@ def servo_action(env, action: np.ndarray, pose: tuple[np.ndarray, np.ndarray], s
         a[3:6] = matrix_to_rotvec(w) / scale[3:6]
     a[:arm_dims] = np.clip(a[:arm_dims], -1.0, 1.0)
     return a
+
+
+@functools.lru_cache(maxsize=2)
+def scene_of(model_file: str):
+    """The scene of ``model_file`` (building it costs seconds; a file's demos share one model)."""
+    from mirrorgen.scene.model import SceneModel
+
+    return SceneModel.from_xml(model_file)
+
+
+def twin_nullspace_posture(model_file: str, first_state: np.ndarray) -> np.ndarray | None:
+    """The twin of ``init_qpos`` for an arm mirrored by IK: the arm joints putting the grip site
+    at the mirror of its pose at ``init_qpos`` (:func:`mirrorgen.scene.ik.solve_mirrored_arm`),
+    seeded from the twin's ``first_state`` (``[time, qpos, qvel]``); None for an arm with a joint
+    map (its ``init_qpos`` is its own mirror)."""
+    from mirrorgen.scene.ik import solve_mirrored_arm
+
+    scene = scene_of(model_file)
+    if scene.arm_mirror != "ik" or not scene.arm_joints:
+        return None
+    qa = [j.qpos_adr for j in scene.arm_joints]
+    qpos = np.array(first_state[1:1 + scene.nq], dtype=np.float64)[None]
+    qpos[0, qa] = scene.q_ref
+    m = np.asarray(scene.tool_normal, dtype=np.float64)
+    sol = solve_mirrored_arm(scene, qpos, np.zeros((1, scene.nv)), np.eye(3) - 2.0 * np.outer(m, m),
+                             seed=np.asarray(first_state, dtype=np.float64)[1:][qa])
+    return sol.q[0]
+
+
+def hold_nullspace_posture(env, posture: np.ndarray | None) -> None:
+    """Make the arm controller hold ``posture`` in its null space (its ``initial_joint``), without
+    touching its first-step snapshot; nothing for None or a controller without a null space."""
+    if posture is None:
+        return
+    ctrl = env.robots[0].controller
+    if getattr(ctrl, "initial_joint", None) is not None and len(ctrl.initial_joint) == len(posture):
+        ctrl.initial_joint = np.array(posture, dtype=np.float64)
