@@ -19,6 +19,11 @@ import numpy as np
 __all__ = ["find_reference", "reference_residuals", "ReferenceFit"]
 
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+#: evaluations of the search: where a symmetric configuration exists the residual goes to 0 in
+#: tens of them; for an arm without one (Sawyer, UR5e, Kinova3) the search only measures how far
+#: it is, and the full run to 1e-14 took 3-5 s for the same answer (to 0.1 mm): 0.4-1.2 s now, in
+#: every mirror, inspect and replay of an IK arm
+_MAX_NFEV = 100
 
 
 class ReferenceFit:
@@ -87,7 +92,7 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point)
     if np.max(np.abs(fun(start)[:-len(q0)])) > 1e-12:
         from scipy.optimize import least_squares  # only when searching: its import costs 0.3-0.6 s
 
-        q = least_squares(fun, start, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+        q = least_squares(fun, start, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=_MAX_NFEV).x
     ax, an = reference_residuals(model, data, arm_ids, q, signs, n, p)
     worst = int(np.argmax(np.maximum(ax, an * 10.0)))
     name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, arm_ids[worst]) if arm_ids else ""
