@@ -159,3 +159,37 @@ def test_supported_robots_table():
         robot, joints = ln.split("|")[1].strip(), ln.split("|")[2].strip()
         assert robot in documented, f"{robot} missing from docs/tasks.md (MIRRORGEN_UPDATE_DOCS=1 to regenerate)"
         assert documented[robot].split(" (")[0] == joints.split(" (")[0], (robot, documented[robot], joints)
+
+
+def test_twin_nullspace_posture_is_the_twin_of_init_qpos(twins):
+    """--servo's null-space target for an IK arm: the grip site there is the mirror of its pose at
+    init_qpos (position and tool-flipped rotation), near the twin's first state, not init_qpos
+    itself; an arm with a joint map keeps init_qpos (None)."""
+    import mujoco
+
+    from mirrorgen.validators.servo import scene_of, twin_nullspace_posture
+
+    _, panda = twins.twin("lift_lowdim")
+    with h5py.File(panda, "r") as f:
+        assert twin_nullspace_posture(f["data/demo_0"].attrs["model_file"], f["data/demo_0"]["states"][0]) is None
+    _, twin = twins.twin("lift_kinova3")
+    with h5py.File(twin, "r") as f:
+        xml, s0 = f["data/demo_0"].attrs["model_file"], f["data/demo_0"]["states"][0]
+    q = twin_nullspace_posture(xml, s0)
+    scene = scene_of(xml)
+    d = mujoco.MjData(scene.model)
+    sid = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_SITE, scene.grip_site)
+    qa = [j.qpos_adr for j in scene.arm_joints]
+
+    def site(joints):
+        d.qpos[qa] = joints
+        mujoco.mj_kinematics(scene.model, d)
+        return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
+
+    (p0, r0), (p, r) = site(scene.q_ref), site(q)
+    m = np.asarray(scene.tool_normal, dtype=np.float64)
+    assert np.linalg.norm(p - scene.plane.reflect_points(p0[None])[0]) < 1e-9
+    assert np.abs(r - scene.plane.linear @ r0 @ (np.eye(3) - 2 * np.outer(m, m))).max() < 1e-9
+    start = s0[1:][qa]   # the twin starts nearer its own posture target than init_qpos (0.12 rad off)
+    assert np.abs(q - start).max() < np.abs(scene.q_ref - start).max() and np.abs(q - scene.q_ref).max() > 0.05, \
+        (q, start, scene.q_ref)
