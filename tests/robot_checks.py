@@ -57,7 +57,8 @@ def replay(env, grp, servo: bool = False) -> tuple[bool, float, float, np.ndarra
         from mirrorgen.io.dataset import action_space
         from mirrorgen.validators.servo import hold_nullspace_posture, servo_action, site_poses, twin_nullspace_posture
 
-        hold_nullspace_posture(env, twin_nullspace_posture(grp.attrs["model_file"], grp["states"][0]))
+        if grp.attrs.get("mirrorgen_arm_joints") == "ik":
+            hold_nullspace_posture(env, twin_nullspace_posture(grp.attrs["model_file"], grp["states"][0]))
         space = action_space(json.loads(grp.file["data"].attrs["env_args"]))
         poses = site_poses(env, grp["states"][()])
         scale = np.asarray(space.output_max, dtype=np.float64)

@@ -275,7 +275,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
-        if servo:
+        if servo and decode(grp.attrs.get("mirrorgen_arm_joints", "")) == "ik":   # a twin's arm from IK
             from mirrorgen.validators.servo import hold_nullspace_posture, twin_nullspace_posture
 
             hold_nullspace_posture(env, twin_nullspace_posture(xml, states[0]))
