@@ -93,15 +93,39 @@ def _summary(runs: list[dict]) -> dict:
             "tree_rss_mb": round(max(r["tree_rss_mb"] for r in runs), 1)}
 
 
-def alternate(cases: dict, work: Path, repeats: int, log) -> dict:
+def warm(path: Path, block: int = 1 << 24) -> bool:
+    """Read ``path`` once so that every case finds it in the page cache, as the first case would
+    otherwise be the only one to read it from disk (a 500-demo floor once took 24.1 s cold and
+    10.7 s warm). Skipped (False) for inputs larger than a third of the available memory."""
+    try:
+        with open("/proc/meminfo") as f:
+            available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):
+        return False
+    if path.stat().st_size > available // 3:
+        return False
+    with open(path, "rb", buffering=0) as f:
+        buf = bytearray(block)
+        while f.readinto(buf):
+            pass
+    return True
+
+
+def alternate(cases: dict, work: Path, repeats: int, log, src: Path | None = None) -> dict:
     """Each case ``name -> argv(out, store)`` run in turn, ``repeats`` rounds (so load drift on
-    a shared machine hits every case alike); per case the median and peak memory."""
+    a shared machine hits every case alike); per case the median and peak memory. The input
+    ``src`` is read into the page cache first (:func:`warm`), and before each case the last
+    one's output is deleted and the disk's queue flushed (``sync``), so no case pays for another's
+    writes."""
     runs: dict[str, list[dict]] = {k: [] for k in cases}
     out, store = work / "out.hdf5", work / "out.zarr"
+    if src is not None and warm(src):
+        log(f" input read into the page cache first ({src.stat().st_size / 1e9:.2f} GB)")
     for i in range(repeats):
         log(f" round {i + 1}/{repeats}")
         for name, cmd in cases.items():
             _clean(out, store)
+            os.sync()
             runs[name].append(_timed(name, cmd(out, store), log))
     _clean(out, store)
     return {k: _summary(v) for k, v in runs.items()}
@@ -123,12 +147,13 @@ def bench_mirror(src: Path, work: Path, repeats: int, log, *, zarr: bool = False
         cases.update(zarr_floor=_floor_cmd(src, "zarr"), mirror_zarr=_mirror_cmd(src, "--zarr", "{zarr}"))
     if workers:
         cases["mirror_workers2"] = _mirror_cmd(src, "--workers", "2")
-    return alternate(cases, work, repeats, log)
+    return alternate(cases, work, repeats, log, src)
 
 
 def bench_workers(src: Path, work: Path, repeats: int, log, counts=(1, 2, 4)) -> dict:
     """The workers curve: ``mirror --workers N`` for each N, alternately."""
-    return alternate({f"workers{n}": _mirror_cmd(src, "--workers", str(n)) for n in counts}, work, repeats, log)
+    return alternate({f"workers{n}": _mirror_cmd(src, "--workers", str(n)) for n in counts}, work, repeats, log,
+                     src)
 
 
 def bench_startup(work: Path, repeats: int, log) -> dict:
@@ -274,16 +299,26 @@ def _parser() -> argparse.ArgumentParser:
                         help="print the README's tables from a results file, and stop")
     parser.add_argument("--json", action="store_true",
                         help="print the results as JSON on stdout (the log and table go to stderr)")
+    parser.add_argument("--kinds", default=",".join(synth.KINDS),
+                        help="input kinds of the mirror part (gzip,plain): re-measure one kind alone")
     parser.add_argument("--only", default="startup,geometry,mirror,workers,replay,lerobot",
                         help="comma-separated parts: startup, geometry, mirror, workers, replay, lerobot")
     return parser
+
+
+def _kinds(args) -> list[str]:
+    kinds = [k for k in args.kinds.split(",") if k]
+    unknown = [k for k in kinds if k not in synth.KINDS]
+    if unknown:
+        raise SystemExit(f"bench: --kinds: unknown {', '.join(unknown)} (kinds: {', '.join(synth.KINDS)})")
+    return kinds
 
 
 def _inputs(args, parts: set[str], log) -> dict[str, Path]:
     """The inputs the chosen parts need (built and cached on first use), described in the log."""
     want = {}
     if "mirror" in parts:
-        for kind in synth.KINDS:
+        for kind in _kinds(args):
             want[f"{kind}"] = (args.demos, kind)
             want[f"{kind}_large"] = (args.large, kind)
     if "workers" in parts:
@@ -310,7 +345,7 @@ def _run_parts(args, parts: set[str], inputs: dict[str, Path], work: Path, log) 
         log("geometry")
         results["geometry"] = geometry.run(20_000 if args.quick else 200_000, 3 if args.quick else 7)
     if "mirror" in parts:
-        for kind in synth.KINDS:
+        for kind in _kinds(args):
             log(f"mirror, {kind} input ({args.repeats} rounds, floor and tool alternately)")
             results[f"mirror_{kind}"] = bench_mirror(inputs[kind], work, args.repeats, log, zarr=kind == "gzip",
                                                      workers=kind == "plain")

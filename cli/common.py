@@ -236,6 +236,8 @@ def handle_errors(func: Callable) -> Callable:
                 click.echo(f"error: {where}no space left on device (free some space or write somewhere else)",
                            err=True)
                 sys.exit(1)
+            if exc.errno in _WRITE_ERRNOS:
+                _write_failed(exc.filename or kwargs.get("output"), exc.strerror or str(exc))
             _unexpected(exc, kwargs)
         except Exception as exc:  # a bug or an unforeseen input: still one line
             if verbose > 1 or os.environ.get("MIRRORGEN_TRACEBACK"):
@@ -254,9 +256,34 @@ def _raised_in_h5py(exc: BaseException) -> bool:
     return last is not None and ("/h5py/" in last or last.startswith("h5py/"))
 
 
+#: errors of writing a file (beside a full disk, reported as such): the output's, not the input's
+_WRITE_ERRNOS = (errno.EFBIG, errno.EIO, errno.EROFS)
+
+
+def _write_error_behind(exc: BaseException) -> OSError | None:
+    """The system's write error that ``exc`` (HDF5's, closing the file) was raised while
+    handling, if any: it names the reason (``File too large``) where HDF5's message does not."""
+    seen = exc.__context__
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.errno in _WRITE_ERRNOS + (errno.ENOSPC, errno.EDQUOT):
+            return seen
+        seen = seen.__context__
+    return None
+
+
+def _write_failed(output, reason: str) -> None:
+    where = f"{output}: " if output else ""
+    click.echo(f"error: {where}cannot write the output ({reason}); no output was written (check the disk, "
+               "the file size limit (ulimit -f) and the permissions, or write somewhere else)", err=True)
+    sys.exit(1)
+
+
 def _unexpected(exc: BaseException, kwargs: dict | None = None) -> None:
     first = str(exc).splitlines()[0][:200] if str(exc) else ""
     kwargs = kwargs or {}
+    if _raised_in_h5py(exc) and "write failed" in str(exc):  # HDF5 could not write: the output's failure
+        cause = _write_error_behind(exc)
+        _write_failed(kwargs.get("output"), cause.strerror if cause is not None else "HDF5's file write failed")
     source = None if "twin" in kwargs else kwargs.get("source") or kwargs.get("path")  # merge: two inputs
     if source and _raised_in_h5py(exc) and isinstance(exc, (OSError, RuntimeError, KeyError, ValueError)):
         # the HDF5 library failed inside a file that opened: corrupt metadata or data

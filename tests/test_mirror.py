@@ -322,7 +322,7 @@ def test_workers_give_identical_bytes_in_every_array(square_lowdim, tmp_path):
 
 
 def _layout(path) -> list[tuple]:
-    """Every object in file order: names, attrs, dtype, shape, chunks, filters, fill value, bytes."""
+    """Every object in file order: names, attrs, dtype, shape, chunks, filters, fill value, allocation and fill times, bytes."""
     rows: list[tuple] = []
 
     def attrs(obj):
@@ -339,7 +339,8 @@ def _layout(path) -> list[tuple]:
                 dcpl.get_fill_value(fill)
                 rows.append((f"{prefix}/{k}", obj.dtype.str, obj.shape, obj.chunks, obj.maxshape,
                              [dcpl.get_filter(i) for i in range(dcpl.get_nfilters())], fill.tobytes(),
-                             dcpl.get_layout(), attrs(obj), obj[()].tobytes()))
+                             dcpl.get_layout(), dcpl.get_alloc_time(), dcpl.get_fill_time(), attrs(obj),
+                             obj[()].tobytes()))
 
     with h5py.File(path, "r") as f:
         walk(f, "")

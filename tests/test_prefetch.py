@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mirrorgen.io.hdf5 import DemoTree
-from mirrorgen.io.prefetch import Prefetcher, raw_span
+from mirrorgen.io.prefetch import Prefetcher
+from mirrorgen.io.raw_storage import raw_span
 
 
 def _write(path, userblock: int = 0) -> dict[str, np.ndarray]:

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import importlib.metadata
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,21 @@ _ACTION_RULES = {
 
 
 def installed_version(dist: str) -> str | None:
-    """A distribution's installed version without importing it (robosuite is slow to import)."""
+    """A distribution's installed version without importing it (robosuite is slow to import),
+    from the name of its ``.dist-info`` folder on ``sys.path`` where one is there (the
+    wheel-install spelling, ``name-version.dist-info``: a directory listing, where
+    ``importlib.metadata`` costs ~20 ms of imports), else from ``importlib.metadata``."""
+    prefix = dist.replace("-", "_").lower() + "-"
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for name in names:
+            if name.endswith(".dist-info") and name.lower().startswith(prefix):
+                return name[len(prefix):-len(".dist-info")]
+    import importlib.metadata
+
     try:
         return importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
@@ -276,9 +291,10 @@ def _reference(planner, f: h5py.File, options, problems: _Problems, file: str) -
 
 def _dry_run_demo(planner, grp: h5py.Group, name: str, dry: dict[str, Any], problems: _Problems,
                   file: str) -> None:
-    """Mirror one demo in memory; the tightest joint-limit slack of its twin."""
+    """Mirror one demo in memory (its images' first step only: their rule is a flip, and the
+    frames would be most of the demo's bytes); the tightest joint-limit slack of its twin."""
     try:
-        planner.mirror_demo(grp, name)
+        planner.mirror_demo(grp, name, image_steps=1)
     except Exception as exc:  # noqa: BLE001
         dry["failed"].append(name)
         problems.error(exc if isinstance(exc, MirrorgenError) else _unexpected(exc, f"{file}: demo {name}"))

@@ -23,6 +23,7 @@ from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
 from mirrorgen.io.content_digest import combine, header_digest, resolved
 from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, write_demo
+from mirrorgen.io.write_behind import WriteBehind
 from mirrorgen.io.episode_stores import episode_arrays, open_episode_stores
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.mirror.workers import Packing, centred_attrs, choose_workers, mirrored_demos
@@ -34,13 +35,15 @@ log = logging.getLogger("mirrorgen")
 
 
 def _open_hdf5_output(stack: contextlib.ExitStack, path, f: h5py.File, options: MirrorOptions,
-                      need_bytes: int) -> h5py.Group:
+                      need_bytes: int) -> tuple[h5py.Group, WriteBehind]:
     """A new HDF5 output beside ``path`` (renamed into place when ``stack`` closes) with the
-    input's root attributes; its ``data`` group."""
+    input's root attributes; its ``data`` group, and the thread that writes its contiguous
+    datasets (every write finished before the file closes)."""
     tmp = stack.enter_context(atomic_output(path, overwrite=options.overwrite, need_bytes=need_bytes))
     out = stack.enter_context(h5py.File(tmp, "w", track_order=True))
+    behind = stack.enter_context(WriteBehind(out))
     copy_attrs(f, out)
-    return out.create_group("data", track_order=True)
+    return out.create_group("data", track_order=True), behind
 
 
 def _finish(f: h5py.File, data: h5py.Group, provenance: dict[str, Any]) -> None:
@@ -54,9 +57,10 @@ def _finish(f: h5py.File, data: h5py.Group, provenance: dict[str, Any]) -> None:
 class _Outputs:
     """Where each mirrored demo goes: the twin, and optionally the centred source and the zarr store."""
 
-    def __init__(self, f: h5py.File, data: h5py.Group, centred: h5py.Group | None,
-                 store, lerobot, packed: bool):
-        self.f, self.data, self.centred, self.store, self.packed = f, data, centred, store, packed
+    def __init__(self, f: h5py.File, data: tuple[h5py.Group, WriteBehind],
+                 centred: tuple[h5py.Group, WriteBehind] | None, store, lerobot, packed: bool):
+        (self.data, self.behind), (self.centred, self.centred_behind) = data, centred or (None, None)
+        self.f, self.store, self.packed = f, store, packed
         self.lerobot = lerobot
         self.digests: list[tuple[str, Any]] = []  # (demo, its content digest or a future of it)
 
@@ -89,9 +93,10 @@ class _Outputs:
             arrays = attrs_or_arrays
         else:
             arrays, attrs = payload, attrs_or_arrays
-            write_demo(self.data, src_grp, name, arrays, attrs, tree)
+            write_demo(self.data, src_grp, name, arrays, attrs, tree, self.behind)
             if self.centred is not None:
-                write_demo(self.centred, src_grp, name, original, centred_attrs(src_grp, attrs), tree)
+                write_demo(self.centred, src_grp, name, original, centred_attrs(src_grp, attrs), tree,
+                           self.centred_behind)
         if self.store is not None:
             self.store.add_episode(episode_arrays(original), mirrored=False, source=name)
             self.store.add_episode(episode_arrays(arrays), mirrored=True, source=name)

@@ -14,6 +14,7 @@ per-lease buffer object that all those arrays keep alive), so an array handed to
 from __future__ import annotations
 
 import ctypes
+import math
 import threading
 import weakref
 
@@ -50,7 +51,7 @@ class BufferPool:
         """An uninitialised C-contiguous writable array, like :func:`numpy.empty`."""
         dtype = np.dtype(dtype)
         shape = tuple(int(n) for n in shape)
-        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        nbytes = math.prod(shape) * dtype.itemsize
         if nbytes < self.min_bytes:
             return np.empty(shape, dtype)
         block = self._take(nbytes)

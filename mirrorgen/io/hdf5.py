@@ -11,8 +11,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
-import uuid
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -21,6 +21,8 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.io.buffers import large_arrays
+from mirrorgen.io.raw_storage import contiguous_plist
+from mirrorgen.io.write_behind import WriteBehind
 
 
 def decode(x: Any) -> Any:
@@ -184,7 +186,7 @@ def _memory_bytes() -> int:
 def check_loadable(ds: h5py.Dataset, file: str, demo: str, key: str) -> None:
     """A key is loaded whole: refuse declared sizes no machine can hold (hostile or corrupt files)."""
     shape, dtype = ds.id.shape, ds.id.dtype
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if shape else dtype.itemsize
+    nbytes = math.prod(shape) * dtype.itemsize if shape else dtype.itemsize
     if nbytes > _memory_bytes() // 2:
         raise MirrorgenError(f"declares {shape} {dtype} = {nbytes / 2**30:.1f} GiB, more than half this "
                              "machine's memory", file=file, demo=demo, key=key,
@@ -209,10 +211,12 @@ def read_whole(ds: h5py.Dataset) -> np.ndarray:
 # -- writing a demo with its source's schema ----------------------------------------------------
 
 def write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[str, np.ndarray],
-               attrs: dict[str, Any], tree: DemoTree | None = None) -> None:
+               attrs: dict[str, Any], tree: DemoTree | None = None, behind: WriteBehind | None = None) -> None:
     """``data/<name>``: ``src_grp``'s groups and datasets (order, chunks, filters, attributes)
     with ``arrays`` as the values, then any array the source does not have (``--recentre``).
-    ``tree`` is the source demo's :class:`DemoTree` when the caller has walked it already."""
+    ``tree`` is the source demo's :class:`DemoTree` when the caller has walked it already;
+    ``behind`` the output's :class:`~mirrorgen.io.write_behind.WriteBehind`, which writes the
+    contiguous datasets' bytes on its thread."""
     grp = data.create_group(name, track_order=True)
     for k, v in attrs.items():
         grp.attrs[k] = v
@@ -223,13 +227,15 @@ def write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[st
             groups[path] = sub = groups[parent].create_group(key, track_order=True)
             copy_attrs(obj, sub)
         elif path in arrays:
-            dsid = create_like(groups[parent], key, obj, arrays[path])
+            dsid = create_like(groups[parent], key, obj, arrays[path], behind)
             written.add(path)
             if h5py.h5a.get_num_attrs(obj.id):
                 copy_attrs(obj, h5py.Dataset(dsid))
     for path, arr in arrays.items():
         if path not in written:
             grp.create_dataset(path, data=arr)
+    if behind is not None:
+        behind.commit()
 
 
 #: dataset layouts whose creation property list is safe to reuse as stored: a virtual layout
@@ -237,26 +243,33 @@ def write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[st
 _PLAIN_LAYOUTS = (h5py.h5d.CONTIGUOUS, h5py.h5d.CHUNKED, h5py.h5d.COMPACT)
 
 
-def create_like(dst: h5py.Group, key: str, src: h5py.Dataset, arr: np.ndarray) -> h5py.h5d.DatasetID:
+def create_like(dst: h5py.Group, key: str, src: h5py.Dataset, arr: np.ndarray,
+                behind: WriteBehind | None = None) -> h5py.h5d.DatasetID:
     """Dataset ``key`` in ``dst`` holding ``arr`` (of ``src``'s dtype and shape), created with
     ``src``'s own type, dataspace and creation property list: layout, chunks, filters, fill
     value and attribute order exactly as stored, from one property-list lookup (h5py's
     ``create_dataset`` rebuilds a property list from keywords, a dozen HDF5 calls, per dataset).
+    Contiguous datasets get their space at creation and no fill
+    (:func:`~mirrorgen.io.raw_storage.contiguous_plist`), however their bytes are written, so
+    that ``behind`` can write them on its thread and the file is the same either way.
     Anything else (another shape, a virtual or external layout) goes through
     :func:`creation_kwargs`."""
     dcpl = src.id.get_create_plist()
     space = src.id.get_space()
-    if (space.shape != arr.shape or arr.dtype != src.dtype or dcpl.get_layout() not in _PLAIN_LAYOUTS
+    layout = dcpl.get_layout()
+    if (space.shape != arr.shape or arr.dtype != src.dtype or layout not in _PLAIN_LAYOUTS
             or dcpl.get_external_count()):
         return dst.create_dataset(key, data=arr, **creation_kwargs(src)).id
+    if layout == h5py.h5d.CONTIGUOUS:
+        dcpl = contiguous_plist(dcpl)
     dsid = h5py.h5d.create(dst.id, key.encode(), src.id.get_type(), space, dcpl=dcpl)
-    if arr.size:
+    if arr.size and not (layout == h5py.h5d.CONTIGUOUS and behind is not None and behind.write(dsid, arr)):
         dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(arr))
     return dsid
 
 
 def _image_name() -> str:
-    return f"mirrorgen-demo-{uuid.uuid4().hex}.hdf5"
+    return f"mirrorgen-demo-{os.urandom(16).hex()}.hdf5"  # not uuid: it imports platform (start-up)
 
 
 def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],

@@ -22,18 +22,19 @@ import numpy as np
 
 from mirrorgen.io.buffers import large_arrays
 from mirrorgen.io.hdf5 import DemoTree
+from mirrorgen.io.raw_storage import addresses_are_offsets, raw_span
 
-__all__ = ["Prefetcher"]
+__all__ = ["Prefetcher", "raw_span"]
 
 
 class Prefetcher:
     """Reads demos' raw contiguous datasets on one background thread, in file order:
-    ``submit(DemoTree(f["data/demo_1"]), wanted)`` gives ``path -> Future`` of each array, to
-    be collected while the demo before it is mirrored. ``enabled`` is False (and ``submit``
+    ``submit(DemoTree(f["data/demo_1"]), wanted)`` gives ``path -> future`` of each array (its
+    ``result()``), to be collected while the demo before it is mirrored. ``enabled`` is False (and ``submit``
     returns nothing) for files whose addresses are not plain byte offsets."""
 
     def __init__(self, f: h5py.File, path: str | os.PathLike):
-        self.enabled = _plain_file(f)
+        self.enabled = addresses_are_offsets(f)
         self._fd = os.open(path, os.O_RDONLY) if self.enabled else -1
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="mirrorgen-prefetch") if self.enabled else None
 
@@ -44,8 +45,20 @@ class Prefetcher:
             return {}
         spans = [(offset, path, shape, dtype) for path, ds in tree.datasets.items() if path in wanted
                  if (found := raw_span(ds)) is not None for offset, shape, dtype in [found]]
+        if not spans:
+            return {}
         spans.sort(key=lambda s: s[0])  # one forward pass over the file
-        return {path: self._pool.submit(self._read, offset, shape, dtype) for offset, path, shape, dtype in spans}
+        demo = self._pool.submit(self._read_all, spans)  # one task a demo: a future costs a lock and a condition
+        return {path: _Part(demo, path) for _, path, _, _ in spans}
+
+    def _read_all(self, spans) -> dict[str, np.ndarray | OSError]:
+        out: dict[str, np.ndarray | OSError] = {}
+        for offset, path, shape, dtype in spans:
+            try:
+                out[path] = self._read(offset, shape, dtype)
+            except OSError as exc:  # this dataset only: the reader reads it through h5py
+                out[path] = exc
+        return out
 
     def _read(self, offset: int, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
         out = large_arrays().empty(shape, dtype)
@@ -73,30 +86,17 @@ class Prefetcher:
         self.close()
 
 
-def _plain_file(f: h5py.File) -> bool:
-    """Whether HDF5 addresses in ``f`` are byte offsets in its file on disk."""
-    try:
-        return (f.id.get_access_plist().get_driver() == h5py.h5fd.SEC2
-                and f.id.get_create_plist().get_userblock() == 0 and hasattr(os, "preadv"))
-    except (AttributeError, ValueError, OSError):
-        return False
+class _Part:
+    """One dataset's share of a demo's read-ahead task, with a future's ``result()``: its array,
+    or the error of its own read."""
 
+    __slots__ = ("_demo", "_path")
 
-def raw_span(ds: h5py.Dataset) -> tuple[int, tuple[int, ...], np.dtype] | None:
-    """(file offset, shape, dtype) of a dataset stored as its array's bytes, or None.
+    def __init__(self, demo: Future, path: str):
+        self._demo, self._path = demo, path
 
-    HDF5 has an offset only for contiguous storage in the file itself (none for chunked,
-    compact, external or unallocated data), and a storage size equal to the array's only when
-    nothing (a filter, a fill) stands between them: three metadata calls per dataset."""
-    dsid = ds.id
-    dtype = dsid.dtype
-    if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None:
-        return None
-    offset = dsid.get_offset()
-    if offset is None:
-        return None
-    shape = dsid.shape
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    if not nbytes or dsid.get_storage_size() != nbytes:
-        return None
-    return int(offset), shape, dtype
+    def result(self) -> np.ndarray:
+        value = self._demo.result()[self._path]
+        if isinstance(value, BaseException):
+            raise value
+        return value

@@ -105,6 +105,15 @@ class DemoReader:
             self.cache[path] = self._load(path)
         return self.cache[path]
 
+    def head(self, path: str, steps: int) -> np.ndarray:
+        """The first ``steps`` rows of ``path``, checked as :meth:`__call__` checks the whole
+        (its shape from the file's metadata); not cached, as it is not the whole."""
+        ds = self._checked(path)
+        x = ds[:steps]
+        if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+            raise self._error(path, f"non-finite value (NaN/Inf) at step {int(np.argwhere(~np.isfinite(x))[0][0])}")
+        return x
+
     def _error(self, path: str, message: str, hint: str | None = None) -> MirrorgenError:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=path, hint=hint)
 
@@ -119,7 +128,7 @@ class DemoReader:
         except (OSError, CancelledError):
             return None
 
-    def _load(self, path: str) -> np.ndarray:
+    def _checked(self, path: str) -> h5py.Dataset:
         ds = self.tree.get(path)
         if not isinstance(ds, h5py.Dataset):
             raise self._error(path, "needed by its sibling key but missing")
@@ -130,6 +139,10 @@ class DemoReader:
             raise self._error(path, f"has {shape[0] if shape else 0} rows but actions has {self.T}",
                               hint="lengths of a demo's keys must agree")
         check_loadable(ds, self.file, self.demo, path)
+        return ds
+
+    def _load(self, path: str) -> np.ndarray:
+        ds = self._checked(path)
         try:
             x = self._read_ahead(path)
             if x is None:
@@ -313,10 +326,13 @@ class TwinBuilder:
                 original.update(self.recentred(original, ctx.frames))
         return MirroredDemo(name, out, attrs, original, read.cache, read.tree)
 
-    def mirror_demo(self, grp: h5py.Group, name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Mirrored arrays by path, and the demo's mirrored attrs."""
-        demo = self.mirror(grp, name)
-        return demo.arrays, demo.attrs
+    def mirror_demo(self, grp: h5py.Group, name: str, *, image_steps: int | None = None
+                    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Mirrored arrays by path, and the demo's mirrored attrs. ``image_steps``: only that
+        many first steps of each image key (a dry run: every key's rule applied to real values,
+        without decompressing the demo's frames)."""
+        out, attrs, _, _ = self._mirror(grp, name, image_steps=image_steps)
+        return out, attrs
 
     def _demo_length(self, grp: h5py.Group, name: str, tree: DemoTree) -> int:
         actions = tree.datasets.get("actions")
@@ -344,7 +360,7 @@ class TwinBuilder:
         return ctx
 
     def _mirror(self, grp: h5py.Group, name: str, tree: DemoTree | None = None,
-                preread: dict[str, Future] | None = None):
+                preread: dict[str, Future] | None = None, image_steps: int | None = None):
         tree = tree or DemoTree(grp)
         read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree, preread)
         xml = dataset.model_xml(grp, file=self.file, demo=name)
@@ -354,7 +370,7 @@ class TwinBuilder:
             role = self.roles.get(path) or self.registry.require(path, file=self.file, demo=name)
             if role == "drop":
                 continue
-            x = read(path)
+            x = read.head(path, image_steps) if image_steps is not None and role == "image" else read(path)
             if x.dtype.kind == "b" and role != "unchanged":
                 raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=self.file,
                                      demo=name, key=path, hint=f"--rule {path}=unchanged if they really are flags")

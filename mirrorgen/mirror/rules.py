@@ -93,6 +93,10 @@ def _ik_last_row(ctx: DemoContext, key: str, velocity: bool) -> np.ndarray:
     return sol.qd[0] if velocity else sol.q[0]
 
 
+#: below this, numpy's flip is as fast as OpenCV's and spares importing it (inspect's dry run)
+_CV2_FLIP_BYTES = 1 << 16
+
+
 def flip_width(x: np.ndarray) -> np.ndarray:
     """``x[:, :, ::-1]`` as a new contiguous array. uint8 (T, H, W, C<=4) images go through
     OpenCV's row flip of the (T*H, W, C) rows, which gives the same bytes faster than numpy's
@@ -101,7 +105,8 @@ def flip_width(x: np.ndarray) -> np.ndarray:
     >>> flip_width(np.arange(6, dtype=np.uint8).reshape(1, 1, 6, 1))[0, 0, :, 0].tolist()
     [5, 4, 3, 2, 1, 0]
     """
-    if x.dtype == np.uint8 and x.ndim == 4 and 1 <= x.shape[3] <= 4 and x.size and x.flags.c_contiguous:
+    if (x.dtype == np.uint8 and x.ndim == 4 and 1 <= x.shape[3] <= 4 and x.nbytes >= _CV2_FLIP_BYTES
+            and x.flags.c_contiguous):
         import cv2
 
         T, H, W, C = x.shape

@@ -7,6 +7,7 @@ work) runs in the workers, not in the parent.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Iterator
 
@@ -101,7 +102,7 @@ def compressed_share(grp: h5py.Group) -> float:
     the part of the work that compression is, and that workers can share out."""
     total = filtered = 0
     for _, ds in DemoTree(grp).datasets.items():
-        n = int(np.prod(ds.shape, dtype=np.int64)) * ds.dtype.itemsize
+        n = math.prod(ds.shape) * ds.dtype.itemsize
         total += n
         if ds.id.get_create_plist().get_nfilters():
             filtered += n

@@ -1,0 +1,60 @@
+"""Where a dataset's bytes are in its file, for reading and writing them without HDF5.
+
+h5py holds the GIL through every HDF5 call; ``os.preadv`` and ``os.pwritev`` release it. An
+HDF5 dataset with contiguous storage in the file itself is its array's bytes at one offset
+(``H5Dget_offset``), and in a file opened with HDF5's default (sec2) driver and no user block
+that offset is a byte offset of the file on disk. :mod:`mirrorgen.io.prefetch` reads such
+datasets ahead on a thread, :mod:`mirrorgen.io.write_behind` writes them behind on one.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import h5py
+import numpy as np
+
+__all__ = ["addresses_are_offsets", "contiguous_plist", "raw_span"]
+
+
+def addresses_are_offsets(f: h5py.File) -> bool:
+    """Whether HDF5 addresses in ``f`` are byte offsets in its file on disk (and this system
+    has the positioned vector I/O calls)."""
+    try:
+        return (f.id.get_access_plist().get_driver() == h5py.h5fd.SEC2
+                and f.id.get_create_plist().get_userblock() == 0
+                and hasattr(os, "preadv") and hasattr(os, "pwritev"))
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def raw_span(ds: h5py.Dataset) -> tuple[int, tuple[int, ...], np.dtype] | None:
+    """(file offset, shape, dtype) of a dataset stored as its array's bytes, or None.
+
+    HDF5 has an offset only for contiguous storage in the file itself (none for chunked,
+    compact, external or unallocated data), and a storage size equal to the array's only when
+    nothing (a filter, a fill) stands between them: three metadata calls per dataset. Only
+    numbers in the machine's byte order qualify (their bytes are the array's as stored)."""
+    dsid = ds.id
+    dtype = dsid.dtype
+    if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None:
+        return None
+    offset = dsid.get_offset()
+    if offset is None:
+        return None
+    shape = dsid.shape
+    nbytes = math.prod(shape) * dtype.itemsize
+    if not nbytes or dsid.get_storage_size() != nbytes:
+        return None
+    return int(offset), shape, dtype
+
+
+def contiguous_plist(dcpl: h5py.h5p.PropDCID) -> h5py.h5p.PropDCID:
+    """A copy of a contiguous dataset's creation properties with its space allocated when it
+    is created and never filled: its offset is known at once, and nothing but its own write
+    ever touches those bytes. Values read back are the same as with the source's allocation
+    and fill times, because every element is written."""
+    dcpl = dcpl.copy()
+    dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+    dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)
+    return dcpl
