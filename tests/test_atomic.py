@@ -22,6 +22,35 @@ def test_success_renames_into_place(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out.hdf5"]
 
 
+def test_the_writer_creates_the_temporary_fresh(tmp_path):
+    """The temporary's name is reserved, not created: opening an existing file with truncation
+    (h5py's "w") makes ext4 write the whole file back at close."""
+    import h5py
+
+    target = tmp_path / "out.hdf5"
+    with atomic_output(target) as tmp:
+        assert not tmp.exists()
+        with h5py.File(tmp, "w") as f:
+            f["x"] = [1, 2, 3]
+    with h5py.File(target, "r") as f:
+        assert f["x"][()].tolist() == [1, 2, 3]
+    assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def test_a_writer_that_writes_nothing_publishes_nothing(tmp_path):
+    target = tmp_path / "out.hdf5"
+    with pytest.raises(MirrorgenError, match="not written"):
+        with atomic_output(target):
+            pass
+    assert list(tmp_path.iterdir()) == []
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def test_failure_leaves_nothing(tmp_path):
     target = tmp_path / "out.hdf5"
     with pytest.raises(RuntimeError):

@@ -57,6 +57,7 @@ def _pid_alive(pid: int) -> bool:
 def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directory: bool = False,
                   need_bytes: int | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it to ``target``.
+    The writer creates the file at that path (it does not exist yet; see :func:`_fresh_name`).
 
     On any exception (including KeyboardInterrupt) the temporary is removed and the target
     is untouched. ``directory=True`` makes the temporary a directory (zarr stores).
@@ -80,9 +81,7 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
     if directory:
         tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     else:
-        fd, name = tempfile.mkstemp(prefix=prefix, dir=parent)
-        os.close(fd)
-        tmp = Path(name)
+        tmp = _fresh_name(prefix, parent)
     try:
         try:
             yield tmp
@@ -92,6 +91,8 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
                                      hint="free some space or write somewhere else") from None
             raise
         if not directory:
+            if not tmp.exists():
+                raise MirrorgenError("the output was not written (the writer created no file)", file=str(target))
             os.chmod(tmp, 0o666 & ~current_umask())
         _publish(tmp, target, overwrite=overwrite, directory=directory)
     except BaseException:
@@ -100,6 +101,21 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
         else:
             _remove(tmp)
         raise
+
+
+def _fresh_name(prefix: str, parent: Path) -> Path:
+    """A unique temporary's name beside the target, left for the writer to create.
+
+    ``mkstemp`` picks the name (and proves it free); the empty file is removed again because
+    opening an existing file with truncation, as ``h5py.File(..., "w")`` does, makes ext4
+    write the whole file back when it is closed (its ``auto_da_alloc`` safeguard for
+    truncate-and-rewrite): 80-130 ms of a 0.34 GB output's ``close``, measured, where a file
+    created fresh closes at once. The name carries this process's ID, and stale temporaries
+    are only cleaned for dead processes, so nothing else takes it meanwhile."""
+    fd, name = tempfile.mkstemp(prefix=prefix, dir=parent)
+    os.close(fd)
+    os.unlink(name)
+    return Path(name)
 
 
 def _remove_settled(path: Path, tries: int = 20, pause: float = 0.05) -> None:
