@@ -260,10 +260,11 @@ def create_like(dst: h5py.Group, key: str, src: h5py.Dataset, arr: np.ndarray,
     if (space.shape != arr.shape or arr.dtype != src.dtype or layout not in _PLAIN_LAYOUTS
             or dcpl.get_external_count()):
         return dst.create_dataset(key, data=arr, **creation_kwargs(src)).id
-    if layout == h5py.h5d.CONTIGUOUS:
+    contiguous = layout == h5py.h5d.CONTIGUOUS
+    if contiguous:
         dcpl = contiguous_plist(dcpl)
     dsid = h5py.h5d.create(dst.id, key.encode(), src.id.get_type(), space, dcpl=dcpl)
-    if arr.size and not (layout == h5py.h5d.CONTIGUOUS and behind is not None and behind.write(dsid, arr)):
+    if arr.size and not (contiguous and behind is not None and behind.write(dsid, arr)):
         dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(arr))
     return dsid
 

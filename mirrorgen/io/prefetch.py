@@ -24,7 +24,7 @@ from mirrorgen.io.buffers import large_arrays
 from mirrorgen.io.hdf5 import DemoTree
 from mirrorgen.io.raw_storage import addresses_are_offsets, raw_span
 
-__all__ = ["Prefetcher", "raw_span"]
+__all__ = ["Prefetcher"]
 
 
 class Prefetcher:

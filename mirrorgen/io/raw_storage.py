@@ -28,14 +28,15 @@ def addresses_are_offsets(f: h5py.File) -> bool:
         return False
 
 
-def raw_span(ds: h5py.Dataset) -> tuple[int, tuple[int, ...], np.dtype] | None:
-    """(file offset, shape, dtype) of a dataset stored as its array's bytes, or None.
+def raw_span(ds: h5py.Dataset | h5py.h5d.DatasetID) -> tuple[int, tuple[int, ...], np.dtype] | None:
+    """(file offset, shape, dtype) of a dataset (or its low-level ID) stored as its array's
+    bytes, or None.
 
     HDF5 has an offset only for contiguous storage in the file itself (none for chunked,
     compact, external or unallocated data), and a storage size equal to the array's only when
     nothing (a filter, a fill) stands between them: three metadata calls per dataset. Only
     numbers in the machine's byte order qualify (their bytes are the array's as stored)."""
-    dsid = ds.id
+    dsid = ds if isinstance(ds, h5py.h5d.DatasetID) else ds.id
     dtype = dsid.dtype
     if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None:
         return None

@@ -26,7 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import h5py
 import numpy as np
 
-from mirrorgen.io.raw_storage import addresses_are_offsets
+from mirrorgen.io.raw_storage import addresses_are_offsets, raw_span
 
 __all__ = ["WriteBehind"]
 
@@ -58,12 +58,12 @@ class WriteBehind:
         """Queue ``arr`` (the dataset's whole value, its dtype and shape) to be written into
         ``dsid``'s storage at the next :meth:`commit`; False when it cannot be (the caller
         writes it through HDF5)."""
-        if not self.enabled or not arr.size or arr.dtype.kind not in "fiu" or not arr.dtype.isnative:
+        if not self.enabled:
             return False
-        offset = dsid.get_offset()
-        if offset is None or dsid.get_storage_size() != arr.nbytes:
+        span = raw_span(dsid)  # numbers in the machine's order, contiguous, allocated whole
+        if span is None or span[1:] != (arr.shape, arr.dtype):
             return False
-        self._batch.append((int(offset), np.ascontiguousarray(arr)))
+        self._batch.append((span[0], np.ascontiguousarray(arr)))
         return True
 
     def commit(self) -> None:

@@ -108,11 +108,7 @@ class DemoReader:
     def head(self, path: str, steps: int) -> np.ndarray:
         """The first ``steps`` rows of ``path``, checked as :meth:`__call__` checks the whole
         (its shape from the file's metadata); not cached, as it is not the whole."""
-        ds = self._checked(path)
-        x = ds[:steps]
-        if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
-            raise self._error(path, f"non-finite value (NaN/Inf) at step {int(np.argwhere(~np.isfinite(x))[0][0])}")
-        return x
+        return self._finite(path, self._checked(path)[:steps])
 
     def _error(self, path: str, message: str, hint: str | None = None) -> MirrorgenError:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=path, hint=hint)
@@ -149,6 +145,9 @@ class DemoReader:
                 x = read_whole(ds)
         except MemoryError:
             raise self._error(path, f"too large to load ({ds.size * ds.dtype.itemsize / 2**30:.1f} GiB)") from None
+        return self._finite(path, x)
+
+    def _finite(self, path: str, x: np.ndarray) -> np.ndarray:
         if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
             step = int(np.argwhere(~np.isfinite(x))[0][0])
             raise self._error(path, f"non-finite value (NaN/Inf) at step {step}")
