@@ -53,8 +53,10 @@ def tree_rss_kb(pid: int) -> int:
 
 
 def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> dict:
-    """``{"seconds", "cpu_seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout", "stderr"}``; raises on
-    failure. ``cpu_seconds`` is user + system time of the process and the children it waited for."""
+    """``{"seconds", "seconds_with_launcher", "cpu_seconds", "maxrss_mb", "tree_rss_mb", "returncode", "stdout",
+    "stderr"}``; raises on failure. ``seconds`` is the command's wall time as the launcher saw it
+    (``seconds_with_launcher`` adds the launcher's start-up, about 50 ms here); ``cpu_seconds`` is
+    user + system time of the process and the children it waited for."""
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
             tempfile.NamedTemporaryFile("r", suffix=".rusage") as ru:
         t0 = time.perf_counter()
@@ -70,8 +72,9 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
         th = threading.Thread(target=sample, daemon=True)
         th.start()
         _, status, usage = os.wait4(p.pid, 0)
-        seconds = time.perf_counter() - t0
-        maxrss_kb = int(ru.read().strip() or 0)
+        outer = time.perf_counter() - t0
+        maxrss, seconds = (ru.read().split() + ["0", repr(outer)])[:2]
+        maxrss_kb, seconds = int(maxrss), float(seconds)
         done.set()
         th.join()
         p.returncode = os.waitstatus_to_exitcode(status)
@@ -80,14 +83,18 @@ def run(cmd: list[str], *, env: dict | None = None, cwd: str | None = None) -> d
         stdout, stderr = out.read().decode(errors="replace"), err.read().decode(errors="replace")
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {p.returncode}:\n{stderr[-2000:]}")
-    return {"seconds": seconds, "cpu_seconds": usage.ru_utime + usage.ru_stime, "maxrss_mb": maxrss_kb / 1024,
-            "tree_rss_mb": peak[0] / 1024, "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
+    return {"seconds": seconds, "seconds_with_launcher": outer, "cpu_seconds": usage.ru_utime + usage.ru_stime,
+            "maxrss_mb": maxrss_kb / 1024, "tree_rss_mb": peak[0] / 1024, "returncode": p.returncode, "stdout": stdout, "stderr": stderr}
 
 
 def _launch(argv: list[str]) -> int:
-    """``python -m bench.measure RUSAGE_FILE CMD...``: run CMD, write its peak RSS (KiB)."""
+    """``python -m bench.measure RUSAGE_FILE CMD...``: run CMD, write its peak RSS (KiB) and its
+    wall time (seconds, from just before the fork to its exit: the launcher's own start-up is
+    not the command's)."""
+    t0 = time.perf_counter()
     rc = subprocess.call(argv[1:])
-    Path(argv[0]).write_text(str(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss))
+    seconds = time.perf_counter() - t0
+    Path(argv[0]).write_text(f"{resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss} {seconds!r}")
     return rc
 
 

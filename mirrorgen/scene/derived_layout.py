@@ -85,8 +85,10 @@ class _Frame:
     quat_in_top: np.ndarray
 
     def fields(self, prefix: str = "") -> dict[str, Any]:
-        on_origin = not np.any(np.abs(self.pos_in_top) > 1e-12)
-        identity = np.allclose(np.abs(self.quat_in_top), [0, 0, 0, 1], atol=1e-12)
+        # plain floats: this runs for every candidate, and numpy's per-call cost is 20x these sums
+        on_origin = all(abs(v) <= 1e-12 for v in self.pos_in_top.tolist())
+        identity = all(abs(abs(v) - w) <= 1e-12 + 1e-5 * w  # np.allclose(|q|, [0, 0, 0, 1], atol=1e-12)
+                       for v, w in zip(self.quat_in_top.tolist(), (0.0, 0.0, 0.0, 1.0)))
         out = {f"{prefix}body" if prefix else "body": self.top,
                f"{prefix}frame": {"type": self.type, "name": self.name}}
         if self.type != "body" or not (on_origin and identity):
@@ -126,10 +128,10 @@ def _frames(scene: SceneModel) -> list[_Frame]:
         b = int(m.site_bodyid[s])
         if b != 0 and b not in robot and mj_name(m, _S, s):
             out.append(("site", mj_name(m, _S, s), s, b))
+    placeholders = np.all(np.abs(m.geom_size - PLACEHOLDER) <= 1e-12, axis=1)
     for g in range(m.ngeom):
         b = int(m.geom_bodyid[g])
-        placeholder = np.allclose(m.geom_size[g], PLACEHOLDER, rtol=0, atol=1e-12)
-        if b != 0 and b not in robot and mj_name(m, _G, g) and not placeholder:
+        if b != 0 and b not in robot and mj_name(m, _G, g) and not placeholders[g]:
             out.append(("geom", mj_name(m, _G, g), g, b))
     return [_Frame(t, n, i, mj_name(m, _B, _top_of(m, b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
             for t, n, i, b in out]
@@ -146,36 +148,42 @@ def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneMod
     """Forward kinematics of every state; frame poses gathered per type."""
     d = mujoco.MjData(model)
     T, N = len(states), len(frames)
-    groups = {t: ([k for k, f in enumerate(frames) if f.type == t], [f.idx for f in frames if f.type == t])
-              for t in ("body", "site", "geom")}
-    pos, rot = np.empty((T, N, 3)), np.empty((T, N, 3, 3))
-    xquat = np.full((T, N, 4), np.nan)
     sid, hid = _ids(model, scene.grip_site, _S), _ids(model, HAND_BODY, _B)
-    eef, hand, site = np.empty((T, 3)), np.empty((T, 3, 3)), np.empty((T, 3, 3))
-    jq = np.empty((T, len(joints)))
     adr = [int(model.jnt_qposadr[j]) for j in joints]
+    # the whole state of each step is copied out and the frames gathered once afterwards: a few
+    # copies per step instead of a dozen fancy-indexed assignments
+    sources = {"body": (d.xpos, d.xmat), "site": (d.site_xpos, d.site_xmat), "geom": (d.geom_xpos, d.geom_xmat)}
+    raw = {t: (np.empty((T,) + xp.shape), np.empty((T,) + xm.shape)) for t, (xp, xm) in sources.items()}
+    xq, jq = np.empty((T, model.nbody, 4)), np.empty((T, len(joints)))
     for t, row in enumerate(states):
         d.qpos[:] = row[1:1 + model.nq]
         mujoco.mj_kinematics(model, d)
-        for typ, xp, xm in (("body", d.xpos, d.xmat), ("site", d.site_xpos, d.site_xmat),
-                            ("geom", d.geom_xpos, d.geom_xmat)):
-            k, i = groups[typ]
-            pos[t, k], rot[t, k] = xp[i], xm[i].reshape(-1, 3, 3)
-        k, i = groups["body"]
-        xquat[t, k] = d.xquat[i][:, [1, 2, 3, 0]]
-        eef[t], hand[t], site[t] = d.site_xpos[sid], d.xmat[hid].reshape(3, 3), d.site_xmat[sid].reshape(3, 3)
+        for typ, (xp, xm) in sources.items():
+            raw[typ][0][t], raw[typ][1][t] = xp, xm
+        xq[t] = d.xquat
         jq[t] = d.qpos[adr]
-    return _Kinematics(pos, rot, xquat, eef, hand, site, jq)
+    pos, rot = np.empty((T, N, 3)), np.empty((T, N, 3, 3))
+    xquat = np.full((T, N, 4), np.nan)
+    for typ in sources:
+        k = [n for n, f in enumerate(frames) if f.type == typ]
+        i = [f.idx for f in frames if f.type == typ]
+        pos[:, k], rot[:, k] = raw[typ][0][:, i], raw[typ][1][:, i].reshape(T, len(i), 3, 3)
+        if typ == "body":
+            xquat[:, k] = xq[:, i][..., [1, 2, 3, 0]]
+    xp, xm = raw["site"][0], raw["site"][1]
+    return _Kinematics(pos, rot, xquat, xp[:, sid].copy(), raw["body"][1][:, hid].reshape(T, 3, 3),
+                       xm[:, sid].reshape(T, 3, 3), jq)
 
 
 def _place_frames(frames: list[_Frame], kin: _Kinematics) -> None:
     """Each frame's constant pose in its top-level body (read at the first state)."""
     index = {f.name: k for k, f in enumerate(frames) if f.type == "body"}
-    for f in frames:
-        k, kt = frames.index(f), index[f.top]
-        r_top = kin.rot[0, kt]
-        f.pos_in_top = np.round(r_top.T @ (kin.pos[0, k] - kin.pos[0, kt]), 12)
-        f.quat_in_top = np.round(matrix_to_quat_xyzw(r_top.T @ kin.rot[0, k]), 12)
+    tops = [index[f.top] for f in frames]
+    r_top = np.swapaxes(kin.rot[0, tops], -1, -2)
+    pos = np.round(np.einsum("nij,nj->ni", r_top, kin.pos[0] - kin.pos[0, tops]), 12)
+    quat = np.round(matrix_to_quat_xyzw(r_top @ kin.rot[0]), 12)
+    for f, p, q in zip(frames, pos, quat):
+        f.pos_in_top, f.quat_in_top = p, q
 
 
 def _canonical(q: np.ndarray) -> np.ndarray:
@@ -192,6 +200,11 @@ def _scene_joints(scene: SceneModel) -> list[int]:
 
 def _pose_candidates(frames, k0: _Kinematics, k1: _Kinematics) -> list[Candidate]:
     """World and eef-frame positions and quaternions of every frame."""
+    # One conversion per demo for all frames (the per-call overhead of numpy dominates
+    # at these sizes).
+    qc = [_canonical(matrix_to_quat_xyzw(kk.rot)) for kk in (k0, k1)]
+    rel = [np.einsum("tji,tnj->tni", kk.hand_rot, kk.pos - kk.eef_pos[:, None]) for kk in (k0, k1)]
+    rq = [_canonical(matrix_to_quat_xyzw(np.einsum("tji,tnjk->tnik", kk.hand_rot, kk.rot))) for kk in (k0, k1)]
     out = []
     for k, f in enumerate(frames):
         what = f"{f.type} {f.name}"
@@ -201,17 +214,13 @@ def _pose_candidates(frames, k0: _Kinematics, k1: _Kinematics) -> list[Candidate
         if f.type == "body":
             out.append(Candidate(f"world_quat (xquat) of {what}", k0.xquat[:, k], k1.xquat[:, k],
                                  {**base, "kind": "world_quat", "name": f"{f.name}_quat"}))
-        qc = [_canonical(matrix_to_quat_xyzw(kk.rot[:, k])) for kk in (k0, k1)]
-        out.append(Candidate(f"world_quat (w >= 0) of {what}", qc[0], qc[1],
+        out.append(Candidate(f"world_quat (w >= 0) of {what}", qc[0][:, k], qc[1][:, k],
                              {**base, "kind": "world_quat", "name": f"{f.name}_quat", "precision": "float32"},
                              signless=True))
-        rel = [np.einsum("tji,tj->ti", kk.hand_rot, kk.pos[:, k] - kk.eef_pos) for kk in (k0, k1)]
-        out.append(Candidate(f"eef_frame_position of {what}", rel[0], rel[1],
+        out.append(Candidate(f"eef_frame_position of {what}", rel[0][:, k], rel[1][:, k],
                              {**base, "kind": "eef_frame_position", "name": f"{f.name}_to_robot0_eef_pos",
                               "precision": "float32"}))
-        rq = [_canonical(matrix_to_quat_xyzw(np.einsum("tji,tjk->tik", kk.hand_rot, kk.rot[:, k])))
-              for kk in (k0, k1)]
-        out.append(Candidate(f"eef_frame_quat of {what}", rq[0], rq[1],
+        out.append(Candidate(f"eef_frame_quat of {what}", rq[0][:, k], rq[1][:, k],
                              {**base, "kind": "eef_frame_quat", "name": f"{f.name}_to_robot0_eef_quat",
                               "precision": "float32"}, signless=True))
     return out
