@@ -62,8 +62,11 @@ REPO = Path(__file__).resolve().parent.parent
 WHEEL = REPO.parent / "shared" / "vendor" / "robomimic-0.3.0-py3-none-any.whl"
 #: torch pinned exactly: the CPU wheel on this machine's disk (a range would fetch a CUDA build).
 #: robomimic's obs_utils imports torch; the playback script imports imageio, and matplotlib
-#: through robomimic.utils.vis_utils. Everything else comes from the main venv.
-PLAYBACK_REQS = ["torch==2.13.0", "imageio==2.38.2", "matplotlib==3.11.2"]
+#: through robomimic.utils.vis_utils; MimicGen's prepare_src_dataset imports gdown and
+#: huggingface_hub (through
+#: mimicgen.utils.file_utils). Everything else comes from the main venv.
+PLAYBACK_REQS = ["torch==2.13.0", "imageio==2.38.2", "matplotlib==3.11.2", "gdown==7.0.0",
+                 "huggingface_hub==2.8.0"]
 #: what must come from the main venv (the builds mirrorgen recorded and replayed with)
 LAYERED = ("robosuite", "mujoco", "numpy", "h5py")
 _PROBE = """

@@ -100,9 +100,11 @@ class DemoReader:
         self.preread = preread or {}  # path -> Future of its array, read ahead (mirrorgen.io.prefetch)
         self.cache: dict[str, np.ndarray] = {}
 
-    def __call__(self, path: str) -> np.ndarray:
+    def __call__(self, path: str, *, per_step: bool = True) -> np.ndarray:
+        """``path`` read whole; ``per_step=False``: a value of the whole demo, whose rows need
+        not be the demo's steps."""
         if path not in self.cache:
-            self.cache[path] = self._load(path)
+            self.cache[path] = self._load(path, per_step)
         return self.cache[path]
 
     def head(self, path: str, steps: int) -> np.ndarray:
@@ -124,21 +126,21 @@ class DemoReader:
         except (OSError, CancelledError):
             return None
 
-    def _checked(self, path: str) -> h5py.Dataset:
+    def _checked(self, path: str, per_step: bool = True) -> h5py.Dataset:
         ds = self.tree.get(path)
         if not isinstance(ds, h5py.Dataset):
             raise self._error(path, "needed by its sibling key but missing")
         dtype, shape = ds.id.dtype, ds.id.shape  # the low-level ID's: h5py's properties cost more
         if dtype.kind not in "fiub":
             raise self._error(path, f"unsupported dtype {dtype} (expected numbers)")
-        if not shape or shape[0] != self.T:
+        if per_step and (not shape or shape[0] != self.T):
             raise self._error(path, f"has {shape[0] if shape else 0} rows but actions has {self.T}",
                               hint="lengths of a demo's keys must agree")
         check_loadable(ds, self.file, self.demo, path)
         return ds
 
-    def _load(self, path: str) -> np.ndarray:
-        ds = self._checked(path)
+    def _load(self, path: str, per_step: bool = True) -> np.ndarray:
+        ds = self._checked(path, per_step)
         try:
             x = self._read_ahead(path)
             if x is None:
@@ -369,7 +371,8 @@ class TwinBuilder:
             role = self.roles.get(path) or self.registry.require(path, file=self.file, demo=name)
             if role == "drop":
                 continue
-            x = read.head(path, image_steps) if image_steps is not None and role == "image" else read(path)
+            x = (read.head(path, image_steps) if image_steps is not None and role == "image"
+                 else read(path, per_step=ROLES[role].per_step))
             if x.dtype.kind == "b" and role != "unchanged":
                 raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=self.file,
                                      demo=name, key=path, hint=f"--rule {path}=unchanged if they really are flags")

@@ -58,10 +58,37 @@ def shipped_layout(env_name: str) -> ObjectLayout | None:
         return None
 
 
-def _candidates(grp: h5py.Group, xml: str, frames, ctx):
-    scene = frames.scene
-    twin_model = kinematic_model(mirror_model_xml(xml, scene, frames.plane))
-    return scene_candidates(scene, twin_model, ctx.states, ctx.mirrored_states())
+class _Candidates:
+    """The scene's candidates for the first demo, as of its states and (computed when a key
+    needs them) one physics step before them (:func:`scene_candidates`)."""
+
+    def __init__(self, xml: str, frames, ctx):
+        self.scene, self.ctx = frames.scene, ctx
+        self.twin_model = kinematic_model(mirror_model_xml(xml, frames.scene, frames.plane))
+        self._by_timing: dict[bool, list] = {}
+
+    def __call__(self, substep_before: bool = False) -> list:
+        if substep_before not in self._by_timing:
+            self._by_timing[substep_before] = scene_candidates(self.scene, self.twin_model, self.ctx.states,
+                                                               self.ctx.mirrored_states(), substep_before=substep_before)
+        return self._by_timing[substep_before]
+
+
+#: the layout source's note for observations one physics step behind their states
+SUBSTEP_NOTE = "observations one physics step before their states (robosuite's env.step, as MimicGen writes them)"
+
+
+def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple[ObjectLayout, list]:
+    """The layout of ``key`` and the candidates it was matched with: the states' own
+    quantities, else the quantities one physics step before them (:func:`scene_candidates`)."""
+    try:
+        return derive_layout(key, x, cands(), env_name), cands()
+    except MirrorgenError as exact:
+        try:
+            layout = derive_layout(key, x, cands(substep_before=True), env_name)
+        except MirrorgenError:
+            raise exact from None
+        return dataclasses.replace(layout, source=f"{layout.source}; {SUBSTEP_NOTE}"), cands(substep_before=True)
 
 
 def _check_twin(key: str, layout: ObjectLayout, mirrored: np.ndarray, cands) -> None:
@@ -120,14 +147,14 @@ def resolve_layouts(builder, f: h5py.File, context) -> dict[str, ObjectLayout]:
     read = DemoReader(grp, builder.file, name, int(grp["actions"].shape[0]))
     xml = dataset.model_xml(grp, file=builder.file, demo=name)
     ctx = context(grp, name, xml, read)
-    cands = _candidates(grp, xml, ctx.frames, ctx)
+    cands = _Candidates(xml, ctx.frames, ctx)
     for key in keys:
         if key not in grp:
             continue
         x = read(key).astype(np.float64)
         try:
-            layout = derive_layout(key, x, cands, env_name)
-            _check_twin(key, layout, mirror_with_layout(x, ctx, key, layout), cands)
+            layout, matched = _derive(key, x, cands, env_name)
+            _check_twin(key, layout, mirror_with_layout(x, ctx, key, layout), matched)
             shipped = shipped_layout(env_name) if key == OBJECT_KEY else None
             if shipped is not None:
                 _check_table(key, layout, shipped, mirror_with_layout(x, ctx, key, layout),

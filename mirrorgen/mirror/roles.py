@@ -22,11 +22,13 @@ from mirrorgen.mirror import rules
 @dataclass(frozen=True)
 class Role:
     """A role: its name, what its rule does (shown by ``mirrorgen inspect`` and in error
-    messages), and the rule, ``rule(x, ctx, key) -> mirrored x`` (:mod:`mirrorgen.mirror.rules`)."""
+    messages), and the rule, ``rule(x, ctx, key) -> mirrored x`` (:mod:`mirrorgen.mirror.rules`).
+    ``per_step``: the key has one row per step of the demo (checked against ``actions``)."""
 
     name: str
     description: str
     rule: Callable[[np.ndarray, Any, str], np.ndarray]
+    per_step: bool = True
 
 
 def _table(*roles: Role) -> dict[str, Role]:
@@ -77,6 +79,8 @@ ROLES: dict[str, Role] = _table(
          rules.rule_recentred_action),
     Role("unchanged", "copied as is (rewards, dones, gripper actions, task signals): mirror-invariant",
          rules.rule_unchanged),
+    Role("per_demo", "a value of the whole demo, any length (MimicGen's src_demo_inds): copied as is",
+         rules.rule_unchanged, per_step=False),
 )
 
 #: (pattern, role), first match wins. Patterns are fnmatch globs on the path in a demo group.
@@ -106,6 +110,10 @@ DEFAULT_RULES: tuple[tuple[str, str], ...] = (
     ("datagen_info/object_poses/*", "object_pose"),
     ("datagen_info/gripper_action", "unchanged"),
     ("datagen_info/subtask_term_signals/*", "unchanged"),
+    # MimicGen's generated demos: which source demos (by index in the source file) each was
+    # made from, and per step which one; the twin's sources are the twins of those, in order
+    ("src_demo_inds", "per_demo"),
+    ("src_demo_labels", "unchanged"),
 )
 
 

@@ -159,16 +159,26 @@ def rule_object_pose(x, ctx, key):
 
 
 def _match_object(ctx: DemoContext, key: str, pos0: np.ndarray) -> str:
-    """The free object whose start position (from states[0]) is this pose's start position."""
+    """The body whose start position is this pose's start position: a free object (its
+    position in ``states[0]``) or a fixed body of the scene (MimicGen's Square reads the pose of
+    the peg, ``peg1``, a body without joints)."""
     if ctx.states is None:
         raise ctx.error(key, "object poses need the demo's states to identify the object")
+    scene = ctx.frames.scene
+    starts = [(o.body, ctx.states[0, 1 + o.qpos_adr: 4 + o.qpos_adr]) for o in scene.free_objects]
+    starts += [(b.body, b.pos) for b in scene.fixed_bodies]
+    starts += [(name, scene.model.body(name).pos) for name in scene.symmetric_bodies
+               if int(scene.model.body(name).parentid[0]) == 0]  # top level: its pos is in the world
     best, dist = None, np.inf
-    for o in ctx.frames.scene.free_objects:
-        dd = float(np.linalg.norm(ctx.states[0, 1 + o.qpos_adr: 4 + o.qpos_adr] - pos0))
+    for body, start in starts:
+        dd = float(np.linalg.norm(np.asarray(start, float) - pos0))
         if dd < dist:
-            best, dist = o.body, dd
+            best, dist = body, dd
     if best is None or dist > 0.01:
-        raise ctx.error(key, f"no free object starts at {np.round(pos0, 4).tolist()} (closest {dist * 1000:.1f} mm)",
+        raise ctx.error(key, f"no free object or fixed body starts at {np.round(pos0, 4).tolist()} "
+                        f"(closest {dist * 1000:.1f} mm)", hint="pass --rule KEY=ROLE or --drop KEY")
+    if best not in ctx.object_normals:
+        raise ctx.error(key, f"the pose is of body {best!r}, which has no mirror symmetry",
                         hint="pass --rule KEY=ROLE or --drop KEY")
     return best
 

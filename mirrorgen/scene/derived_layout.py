@@ -144,9 +144,13 @@ def _ids(model, name: str, obj) -> int:
     return i
 
 
-def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneModel, joints) -> _Kinematics:
-    """Forward kinematics of every state; frame poses gathered per type."""
+def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneModel, joints,
+                substep_before: bool = False) -> _Kinematics:
+    """Forward kinematics of every state; frame poses gathered per type. ``substep_before``: of
+    each state moved back by one physics step, ``qpos - dt qvel`` (``mj_integratePos`` with
+    ``-timestep``, the exact inverse of the last position update of ``mj_step``)."""
     d = mujoco.MjData(model)
+    nq, nv, dt = model.nq, model.nv, float(model.opt.timestep)
     T, N = len(states), len(frames)
     sid, hid = _ids(model, scene.grip_site, _S), _ids(model, HAND_BODY, _B)
     adr = [int(model.jnt_qposadr[j]) for j in joints]
@@ -156,7 +160,9 @@ def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneMod
     raw = {t: (np.empty((T,) + xp.shape), np.empty((T,) + xm.shape)) for t, (xp, xm) in sources.items()}
     xq, jq = np.empty((T, model.nbody, 4)), np.empty((T, len(joints)))
     for t, row in enumerate(states):
-        d.qpos[:] = row[1:1 + model.nq]
+        d.qpos[:] = row[1:1 + nq]
+        if substep_before:
+            mujoco.mj_integratePos(model, d.qpos, row[1 + nq:1 + nq + nv], -dt)
         mujoco.mj_kinematics(model, d)
         for typ, (xp, xm) in sources.items():
             raw[typ][0][t], raw[typ][1][t] = xp, xm
@@ -307,13 +313,21 @@ def _joint_candidates(scene: SceneModel, joints, k0: _Kinematics, k1: _Kinematic
     return out
 
 
-def scene_candidates(scene: SceneModel, twin_model, states: np.ndarray, twin_states: np.ndarray) -> list[Candidate]:
+def scene_candidates(scene: SceneModel, twin_model, states: np.ndarray, twin_states: np.ndarray, *,
+                     substep_before: bool = False) -> list[Candidate]:
     """Every candidate quantity of the scene over one demo, with its value in the twin
-    (``twin_model``: the compiled mirrored ``model_file``; ``twin_states``: the mirrored states)."""
+    (``twin_model``: the compiled mirrored ``model_file``; ``twin_states``: the mirrored states).
+
+    ``substep_before``: the quantities one physics step before each state. robosuite computes
+    the observations ``env.step`` returns from the positions MuJoCo's last ``mj_step`` started
+    from (``mj_step`` runs the kinematics, then integrates), so files that store those
+    observations beside the state after the step (MimicGen's ``generate_dataset``) hold
+    observations one physics step (``timestep``) behind their states; robomimic's
+    ``dataset_states_to_obs`` recomputes them from the states (``substep_before=False``)."""
     frames = _frames(scene)
     joints = _scene_joints(scene)
-    k0 = _kinematics(scene.model, states, frames, scene, joints)
-    k1 = _kinematics(twin_model, twin_states, frames, scene, joints)
+    k0 = _kinematics(scene.model, states, frames, scene, joints, substep_before)
+    k1 = _kinematics(twin_model, twin_states, frames, scene, joints, substep_before)
     _place_frames(frames, k0)
     return (_pose_candidates(frames, k0, k1) + _relative_candidates(frames, k0, k1, scene.grip_site)
             + _point_candidates(frames, k0, k1) + _joint_candidates(scene, joints, k0, k1))
