@@ -212,6 +212,13 @@ def test_mimicgen_generates_from_a_twin_and_its_output_mirrors(prepared, tmp_pat
             for key, err in twin_dev.items():
                 assert err <= src_dev[key] + POSE_TOL, (d, key, err, src_dev[key])
                 worst = max(worst, err - src_dev[key])
+    # validate's static check takes the observations' timing from the file (1 physics step behind)
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", str(mirrored), "--source", str(generated),
+                        "--json"], capture_output=True, text=True, timeout=300)
+    report = json.loads(r.stdout)
+    assert r.returncode == 0 and report["ok"], r.stdout[-3000:] + r.stderr[-2000:]
+    kin = report["checks"]["kinematics"]
+    assert kin["physics_steps_behind_states"] == 1 and kin["max_pos_mm"] < 1e-6, kin
     # 2. the generated file prepared by MimicGen: its twin's datagen_info is MimicGen's for the twin
     source = _prepare(prepared.python, generated, tmp_path / "generated_prepared.hdf5", interface)
     twin2 = tmp_path / "generated_prepared_twin.hdf5"

@@ -34,9 +34,12 @@ from mirrorgen.io import dataset
 from mirrorgen.io.content_digest import source_matches
 from mirrorgen.io.hdf5 import datasets, decode, read_provenance
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.progress import progress_bar
 from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.object_state import load_object_layout
+
+_DEFAULT_ROLES = RoleRegistry()
 
 PROVENANCE_KEYS = ("plane", "tool_normals", "joint_signs", "q_ref", "roles", "source_digest")
 GRIP_SITE = "gripper0_grip_site"
@@ -108,7 +111,10 @@ class _Kinematics:
             self._cache = {key: (m, mujoco.MjData(m), sid, bid)}  # one model at a time
         return self._cache[key]
 
-    def eef(self, xml: str, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def eef(self, xml: str, states: np.ndarray, substep_before: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Grip-site positions and hand ``xquat`` (wxyz) of each state, or with ``substep_before``
+        one physics step before it (``qpos - dt qvel``: where robosuite's ``env.step``
+        observations are computed, :func:`mirrorgen.scene.derived_layout.scene_candidates`)."""
         m, d, sid, bid = self.get(xml)
         if sid < 0 or bid < 0:
             raise MirrorgenError(f"model_file has no {GRIP_SITE if sid < 0 else HAND_BODY}", key="model_file")
@@ -119,6 +125,8 @@ class _Kinematics:
         quat = np.empty((len(states), 4))
         for t, s in enumerate(states):
             d.qpos[:] = s[1:1 + m.nq]
+            if substep_before:
+                mujoco.mj_integratePos(m, d.qpos, s[1 + m.nq:1 + m.nq + m.nv], -m.opt.timestep)
             mujoco.mj_kinematics(m, d)
             pos[t] = d.site_xpos[sid]
             quat[t] = d.xquat[bid]
@@ -133,6 +141,13 @@ def _object_quat_slices(env_name: str) -> list[tuple[str, slice]]:
     return [(c.name, c.slice) for c in layout.components if c.kind in _QUAT_KINDS and c.width == 4]
 
 
+def per_step(path: str) -> bool:
+    """Whether ``path`` has one row per step by its default role (MimicGen's ``src_demo_inds``
+    is a value of the whole demo)."""
+    role = _DEFAULT_ROLES.role_of(path)
+    return role is None or role == "drop" or ROLES[role].per_step
+
+
 def _check_rows(grp: h5py.Group, name: str, findings: Findings) -> tuple[dict[str, np.ndarray], bool]:
     """``lengths`` and ``finite``; the demo's float arrays, and whether its lengths agree."""
     T = int(grp["actions"].shape[0])
@@ -142,7 +157,7 @@ def _check_rows(grp: h5py.Group, name: str, findings: Findings) -> tuple[dict[st
     arrays: dict[str, np.ndarray] = {}
     bad_finite = None
     for path, ds in datasets(grp):
-        if bad_len is None and (ds.ndim == 0 or ds.shape[0] != T):
+        if bad_len is None and per_step(path) and (ds.ndim == 0 or ds.shape[0] != T):
             bad_len = (path, f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {T}")
         if ds.dtype.kind == "f":
             x = ds[()]
@@ -181,15 +196,27 @@ def _check_kinematics(xml: str, arrays: dict[str, np.ndarray], name: str, findin
                       kin: _Kinematics) -> None:
     """Forward kinematics of ``states`` against the eef observations, signs included."""
     states, pos_obs, quat_obs = (arrays.get(k) for k in ("states", "obs/robot0_eef_pos", "obs/robot0_eef_quat"))
+
+    def gaps(substep_before: bool):
+        pos, quat = kin.eef(xml, states, substep_before)
+        return (float(np.max(np.linalg.norm(pos - pos_obs, axis=1))) * 1000.0,
+                float(np.max(_quat_angle_deg(quat, quat_obs))),
+                np.flatnonzero(np.sum(quat * quat_obs[:, [3, 0, 1, 2]], axis=1) < 0))
+
+    def fine(g) -> bool:
+        return g[0] <= FK_POS_TOL_MM and g[1] <= FK_ROT_TOL_DEG and not g[2].size
+
     try:
-        pos, quat = kin.eef(xml, states)
+        g, behind = gaps(False), 0
+        if g[0] > 1e-3:  # not to the micrometre: observations from robosuite's env.step (MimicGen's generated files)?
+            before = gaps(True)
+            if fine(before) and before[0] < g[0]:
+                g, behind = before, 1
     except MirrorgenError as exc:
         findings.fail("kinematics", exc.message, name, exc.key)
         return
-    dpos = float(np.max(np.linalg.norm(pos - pos_obs, axis=1))) * 1000.0
-    drot = float(np.max(_quat_angle_deg(quat, quat_obs)))
-    flipped = np.flatnonzero(np.sum(quat * quat_obs[:, [3, 0, 1, 2]], axis=1) < 0)
-    if not (dpos <= FK_POS_TOL_MM and drot <= FK_ROT_TOL_DEG) or flipped.size:
+    dpos, drot, flipped = g
+    if not fine(g):
         what = (f"grip site FK is {dpos:.2f} mm from obs/robot0_eef_pos" if dpos > FK_POS_TOL_MM else
                 f"hand FK is {drot:.2f} deg from obs/robot0_eef_quat" if drot > FK_ROT_TOL_DEG else
                 f"obs/robot0_eef_quat is -q of the hand's xquat in its own state at {flipped.size} steps "
@@ -197,7 +224,8 @@ def _check_kinematics(xml: str, arrays: dict[str, np.ndarray], name: str, findin
         findings.fail("kinematics", what, name, "obs/robot0_eef_pos" if dpos > FK_POS_TOL_MM else
                       "obs/robot0_eef_quat", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=int(flipped.size))
     else:
-        findings.ok("kinematics", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=0)
+        findings.ok("kinematics", max_pos_mm=dpos, max_rot_deg=drot, sign_flips=0,
+                      physics_steps_behind_states=behind)
 
 
 def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics,
