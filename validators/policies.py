@@ -394,6 +394,16 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     """
 
     task = "NutAssemblySquare"
+    #: the range the last joint (q7) is kept in, per robot: the Panda's keeps a demo mirror-safe
+    #: (see :meth:`choose_nut_yaw`); the IIWA's (limits +-3.05, same kinematics about its base
+    #: and wrist) keeps its wrist off its stops (measured: 3 of 5 attempts succeed with it, 1 of
+    #: 4 without); the other arms' last joints turn without a nearby stop
+    wrist_safe_range = {"Panda": (-1.0, 2.55), "IIWA": (-1.0, 2.55)}
+    #: distance (m, in the table plane) from the arm's base beyond which a pointing-down gripper
+    #: cannot reach a grip point at the carry height, for arms shorter there than the Panda
+    #: (its 0.83 is a soft cost below): the Kinova3 stalls 4 cm short of a sideways grip over
+    #: peg1, at 0.75; of the nut's four yaws over peg1 it reaches only the handle pointing back
+    max_reach = {"Kinova3": 0.76}
     approach_height = 0.07
     grasp_steps = 10
     grasp_along_handle = 0.062  # m from the nut centre along its local x (handle: 0.029-0.079)
@@ -410,6 +420,16 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         self._target_nut_yaw = None
         self._grasp_flip = None
         self.reinserts = 0
+        if type(self.robot.gripper).__name__ != "PandaGripper":
+            self.grasp_object = nut   # holding(): both pads on the nut
+
+    def wrist_safe(self, q7: float) -> bool:
+        """Whether the wrist angle ``q7`` is inside :data:`wrist_safe_range` (always true for arms
+        without one)."""
+        if self.robot.name not in self.wrist_safe_range:
+            return True
+        lo, hi = self.wrist_safe_range[self.robot.name]
+        return lo < q7 < hi
 
     def choose_nut_yaw(self, nut_yaw: float) -> float:
         """Nut yaw to carry with: its sides parallel to the square peg's.
@@ -442,8 +462,9 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
             reach = float(np.linalg.norm(grip_xy - base))
             cost = abs(turn) + 8.0 * max(0.0, reach - 0.74)
             cost += 10.0 if abs(final) > math.radians(100) else 0.0
-            cost += 20.0 if not (-1.0 < q7 - turn < 2.55) else 0.0
+            cost += 20.0 if not self.wrist_safe(q7 - turn) else 0.0
             cost += 10.0 if reach > 0.83 else 0.0
+            cost += 30.0 if reach > self.max_reach.get(self.robot.name, math.inf) else 0.0
             if best_cost is None or cost < best_cost:
                 best, best_cost = target, cost
         return best
@@ -482,7 +503,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
                 q7 = self.predicted_q7(nut, 0.0)
                 here = self.eef_yaw()
                 turn = {flip: wrap(yaw + flip - here) for flip in (0.0, math.pi)}  # servo turns the short way
-                safe = [flip for flip in turn if -1.0 < q7 - turn[flip] < 2.55]
+                safe = [flip for flip in turn if self.wrist_safe(q7 - turn[flip])]
                 self._grasp_flip = min(safe, key=lambda fl: abs(turn[fl])) if safe else 0.0
             yaw = yaw + self._grasp_flip
             self._yaw = yaw
@@ -560,6 +581,8 @@ class NutAssemblyPolicy(NutAssemblySquarePolicy):
         self._target_nut_yaw = None
         self._grasp_flip = None
         self.reinserts = 0
+        if type(self.robot.gripper).__name__ != "PandaGripper":
+            self.grasp_object = nut
 
     def _act(self):
         if self.phase == "idle" and self.stage == 0:
