@@ -53,6 +53,10 @@ FIXTURE_SPECS = {
     "lift_kinova3": dict(task="Lift", n_demos=2, side="left", seed=0, robot="Kinova3"),
     "lift_ur5e": dict(task="Lift", n_demos=2, side="left", seed=0, robot="UR5e"),
     "lift_jaco": dict(task="Lift", n_demos=1, side="left", seed=0, robot="Jaco"),
+    # issue #14's MimicGen robot-transfer task: Square_D0 with the other arms (the Panda's is square_d0)
+    "square_d0_iiwa": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="IIWA"),
+    "square_d0_ur5e": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="UR5e"),
+    "square_d0_kinova3": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="Kinova3"),
     "stackthree_d1": dict(task="StackThree_D1", n_demos=2, side="any", seed=0),
     "stackthree_d0": dict(task="StackThree_D0", n_demos=2, side="any", seed=0),
     "stack_d0": dict(task="Stack_D0", n_demos=2, side="any", seed=0),
@@ -65,10 +69,10 @@ FIXTURE_SPECS = {
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
-                     "nutassembly_d0"}
+                     "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3"}
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1",
-                 "square_d0", "stack_d1", "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e",
+                 "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1", "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "lift_jaco")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
@@ -278,6 +282,24 @@ def stack_d1(request, tmp_path_factory) -> Path:
 def square_d0(request, tmp_path_factory) -> Path:
     """2 MimicGen Square_D0 demos (scripted: the square nut onto peg1), no cameras."""
     return _recording(request, tmp_path_factory, "square_d0")
+
+
+@pytest.fixture(scope="session")
+def square_d0_iiwa(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D0 demos (scripted) with the IIWA and its Robotiq 2F-140."""
+    return _recording(request, tmp_path_factory, "square_d0_iiwa")
+
+
+@pytest.fixture(scope="session")
+def square_d0_ur5e(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D0 demos (scripted) with the UR5e and its Robotiq 2F-85."""
+    return _recording(request, tmp_path_factory, "square_d0_ur5e")
+
+
+@pytest.fixture(scope="session")
+def square_d0_kinova3(request, tmp_path_factory) -> Path:
+    """2 MimicGen Square_D0 demos (scripted) with the Kinova3 and its Robotiq 2F-85."""
+    return _recording(request, tmp_path_factory, "square_d0_kinova3")
 
 
 @pytest.fixture(scope="session")

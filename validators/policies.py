@@ -404,6 +404,11 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
     #: (its 0.83 is a soft cost below): the Kinova3 stalls 4 cm short of a sideways grip over
     #: peg1, at 0.75; of the nut's four yaws over peg1 it reaches only the handle pointing back
     max_reach = {"Kinova3": 0.76}
+    #: grip points further out along the handle than :attr:`grasp_along_handle`, per robot: the
+    #: Kinova3 lowering the nut onto peg1 is at full reach (elbow straight, its elbow singularity),
+    #: where the mirrored grip pose can lie beyond its twin's reach (its lateral offsets: measured
+    #: 0.035 mm out of reach with 0.062, which mirror's layout check refuses); 8 mm closer, inside
+    grasp_along_handle_for = {"Kinova3": 0.07}
     approach_height = 0.07
     grasp_steps = 10
     grasp_along_handle = 0.062  # m from the nut centre along its local x (handle: 0.029-0.079)
@@ -420,6 +425,7 @@ class NutAssemblySquarePolicy(ScriptedPolicy, _PickMixin):
         self._target_nut_yaw = None
         self._grasp_flip = None
         self.reinserts = 0
+        self.grasp_along_handle = self.grasp_along_handle_for.get(self.robot.name, type(self).grasp_along_handle)
         if type(self.robot.gripper).__name__ != "PandaGripper":
             self.grasp_object = nut   # holding(): both pads on the nut
 
