@@ -132,13 +132,25 @@ def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
 
 
-def test_jaco_hand_is_refused_in_one_line(lift_jaco, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(lift_jaco), str(tmp_path / "t.hdf5")],
+@pytest.mark.parametrize("task", ["Lift", "Square_D0"])
+def test_jaco_hand_is_refused_in_one_line(request, task, tmp_path):
+    """The Jaco's hand is refused whatever the task: its Lift demo (scripted), and a Square_D0
+    demo of arm motion (the scripted solver does not drive its three fingers)."""
+    if task == "Lift":
+        src = request.getfixturevalue("lift_jaco")
+    else:
+        require_mimicgen()
+        from mirrorgen.validators.record import record_motion
+
+        src = tmp_path / "square_d0_jaco.hdf5"
+        record_motion(src, task, 1, steps=10, robot="Jaco")
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(src), str(tmp_path / "t.hdf5")],
                        capture_output=True, text=True, timeout=300)
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
     assert "gripper0_joint_thumb" in lines[0] and "no partner" in lines[0], lines[0]
-    ROWS["Lift", "Jaco"] = {"robot": "Jaco", "refused": lines[0].split(": ", 1)[-1]}
+    assert not (tmp_path / "t.hdf5").exists()
+    ROWS[task, "Jaco"] = {"robot": "Jaco", "refused": lines[0].split(": ", 1)[-1]}
 
 
 GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR5e": "Robotiq 2F-85",
@@ -153,7 +165,7 @@ def _row_line(task: str, robot: str, r: dict) -> str:
     if "refused" in r:
         why = "refused: the hand has no mirror symmetry (its thumb has no partner joint)"
         if task != "Lift":
-            why += ", whatever the task (not recorded)"
+            why += "; arm motion recorded (the solver does not drive its fingers)"
         return f"| {name} | {why} | - | - | - | - | - | - |"
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
@@ -171,16 +183,13 @@ def _row_line(task: str, robot: str, r: dict) -> str:
 
 
 def render_table(rows: dict[tuple[str, str], dict]) -> str:
-    """One line per task and robot; the Jaco's hand is refused whatever the task (its Lift row)."""
+    """One line per task and robot."""
     head = ("| task | robot (gripper) | twin's arm joints | twins / originals replayed | pre-contact gap, open loop | "
             "goal-consistent replay | within 2 mm and 95% | low-dim obs vs robosuite | stack |\n"
             "|---|---|---|---|---|---|---|---|---|\n")
     rows = dict(rows)
-    for task in TASKS:
-        if ("Lift", "Jaco") in rows:
-            rows.setdefault((task, "Jaco"), rows["Lift", "Jaco"])
-        for key, why in UNMEASURED.items():
-            rows.setdefault(key, {"unmeasured": why})
+    for key, why in UNMEASURED.items():
+        rows.setdefault(key, {"unmeasured": why})
     lines = [_row_line(task, robot, rows[task, robot]) for task in TASKS for robot in GRIPPERS
              if (task, robot) in rows]
     return head + "\n".join(lines) + "\n"

@@ -451,14 +451,15 @@ def _motion_actions(steps: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: int = 0,
-                  overwrite: bool = False) -> dict:
-    """Demos of arm motion without contact, for tasks without a scripted solver: they exercise
-    every observation (robot and objects) and a twin's replay before any contact. Observations
-    are extracted from the states as :func:`record_dataset` does; rewards are the env's."""
+                  overwrite: bool = False, robot: str = "Panda") -> dict:
+    """Demos of arm motion without contact, for tasks without a scripted solver (or arms it does
+    not drive): they exercise every observation (robot and objects) and a twin's replay before
+    any contact. Observations are extracted from the states as :func:`record_dataset` does;
+    rewards are the env's."""
     t_start = time.perf_counter()
     out_path = Path(out_path)
     import_robosuite()
-    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84)
+    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84, robot)
     rng = np.random.default_rng(seed)
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
