@@ -3,7 +3,7 @@
 Used in-process by tests/test_robots.py (main venv, mujoco 3) and run as a script in the
 mujoco 2.3.7 venv for the Sawyer (robosuite 1.4.1 loads its meshes only there)::
 
-    python tests/robot_checks.py --robot Sawyer --demos 2 --dir DIR    # prints one JSON row
+    python tests/robot_checks.py --robot Sawyer --demos 2 --dir DIR [--task Square_D0]   # one JSON row
 
 For each demo:
 
@@ -141,6 +141,7 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", required=True)
+    ap.add_argument("--task", default="Lift", help="Lift (cube on the left) or a task recorded on any side")
     ap.add_argument("--demos", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", type=Path, required=True)
@@ -150,9 +151,10 @@ def main() -> None:
     from mirrorgen.commands.twin import mirror_file
     from mirrorgen.validators.record import record_dataset
 
-    src, twin = a.dir / f"lift_{a.robot}.hdf5", a.dir / f"lift_{a.robot}_twin.hdf5"
-    rec = record_dataset(src, "Lift", a.demos, side="left", seed=a.seed, robot=a.robot, progress=False,
-                         overwrite=True)
+    stem = f"{a.task.lower()}_{a.robot}"
+    src, twin = a.dir / f"{stem}.hdf5", a.dir / f"{stem}_twin.hdf5"
+    rec = record_dataset(src, a.task, a.demos, side="left" if a.task == "Lift" else "any", seed=a.seed, robot=a.robot,
+                         progress=False, overwrite=True)
     t0 = time.perf_counter()
     mirror_file(src, twin, progress=False)
     mirror_seconds = time.perf_counter() - t0

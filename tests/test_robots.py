@@ -157,7 +157,9 @@ GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR
             "Kinova3": "Robotiq 2F-85", "Jaco": "Jaco three-finger"}
 TASKS = ("Lift", "Square_D0")
 #: rows no test measures, and why
-UNMEASURED = {("Square_D0", "Sawyer"): "not recorded yet (its Square_D0 in the mujoco 2.3.7 venv)"}
+UNMEASURED = {("Square_D0", "Sawyer"): "not in the suite (3.3 min in the mujoco 2.3.7 venv): measured once with "
+                                      "robot_checks.py --task Square_D0, IK exact and sensors equal, twins 0% open loop "
+                                      "(45 mm) and 0% with --servo (34 mm)"}
 
 
 def _row_line(task: str, robot: str, r: dict) -> str:
