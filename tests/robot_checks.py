@@ -10,7 +10,7 @@ For each demo:
 * the original replays open loop in its own scene (``model_file``, ``states[0]``, ``actions``),
   and the twin in the mirrored scene; success at any step, as robomimic counts it;
 * the twin's grip-site path against its own ``next_obs/robot0_eef_pos`` (the reflected path),
-  up to the first gripper-close action (the first contact with the cube);
+  up to the first gripper-close action (the first contact with the object);
 * every low-dim key of the twin against robosuite's own observation of the twin's states
   (``obs[t]`` at ``states[t]``, ``next_obs[t]`` at ``states[t + 1]``): 1e-9 for float64
   keys, 2e-6 for the float32 ``object`` components, as tests/test_sensor_exact.py.
