@@ -58,14 +58,17 @@ CASES = {
     # and pushes the nut the other way. Measured: the Kinova3's twins replay 50% open loop (3.5 mm)
     # and 100% with --servo (1.2 mm: the issue's bounds); the IIWA's 0% either way (open loop 2.2
     # mm, --servo 1.8 mm before the grasp, the nut pushed 25 mm off at the close); the UR5e's 0%
-    # open loop (17.8 mm), 50% with --servo (10.4 mm). The success bounds are those measured (a
-    # bound of 0 cannot fail: those twins do not replay, reported in docs/tasks.md, not met)
-    "square_d0_iiwa": dict(task="Square_D0", robot="IIWA", open_mm=2.5, servo_mm=2.0, open_ratio=0.0,
-                           servo_ratio=0.0),
+    # open loop (17.8 mm), 50% with --servo (10.4 mm). Where twins do not replay at all (ratio
+    # None) no success bound is asserted here; test_issue_bounds records them as not met
+    "square_d0_iiwa": dict(task="Square_D0", robot="IIWA", open_mm=2.5, servo_mm=2.0, open_ratio=None,
+                           servo_ratio=None),
     "square_d0_kinova3": dict(task="Square_D0", robot="Kinova3", open_mm=4.0, open_ratio=0.5, servo_mm=2.0),
-    "square_d0_ur5e": dict(task="Square_D0", robot="UR5e", open_mm=20.0, servo_mm=12.0, open_ratio=0.0,
+    "square_d0_ur5e": dict(task="Square_D0", robot="UR5e", open_mm=20.0, servo_mm=12.0, open_ratio=None,
                            servo_ratio=0.5),
 }
+#: cases where neither replay meets issue #14's bounds (2 mm before contact, 95% of the
+#: originals' success): test_issue_bounds fails for them, as expected, until they do
+SHORT_OF_ISSUE = {"lift_ur5e", "square_d0_iiwa", "square_d0_ur5e"}
 #: issue #14's bounds: the pre-contact gap (mm) and the twins / originals success ratio
 ISSUE_GAP_MM, ISSUE_RATIO = 2.0, 0.95
 #: the Sawyer's goal-consistent replay (measured 26 mm: its base joint is held by the contact of
@@ -94,10 +97,12 @@ def test_arm_twins_replay_and_match_robosuite(twins, fixture):
     print(f"\n{case['task']} {case['robot']}: {json.dumps(row)}")
     assert row["robot"] == case["robot"]
     _exact(row)
-    assert row["twin_success"] >= case.get("open_ratio", 0.95) * row["original_success"], row
+    if case.get("open_ratio", ISSUE_RATIO) is not None:
+        assert row["twin_success"] >= case.get("open_ratio", ISSUE_RATIO) * row["original_success"], row
     assert row["pre_contact_vs_reflected_replay_mm"] < case["open_mm"], row
     if servo:
-        assert row["servo_success"] >= case.get("servo_ratio", 0.95) * row["original_success"], row
+        if case.get("servo_ratio", ISSUE_RATIO) is not None:
+            assert row["servo_success"] >= case.get("servo_ratio", ISSUE_RATIO) * row["original_success"], row
         assert row["servo_pre_contact_vs_reflected_replay_mm"] < case["servo_mm"], row
     if row["arm_mirror"] == "ik":   # inspect says the flipped images show a mirror-image arm
         r = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src), "--json"], capture_output=True,
@@ -106,6 +111,27 @@ def test_arm_twins_replay_and_match_robosuite(twins, fixture):
         assert scene["robot"]["arm_mirror"] == "ik" and "mirror-image arm" in json.dumps(scene), scene
         with h5py.File(twin, "r") as f:
             assert json.loads(f["data"].attrs["mirrorgen"])["arm_mirror"] == "ik"
+
+
+def _meets_issue(row: dict) -> list[str]:
+    """The replays of ``row`` within issue #14's bounds (2 mm before contact, 95% success)."""
+    return [what for what, gap, ok in (("open loop", row["pre_contact_vs_reflected_replay_mm"], row["twin_success"]),
+                                       ("--servo", row.get("servo_pre_contact_vs_reflected_replay_mm"),
+                                        row.get("servo_success")))
+            if gap is not None and gap < ISSUE_GAP_MM and ok >= ISSUE_RATIO * row["original_success"]]
+
+
+@pytest.mark.parametrize("fixture", [pytest.param(f, marks=pytest.mark.xfail(
+    strict=True, reason="measured short of issue #14's bounds (docs/tasks.md)")) if f in SHORT_OF_ISSUE else f
+    for f in CASES])
+def test_issue_bounds(fixture):
+    """One of the replays meets issue #14's bounds; strict for the known shortfalls, so a fix
+    shows up as an unexpected pass."""
+    case = CASES[fixture]
+    row = ROWS.get((case["task"], case["robot"]))
+    if row is None:
+        pytest.skip("needs test_arm_twins_replay_and_match_robosuite in the same run")
+    assert _meets_issue(row), row
 
 
 def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
@@ -175,10 +201,7 @@ def _row_line(task: str, robot: str, r: dict) -> str:
     servo = "-" if r.get("servo_pre_contact_vs_reflected_replay_mm") is None else \
         f"{r['servo_pre_contact_vs_reflected_replay_mm']:.1f} mm, {r['servo_success']:.0%} replayed"
     stack = "mujoco 2.3.7 (robosuite 1.4.1)" if robot == "Sawyer" else "mujoco 3.3.7 (robosuite 1.4.1)"
-    met = [what for what, gap, ok in (("open loop", r["pre_contact_vs_reflected_replay_mm"], r["twin_success"]),
-                                      ("--servo", r.get("servo_pre_contact_vs_reflected_replay_mm"),
-                                       r.get("servo_success")))
-           if gap is not None and gap < ISSUE_GAP_MM and ok >= ISSUE_RATIO * r["original_success"]]
+    met = _meets_issue(r)
     return (f"| {name} | {joints} | {r['twin_success']:.0%} / {r['original_success']:.0%} ({r['demos']} demos) | "
             f"{r['pre_contact_vs_reflected_replay_mm']:.1f} mm | {servo} | {', '.join(met) or 'neither'} | "
             f"equal ({r['sensor_rel_err']:.3f} of the tolerance) | {stack} |")
