@@ -141,7 +141,8 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
     else:
         cam_text = f"{cam.get('camera')}: {cam.get('status')}"
     robot = scene["robot"]
-    objs = ", ".join(f"{o['body']}{' (chiral)' if o['chiral'] else ''}" for o in scene["objects"]) or "none"
+    objs = ", ".join(f"{o['body']}{' (mirror image)' if o.get('mirror_image') else ''}"
+                     for o in scene["objects"]) or "none"
     rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
             ("plane from", scene["plane"]["from"]),
             ("camera", cam_text),
@@ -154,6 +155,9 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
             ("objects", objs)]
     if scene["fixed_bodies"]:
         rows.append(("fixed bodies", ", ".join(scene["fixed_bodies"]) + " (reflected in model_file)"))
+    for i, b in enumerate(scene.get("mirror_images", [])):
+        rows.append(("mirror images" if i == 0 else "", f"{b['body']} ({b['kind']}, {b['reason']}): replaced by "
+                                                         "its mirror image in the twin's model_file"))
     for i, w in enumerate(scene["warnings"]):  # facts of the robot, not of this file (see the dry run)
         rows.append(("notes" if i == 0 else "", w))
     lines += _section("mirror plane and camera (as mirror would use them)", rows)

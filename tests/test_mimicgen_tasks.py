@@ -214,8 +214,9 @@ def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_
 
 
 def test_coffee_is_refused_in_one_line(tmp_path):
-    """Coffee_D2's lid is hinged (and its pod and machine are meshes): articulated objects are
-    not mirrored yet, so mirror refuses with one line naming the joint, and writes nothing."""
+    """Coffee_D2's machine is a free object with a hinged lid: articulated *free* objects are
+    not mirrored (hinged bodies below a fixed body are: Door), so mirror refuses with one line
+    naming the joint and the object, and writes nothing."""
     require_mimicgen()
     from click.testing import CliRunner
 
@@ -227,5 +228,5 @@ def test_coffee_is_refused_in_one_line(tmp_path):
     r = CliRunner().invoke(main, ["--no-config", "mirror", str(src), str(tmp_path / "twin.hdf5")],
                            catch_exceptions=False)
     assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "coffee_machine_lid_main_joint0" in r.stderr and "articulated" in r.stderr
+    assert "coffee_machine_lid_main_joint0" in r.stderr and "articulated free objects" in r.stderr, r.stderr
     assert not (tmp_path / "twin.hdf5").exists()

@@ -153,11 +153,14 @@ def test_toy_scene_classification():
     assert chk.max_body_pos_err < 1e-9 and chk.max_site_pos_err < 1e-9 and chk.max_site_rot_err_deg < 1e-6
 
 
-def test_chiral_object_refused_and_symmetric_scene_involution():
+def test_chiral_object_becomes_its_mirror_image_and_symmetric_scene_involution():
     sc = _toy_scene()
     rng = np.random.default_rng(0)
-    with pytest.raises(MirrorgenError, match="ell_main.*chiral"):
-        mirror_states(_random_states(sc, 3, rng), sc)
+    ell = sc.free_object("ell_main")
+    assert ell.mirror_image and not sc.free_object("box_main").mirror_image   # tests/test_mirror_image.py
+    x = _random_states(sc, 3, rng)
+    assert np.abs(mirror_states(mirror_states(x, sc), sc) - x).max() < 1e-12
+    assert object_symmetry_normals(x, sc)["ell_main"].tolist() == ell.mirror_normal.tolist()
     only_box = _OBJECTS.split('<body name="ell_main"')[0]
     sc = _toy_scene(only_box)
     x = _random_states(sc, 50, rng)
@@ -184,12 +187,12 @@ def test_mesh_object_is_reported_chiral_without_mesh_files():
 
 def test_uncovered_joint_and_bad_inputs_raise():
     objs = _OBJECTS.split('<body name="ell_main"')[0] + """
-    <body name="drawer" pos="0.2 0.2 0.9"><joint name="drawer_slide" type="slide" axis="1 0 0"/>
+    <body name="drawer" pos="0.2 0.2 0.9"><joint name="drawer_ball" type="ball"/>
       <geom type="box" size="0.05 0.05 0.02"/></body>"""
-    sc = _toy_scene(objs)
-    assert [n for n, _ in sc.uncovered] == ["drawer_slide"]
+    sc = _toy_scene(objs)   # hinge/slide joints below a fixed body are covered (tests/test_mirror_image.py)
+    assert [n for n, _ in sc.uncovered] == ["drawer_ball"]
     x = _random_states(sc, 2, np.random.default_rng(1))
-    with pytest.raises(MirrorgenError, match="drawer_slide"):
+    with pytest.raises(MirrorgenError, match="drawer_ball"):
         mirror_states(x, sc)
     sc = _toy_scene(_OBJECTS.split('<body name="ell_main"')[0])
     x = _random_states(sc, 2, np.random.default_rng(1))
@@ -221,14 +224,17 @@ def test_mirror_model_xml_reflects_fixed_bodies_only():
     xml_e = xml.replace('quat="0.9238795 0 0 0.3826834"', 'euler="0 0 0.7853982"')
     out_e = mirror_model_xml(xml_e, SceneModel.from_xml(xml_e, q_ref=TOY_QREF))
     assert "euler" not in out_e.split('name="post"')[1].split(">")[0]
-    # a chiral fixed body is refused
+    # a chiral fixed body becomes its mirror image: reflected position, orientation kept,
+    # contents reflected (its geometry: tests/test_mirror_image.py)
     chiral = xml.replace('<geom type="box" size="0.02 0.03 0.1"/>',
                          '<geom type="box" size="0.05 0.01 0.01"/><geom type="box" size="0.01 0.02 0.01" '
                          'pos="-0.04 0.03 0"/><geom type="box" size="0.01 0.01 0.01" pos="0 0 0.02"/>')
     sc_c = SceneModel.from_xml(chiral, q_ref=TOY_QREF)
-    assert sc_c.chiral_fixed_bodies == ("post",)
-    with pytest.raises(MirrorgenError, match="post"):
-        mirror_model_xml(chiral, sc_c)
+    assert sc_c.chiral_fixed_bodies == ("post",) and sc_c.fixed_body("post").mirror_image
+    out_c = mujoco.MjModel.from_xml_string(mirror_model_xml(chiral, sc_c))
+    g = mujoco.mj_name2id(out_c, mujoco.mjtObj.mjOBJ_BODY, "post")
+    np.testing.assert_allclose(out_c.body_quat[g], sc_c.fixed_body("post").quat_wxyz, atol=1e-12)
+    np.testing.assert_allclose(out_c.body_pos[g], sc_c.plane.reflect_points(sc_c.fixed_body("post").pos), atol=1e-12)
 
 
 def _assert_box_reflected(p0, r0, p1, r1, size, plane, atol=1e-9):

@@ -187,6 +187,22 @@ def _load_own_model_xml(env) -> str:
     return xml
 
 
+def demo_model_xml(env, model_xml: str) -> str:
+    """The MJCF of the episode ``env.reset()`` just began: ``model_xml`` (the env's own saved
+    one), unless the reset moved bodies in the model itself (robosuite's Door places its door
+    frame by ``model.body_pos``/``body_quat``, not by a joint). Then the episode's MJCF is saved
+    (``mj_saveLastXML`` writes the model's current values) and the sim reloaded from it at the
+    same state, so the recording runs in the model a replay of its ``model_file`` builds (as
+    :func:`_load_own_model_xml` does once per env)."""
+    xml = env.sim.model.get_xml()
+    if xml == model_xml:
+        return model_xml
+    state = env.sim.get_state().flatten()
+    load_model_xml(env, xml)
+    reset_to_state(env, state)
+    return xml
+
+
 def _camera_observables(env, cameras: Sequence[str]) -> list[str]:
     return [f"{cam}_image" for cam in cameras if f"{cam}_image" in env.observation_names]
 
@@ -465,6 +481,7 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
             for i in range(int(n_demos)):
                 np.random.seed(_attempt_seed(seed, i))
                 env.reset()
+                xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
                 actions = _motion_actions(int(steps), rng)
                 states = [env.sim.get_state().flatten()]
@@ -475,7 +492,7 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
                 states = np.array(states)
                 obs, next_obs, rewards, dones = extract_observations(env, states, ())
                 writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
-                                  rewards=rewards, dones=dones, model_file=model_xml)
+                                  rewards=rewards, dones=dones, model_file=xml)
             writer.write_train_valid_masks(val_ratio=0.5, seed=seed)
     finally:
         env.close()

@@ -213,10 +213,11 @@ def _scene_info(frames, options) -> dict[str, Any]:
                   "arm_mirror": scene.arm_mirror},
         "tool_normals": {"grip_site": np.round(frames.site_normal, 9).tolist(),
                          "hand": np.round(frames.hand_normal, 9).tolist()},
-        "objects": [{"body": o.body, "chiral": o.chiral,
+        "objects": [{"body": o.body, "chiral": o.chiral, "mirror_image": o.mirror_image,
                      "symmetry_axes": [np.round(a, 6).tolist() for a in o.symmetry_axes]}
                     for o in scene.free_objects],
         "fixed_bodies": [b.body for b in scene.fixed_bodies],
+        "mirror_images": scene.mirror_image_info(),
         "uncovered": [n for n, _ in scene.uncovered],
         "warnings": list(scene.warnings),
     }
@@ -264,10 +265,6 @@ def _scene(planner, first: h5py.Group, name: str, options, problems: _Problems, 
         problems.add(WARNING, f"{file}: --camera {check['camera']}: not in model_file, the image flip cannot "
                               "be checked against the plane (cameras: "
                               f"{', '.join(scene_info['cameras_in_model']) or 'none'})")
-    for o in scene_info["objects"]:
-        if o["chiral"]:
-            problems.add(WARNING, f"{file}: object {o['body']} has no mirror symmetry (chiral): its twin is "
-                                  "its reflection's closest proper pose")
     return scene_info
 
 

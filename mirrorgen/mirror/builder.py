@@ -299,6 +299,7 @@ class TwinBuilder:
             "rules": list(opts.rules), "dropped": list(opts.drop),
             "roles": dict(sorted(self.roles.items())),
             "chiral_objects": list(first.scene.chiral_objects),
+            "mirror_images": first.scene.mirror_image_info(),
             "centre": None if not opts.centre else {
                 "camera": opts.centre, "shift_attr": "mirrorgen_centre_shift",
                 "rule": "images rolled by the per-demo shift (initial TCP on the centre column), strip filled "
@@ -351,9 +352,11 @@ class TwinBuilder:
             normals = object_symmetry_normals(states, frames.scene, frames.plane) if states is not None else {}
         except MirrorgenError as exc:
             raise exc.at(file=self.file, demo=name, key="states") from None
-        normals = {**fixed_body_normals(frames.scene), **normals}
+        images = frames.scene.mirror_image_normals
+        normals = {**fixed_body_normals(frames.scene), **images, **normals}
         ctx = DemoContext(self.file, name, frames, self.space, states, normals, read,
-                          self.layouts.get("obs/object"), layouts=self.layouts)
+                          self.layouts.get("obs/object"), layouts=self.layouts,
+                          mirror_image_bodies=frozenset(images))
         if self.options.centre:
             ctx.centre_key, ctx.centre_shift = self.centre_shift(grp, name, xml, read)
         return ctx

@@ -126,6 +126,8 @@ class DemoContext:
     _mirrored: np.ndarray | None = field(default=None, repr=False)
     ik_stats: dict = field(default_factory=dict)   # arms mirrored by IK: worst errors (mm, deg)
     _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    #: bodies the twin's model_file holds as mirror images (SceneModel.mirror_image_normals)
+    mirror_image_bodies: frozenset = frozenset()
 
     @property
     def plane(self) -> Plane:

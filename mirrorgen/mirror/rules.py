@@ -243,7 +243,8 @@ def mirror_with_layout(x, ctx, key, layout):
                 refs[name] = ref
         return mirror_object_obs(x, layout, ctx.plane, object_normals=ctx.object_normals,
                                  eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs,
-                                 eef_site_normal=ctx.frames.site_normal)
+                                 eef_site_normal=ctx.frames.site_normal,
+                                 mirror_image_bodies=ctx.mirror_image_bodies)
     except MirrorgenError as exc:
         raise ctx.place(exc, key) from None
 

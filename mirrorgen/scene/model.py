@@ -31,11 +31,12 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import joint_mirror_signs
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
+from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.scene.gripper import GripperJoints, gripper_symmetry
 from mirrorgen.scene.reference import find_reference
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
-from mirrorgen.scene.symmetry import (Geom, axes_str, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
+from mirrorgen.scene.symmetry import (AXES, Geom, axes_str, choose_axis, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
                                       points_map, same_geom)
 
 __all__ = [
@@ -44,7 +45,9 @@ __all__ = [
     "GripperJoints",
     "FreeObject",
     "FixedBody",
+    "MovedBody",
     "SceneModel",
+    "quat_wxyz_to_rotation",
 ]
 
 #: ``init_qpos`` of robosuite 1.4.1's single-arm robot models (the reset configuration, and
@@ -114,10 +117,21 @@ class MovedBody:
     symmetry_axes: tuple[np.ndarray, ...]
     preferred_axes: tuple[np.ndarray, ...]
     chiral_reason: str | None = None
+    #: the body-frame normal ``m`` of the mirror-image rule (:mod:`mirrorgen.scene.mirror_image`):
+    #: set for chiral bodies and articulated ones, whose twin is their mirror image written into
+    #: ``model_file``; None for symmetric bodies (mirrored by their own symmetry)
+    mirror_normal: np.ndarray | None = None
+    #: with ``mirror_normal``: every body of the subtree -> its own normal ``m_B`` (body frame)
+    body_normals: dict = field(default_factory=dict)
 
     @property
     def chiral(self) -> bool:
         return not self.symmetry_axes
+
+    @property
+    def mirror_image(self) -> bool:
+        """Whether the twin's scene holds this body's mirror image (rather than the body itself)."""
+        return self.mirror_normal is not None
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -136,6 +150,11 @@ class FixedBody(MovedBody):
 
     pos: np.ndarray
     quat_wxyz: np.ndarray
+    #: hinge/slide joints inside the subtree (an articulated body, e.g. Door's hinge and latch):
+    #: reflected in ``model_file`` so that their values and velocities are unchanged
+    joints: tuple[str, ...] = ()
+    joint_qpos_adr: tuple[int, ...] = ()
+    joint_qvel_adr: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +192,7 @@ class _SceneReader:
         self.anchor_atol = 1e-4  # m: an in-plane joint axis this far off the plane is not its own mirror
         self.warnings: list[str] = []
         self.uncovered: list[tuple[str, str]] = []
+        self.articulated: dict[int, list[int]] = {}  # top-level jointless body -> hinge/slide joints below it
         self.root_name = f"{robot_prefix}base"
         self.root_id = mujoco.mj_name2id(self.model, _B, self.root_name)
         if self.root_id < 0:
@@ -209,6 +229,8 @@ class _SceneReader:
     def classify_joints(self) -> tuple[list[int], list[int], list[int]]:
         """Arm, gripper and free-object joint ids; every other joint is recorded as uncovered."""
         m, arm, grip, free = self.model, [], [], []
+        free_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)
+                     if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and self.parent[int(m.jnt_bodyid[j])] == 0}
         for j in range(m.njnt):
             name = mj_name(m, _J, j) or f"<unnamed joint {j}>"
             b = int(m.jnt_bodyid[j])
@@ -224,10 +246,16 @@ class _SceneReader:
                                                  f"({self.gripper_prefix}*)"))
             elif kind == "free" and self.parent[b] == 0:
                 free.append(j)
+            elif kind in ("hinge", "slide") and self.top_of(b) not in free_tops:
+                self.articulated.setdefault(self.top_of(b), []).append(j)
             else:
                 body = mj_name(m, _B, b) or f"<body {b}>"
-                self.uncovered.append((name, f"{kind} joint of scene body {body!r}: articulated scene objects "
-                                             "are not mirrored (only free-joint objects and fixed bodies are)"))
+                top = mj_name(m, _B, self.top_of(b)) or f"<body {self.top_of(b)}>"
+                self.uncovered.append((name, f"{kind} joint of body {body!r} inside free object {top!r}: "
+                                             "articulated free objects are not mirrored (rigid free objects and "
+                                             "hinge/slide joints below a fixed body are)" if self.top_of(b) in free_tops
+                                       else f"{kind} joint of scene body {body!r}: only hinge and slide joints "
+                                            "below a fixed body are mirrored (as its mirror image)"))
         return arm, grip, free
 
     def resolve_q_ref(self, q_ref, robot_name: str | None, arm_ids: list[int]) -> np.ndarray:
@@ -406,10 +434,27 @@ class _SceneReader:
             b = int(m.jnt_bodyid[j])
             geoms = self.geoms_of(b)
             axes, pref, why = self.axes_for(b, geoms)
+            mirror = None
+            if not axes:  # chiral: the body-frame axis nearest the mirror normal at its XML pose
+                mirror = _ro(choose_axis(AXES, self.data.xmat[b].reshape(3, 3).T @ self.plane.normal))
             out.append(FreeObject(body=mj_name(m, _B, b) or f"<body {b}>", joint=mj_name(m, _J, j) or "",
                                   body_id=b, qpos_adr=int(m.jnt_qposadr[j]), qvel_adr=int(m.jnt_dofadr[j]),
-                                  geoms=tuple(geoms), symmetry_axes=axes, preferred_axes=pref, chiral_reason=why))
+                                  geoms=tuple(geoms), symmetry_axes=axes, preferred_axes=pref, chiral_reason=why,
+                                  mirror_normal=mirror, body_normals=self.subtree_normals(b, mirror)))
         return tuple(out)
+
+    def subtree_normals(self, top: int, m_top: np.ndarray | None) -> dict[str, np.ndarray]:
+        """Each body below ``top`` with its mirror-image normal ``m_B = R_B^T m_parent`` (its
+        orientation in its parent kept, :mod:`mirrorgen.scene.mirror_image`); {} without one."""
+        if m_top is None:
+            return {}
+        m = self.model
+        normals = {top: np.asarray(m_top, dtype=np.float64)}
+        for b in range(top + 1, m.nbody):  # MuJoCo numbers a parent before its children
+            p = int(self.parent[b])
+            if p in normals:
+                normals[b] = quat_wxyz_to_rotation(m.body_quat[b]).T @ normals[p]
+        return {mj_name(m, _B, b) or f"<body {b}>": _ro(v) for b, v in normals.items()}
 
     def _in_place(self, b: int, local: list[Geom]) -> bool:
         """Whether fixed body ``b`` already maps onto itself under the mirror."""
@@ -424,23 +469,31 @@ class _SceneReader:
         """Top-level jointless bodies outside the robot: those the mirror moves, and the names
         of those symmetric in place (left alone)."""
         m = self.model
-        jointed_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)}
+        jointed_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)} - set(self.articulated)
         fixed, symmetric = [], []
         for b in range(1, m.nbody):
             if self.parent[b] != 0 or b in self.robot_ids or b in jointed_tops:
                 continue
             name = mj_name(m, _B, b)
             local = self.geoms_of(b)
-            if self._in_place(b, local):
+            joints = self.articulated.get(b, [])
+            if not joints and self._in_place(b, local):
                 symmetric.append(name or f"<body {b}>")
                 continue
             if name is None:
                 self.warnings.append(f"unnamed top-level body {b} is not mirror-symmetric in place and cannot "
                                      "be located in the XML to be reflected")
             axes, pref, why = self.axes_for(b, local)
+            mirror = None
+            if joints or not axes:  # the exact normal R^T n: the twin keeps the body's orientation
+                mirror = _ro(quat_wxyz_to_rotation(m.body_quat[b]).T @ self.plane.normal)
             fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(m.body_pos[b]),
                                    quat_wxyz=_ro(m.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
-                                   preferred_axes=pref, chiral_reason=why))
+                                   preferred_axes=pref, chiral_reason=why, mirror_normal=mirror,
+                                   body_normals=self.subtree_normals(b, mirror),
+                                   joints=tuple(mj_name(m, _J, j) or f"<joint {j}>" for j in joints),
+                                   joint_qpos_adr=tuple(int(m.jnt_qposadr[j]) for j in joints),
+                                   joint_qvel_adr=tuple(int(m.jnt_dofadr[j]) for j in joints)))
         return tuple(fixed), tuple(symmetric)
 
     def world_warnings(self) -> None:
@@ -531,6 +584,30 @@ class SceneModel:
     def chiral_fixed_bodies(self) -> tuple[str, ...]:
         return tuple(b.body for b in self.fixed_bodies if b.chiral)
 
+    @property
+    def mirror_images(self) -> tuple[MovedBody, ...]:
+        """Free objects and fixed bodies whose twin is their mirror image, written into
+        ``model_file`` (chiral and articulated ones: :mod:`mirrorgen.scene.mirror_image`)."""
+        return tuple(b for b in self.free_objects + self.fixed_bodies if b.mirror_image)
+
+    @property
+    def mirror_image_normals(self) -> dict[str, np.ndarray]:
+        """Every body inside a mirror image -> its body-frame normal ``m_B``: each of its points
+        ``y`` is written as ``C_B y`` in the twin's scene, so it lies at the reflection of itself."""
+        return {name: m for b in self.mirror_images for name, m in b.body_normals.items()}
+
+    def mirror_image_info(self) -> list[dict]:
+        """What the twin's scene replaces by its mirror image, and why (provenance, ``inspect``):
+        body, ``free object`` / ``fixed body``, the reason, the reflection's body-frame normal,
+        the joints reflected with it."""
+        out = []
+        for b in self.mirror_images:
+            joints = list(getattr(b, "joints", ()))
+            why = (f"articulated ({', '.join(joints)})" if joints else b.chiral_reason or "no mirror symmetry")
+            out.append({"body": b.body, "kind": "free object" if isinstance(b, FreeObject) else "fixed body",
+                        "reason": why, "normal": np.round(b.mirror_normal, 9).tolist(), "joints": joints})
+        return out
+
     def free_object(self, name: str) -> FreeObject:
         for o in self.free_objects:
             if name in (o.body, o.joint):
@@ -546,10 +623,10 @@ class SceneModel:
                              + ", ".join(b.body for b in self.fixed_bodies))
 
     def summary(self) -> str:
-        objs = ", ".join(f"{o.body}({'chiral' if o.chiral else 'sym ' + axes_str(o.symmetry_axes)})"
-                         for o in self.free_objects)
-        fixed = ", ".join(f"{b.body}({'chiral' if b.chiral else 'sym ' + axes_str(b.symmetry_axes)})"
-                          for b in self.fixed_bodies)
+        def kind(b: MovedBody) -> str:
+            return "mirror image" if b.mirror_image else "sym " + axes_str(b.symmetry_axes)
+        objs = ", ".join(f"{o.body}({kind(o)})" for o in self.free_objects)
+        fixed = ", ".join(f"{b.body}({kind(b)})" for b in self.fixed_bodies)
         return (f"robot {self.robot_name or '?'}: {len(self.arm_joints)} arm joints, signs "
                 f"{self.joint_signs.tolist()}, gripper {self.gripper.names if self.gripper else None}; "
                 f"free objects: {objs or '-'}; mirrored fixed bodies: {fixed or '-'}; "
@@ -670,6 +747,11 @@ def _rotation_angle_deg(r: np.ndarray) -> float:
     ``arccos((tr - 1) / 2)`` turns a rounding error of 1e-16 into 1e-6 deg."""
     skew = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
     return float(np.degrees(np.arctan2(np.linalg.norm(skew), (np.trace(r) - 1.0) / 2.0)))
+
+
+def quat_wxyz_to_rotation(q_wxyz) -> np.ndarray:
+    """A MuJoCo (wxyz) quaternion as a rotation matrix."""
+    return quat_xyzw_to_matrix(np.roll(np.asarray(q_wxyz, dtype=np.float64), -1))
 
 
 def _ro(x) -> np.ndarray:

@@ -365,9 +365,10 @@ def _reflect(v: np.ndarray, m: np.ndarray) -> np.ndarray:
 
 
 class _Normals:
-    def __init__(self, layout: ObjectLayout, normals, eef, site=None):
+    def __init__(self, layout: ObjectLayout, normals, eef, site=None, mirror_images=frozenset()):
         self.layout = layout
         self.normals = dict(normals or {})
+        self.mirror_images = frozenset(mirror_images)
         self.eef_raw = eef
         self.site_raw = site
 
@@ -407,7 +408,7 @@ class _Normals:
 
     def offset(self, comp: ObjectComponent, body: str | None, t) -> float:
         """``m . t`` for a point at ``t`` in its body (0 for body origins and derived points)."""
-        if t is None or not any(t):
+        if t is None or not any(t) or body in self.mirror_images:  # a mirror image: every point reflects
             return 0.0
         if body is None:
             raise _err(f"component {comp.name}: an off-origin point needs its body")
@@ -480,6 +481,8 @@ def _eef_frame_quat(c, v, x, layout, plane, nm):
 
 
 def _hinge_angle(c, v, x, layout, plane, nm):
+    if c.body in nm.mirror_images:  # its joint axes are reflected in model_file, values kept
+        return v.copy()
     m = nm.body(c)
     a = _unit(c.joint_axis, f"{c.name}.joint_axis")
     along = abs(float(m @ a))
@@ -549,7 +552,7 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
                       object_normals: Mapping[str, Any] | None = None,
                       eef_tool_normal=None,
                       sensor_quats_xyzw: Mapping[str, Any] | None = None,
-                      eef_site_normal=None) -> np.ndarray:
+                      eef_site_normal=None, mirror_image_bodies=frozenset()) -> np.ndarray:
     """Mirror ``obs/object`` rows ``(T, D)`` (or any ``(..., D)``) component by component
     (:data:`COMPONENT_RULES`).
 
@@ -563,10 +566,13 @@ def mirror_object_obs(obj, layout: ObjectLayout, plane: Plane, *,
     ``sensor_quats_xyzw`` maps such a component's name to ``(T, 4)`` quaternions of the same
     rotations with that sign (NaN rows: unknown, continue the previous row's sign). Without
     it the formula's sign is kept. ``eef_site_normal`` is the grip site's own ``m`` (frames of
-    type ``eef_site``). Returns a new array of the input's float dtype.
+    type ``eef_site``). ``mirror_image_bodies`` are the bodies the twin's ``model_file`` holds
+    as mirror images (:mod:`mirrorgen.scene.mirror_image`): every point of them maps to its
+    reflection, and their joint values are unchanged. Returns a new array of the input's float
+    dtype.
     """
     x_in, x = _object_rows(obj, layout, plane)
-    nm = _Normals(layout, object_normals, eef_tool_normal, eef_site_normal)
+    nm = _Normals(layout, object_normals, eef_tool_normal, eef_site_normal, mirror_image_bodies)
     out = np.empty_like(x)
     for c in layout.components:
         rule = COMPONENT_RULES.get(c.kind)

@@ -45,7 +45,9 @@ from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
 from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.model import SceneModel
+from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
 from mirrorgen.scene.symmetry import choose_axis
+from mirrorgen.scene.xml_edit import fmt, has_attr, set_attr
 
 __all__ = [
     "mirror_states",
@@ -136,7 +138,8 @@ def _axes_for_rows(obj, quats_wxyz: np.ndarray, n: np.ndarray, axis_choice: str)
 
 
 def object_symmetry_normals(states, scene: SceneModel, plane: Plane | None = None) -> dict[str, np.ndarray]:
-    """The body-frame symmetry normal ``m`` each (non-chiral) free object uses for this demo.
+    """The body-frame symmetry normal ``m`` each free object uses for this demo (a mirror-image
+    object: the normal of its mirror image, the same for every demo).
 
     Picked from the first state like :func:`mirror_states` does (``axis_choice="first"``), so
     object poses stored elsewhere (observations, ``(T, 4, 4)`` poses, xyzw quaternions) can be
@@ -150,7 +153,8 @@ def object_symmetry_normals(states, scene: SceneModel, plane: Plane | None = Non
         raise MirrorgenError(f"states have {x0.shape[-1]} columns, expected {scene.state_size}", key="states")
     out = {}
     for o in scene.free_objects:
-        if o.chiral:
+        if o.mirror_image:
+            out[o.body] = np.array(o.mirror_normal)
             continue
         q = x0[1 + o.qpos_adr + 3:1 + o.qpos_adr + 7]
         if np.linalg.norm(q) < 1e-9:
@@ -189,19 +193,13 @@ def _as_states(states, scene: SceneModel) -> np.ndarray:
 
 
 def _check_mirrorable(scene: SceneModel) -> None:
-    """Refuse scenes with joints the mirror does not cover or chiral free objects."""
+    """Refuse scenes with joints the mirror does not cover (chiral free objects are covered: the
+    twin's ``model_file`` holds their mirror image, :func:`mirror_model_xml`)."""
     if scene.uncovered:
         name, why = scene.uncovered[0]
         more = f" (and {len(scene.uncovered) - 1} more)" if len(scene.uncovered) > 1 else ""
         raise MirrorgenError(f"joint {name!r} cannot be mirrored: {why}{more}", key="states",
                              hint="remove it from the scene, or extend mirrorgen.scene.model with its mirror map")
-    chiral = [o for o in scene.free_objects if o.chiral]
-    if chiral:
-        o = chiral[0]
-        raise MirrorgenError(f"free object {o.body!r} is chiral ({o.chiral_reason}): its mirror image is a "
-                             "different object that no pose of it reproduces", key="states",
-                             hint="mirror only tasks whose objects have a mirror symmetry, or build with "
-                             "SceneModel.from_xml(..., symmetry_geoms='collision') if only visual geoms differ")
 
 
 def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v, ik_stats: dict | None = None) -> None:
@@ -252,6 +250,8 @@ def _object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normal
         a = o.qpos_adr
         raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in qpos[{a + 3}:{a + 7}]",
                              key="states")
+    if o.mirror_image:  # the reflection its mirror image in model_file is written with
+        return np.broadcast_to(o.mirror_normal, (len(quat), 3))
     if normals is not None and o.body in normals:
         return np.broadcast_to(_given_normal(o, normals), (len(quat), 3))
     return _axes_for_rows(o, quat, n, axis_choice)
@@ -289,6 +289,9 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         _mirror_object(o, plane, qpos, qvel, oq, ov, m)
         done_q[o.qpos_adr:o.qpos_adr + 7] = True
         done_v[o.qvel_adr:o.qvel_adr + 6] = True
+    for b in scene.fixed_bodies:  # joints inside a mirror image keep their values (mirror_model_xml)
+        done_q[list(b.joint_qpos_adr)] = True
+        done_v[list(b.joint_qvel_adr)] = True
     if not (done_q.all() and done_v.all()):  # cannot happen for a consistent SceneModel
         raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} / qvel entries "
                              f"{np.flatnonzero(~done_v).tolist()} are not covered by the mirror", key="states")
@@ -359,67 +362,53 @@ def mirror_limit_slack(states, scene: SceneModel) -> np.ndarray:
 _ORIENT_ATTRS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
 
 
-def _fmt(v) -> str:
-    return " ".join(f"{float(c):.12g}" if abs(float(c)) > 1e-15 else "0" for c in v)
+def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = None) -> str:
+    """The model XML of the twin's scene: the scene's fixed non-robot bodies reflected (e.g.
+    NutAssembly's pegs), and every chiral or articulated body replaced by its mirror image.
 
-
-def _has_attr(tag: str, name: str) -> bool:
-    return re.search(r'\s' + name + r'\s*=', tag) is not None
-
-
-def _set_attr(tag: str, name: str, value: str | None) -> str:
-    """Set (or with ``value=None`` remove) attribute ``name`` in the start tag text ``tag``."""
-    pat = re.compile(r'(\s)' + name + r'\s*=\s*("[^"]*"|\'[^\']*\')')
-    if value is None:
-        return pat.sub("", tag)
-    if pat.search(tag):
-        return pat.sub(lambda mt: f'{mt.group(1)}{name}="{value}"', tag, count=1)
-    end = len(tag) - (2 if tag.endswith("/>") else 1)
-    return tag[:end].rstrip() + f' {name}="{value}"' + tag[end:]
-
-
-def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = None, *,
-                     allow_chiral: bool = False) -> str:
-    """The model XML with the scene's fixed non-robot bodies reflected (e.g. NutAssembly's
-    pegs): position ``P(p)``, orientation ``S R C`` with the body's own symmetry ``C``.
-
-    Only those bodies' start tags change (``pos``, ``quat``; an ``euler``/``axisangle``/
-    ``xyaxes``/``zaxis`` orientation is replaced by the equivalent ``quat``); the rest of the
-    string, asset paths included, is kept byte for byte. Free objects keep their XML pose (the
-    state sets it) and the robot is symmetric. A fixed body without a mirror symmetry raises
-    (its mirror image is a different shape), unless ``allow_chiral`` (then it is left as is).
+    A fixed body's start tag gets position ``P(p)`` and orientation ``S R C`` (``pos``,
+    ``quat``; an ``euler``/``axisangle``/``xyaxes``/``zaxis`` orientation is replaced by the
+    equivalent ``quat``), ``C`` its own symmetry. A body without one (mesh geoms, chiral
+    primitives) or with hinge/slide joints inside (Door) has ``C`` the reflection of its
+    mirror image (:attr:`~mirrorgen.scene.model.MovedBody.mirror_normal`) and its contents
+    rewritten by :func:`mirrorgen.scene.mirror_image.reflect_subtree` (meshes by their
+    ``scale``); free objects keep their start tag (the state places them). The rest of the
+    string, asset paths included, is kept byte for byte; the robot is symmetric.
     """
     plane = scene.check_plane(plane)
     out = xml_string
     n = plane.normal
+    meshes = MeshReflections()
     for body in scene.fixed_bodies:
-        if body.chiral:
-            if allow_chiral:
-                continue
-            raise MirrorgenError(f"fixed scene body {body.body!r} is not mirror-symmetric ({body.chiral_reason}); "
-                                 "reflecting its pose cannot reproduce its mirror image", key="model_file",
-                                 hint="mirror tasks whose fixed bodies are symmetric, or pass allow_chiral=True "
-                                 "to leave it unmirrored")
         if body.body.startswith("<"):
             raise MirrorgenError(f"unnamed top-level body {body.body} must be reflected but cannot be located "
                                  "in the XML", key="model_file", hint="name the body in the MJCF")
-        pattern = re.compile(r'<body\b[^>]*?\sname\s*=\s*(["\'])' + re.escape(body.body) + r'\1[^>]*>')
-        hits = list(pattern.finditer(out))
-        if len(hits) != 1:
-            raise MirrorgenError(f"found {len(hits)} <body name={body.body!r}> tags in the XML, expected one",
-                                 key="model_file")
         r = quat_wxyz_to_matrix(body.quat_wxyz)
-        m = choose_axis(body.preferred_axes, r.T @ n)
-        pos, quat = mirror_free_pose_wxyz(body.pos, body.quat_wxyz, plane, m)
-        if quat[0] < 0 or (quat[0] == 0 and quat[np.flatnonzero(quat)[0]] < 0):
-            quat = -quat  # a static pose: pick the sign with w >= 0
-        tag = hits[0].group(0)
-        had_orientation = any(_has_attr(tag, a) for a in _ORIENT_ATTRS)
-        new = tag
-        for a in _ORIENT_ATTRS[1:]:
-            new = _set_attr(new, a, None)
-        new = _set_attr(new, "pos", _fmt(pos))
-        if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
-            new = _set_attr(new, "quat", _fmt(quat))
-        out = out[:hits[0].start()] + new + out[hits[0].end():]
-    return out
+        m = body.mirror_normal if body.mirror_image else choose_axis(body.preferred_axes, r.T @ n)
+        out = _reflect_body_tag(out, body.body, *mirror_free_pose_wxyz(body.pos, body.quat_wxyz, plane, m))
+        if body.mirror_image:
+            out = reflect_subtree(out, body.body, m, meshes, free_top=False)[0]
+    for o in scene.free_objects:
+        if o.mirror_image:
+            out = reflect_subtree(out, o.body, o.mirror_normal, meshes, free_top=True)[0]
+    return reflect_meshes(out, meshes)
+
+
+def _reflect_body_tag(xml: str, name: str, pos: np.ndarray, quat: np.ndarray) -> str:
+    """``xml`` with body ``name``'s start tag at ``pos``, ``quat`` (wxyz; the sign with w >= 0)."""
+    pattern = re.compile(r'<body\b[^>]*?\sname\s*=\s*(["\'])' + re.escape(name) + r'\1[^>]*>')
+    hits = list(pattern.finditer(xml))
+    if len(hits) != 1:
+        raise MirrorgenError(f"found {len(hits)} <body name={name!r}> tags in the XML, expected one",
+                             key="model_file")
+    if quat[0] < 0 or (quat[0] == 0 and quat[np.flatnonzero(quat)[0]] < 0):
+        quat = -quat  # a static pose: pick the sign with w >= 0
+    tag = hits[0].group(0)
+    had_orientation = any(has_attr(tag, a) for a in _ORIENT_ATTRS)
+    new = tag
+    for a in _ORIENT_ATTRS[1:]:
+        new = set_attr(new, a, None)
+    new = set_attr(new, "pos", fmt(pos))
+    if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
+        new = set_attr(new, "quat", fmt(quat))
+    return xml[:hits[0].start()] + new + xml[hits[0].end():]

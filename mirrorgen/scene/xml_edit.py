@@ -1,0 +1,56 @@
+"""Editing start tags of an MJCF string in place: the rest of the text, asset paths included,
+stays byte for byte (a twin's ``model_file`` differs from the source's only where the mirror
+moved something).
+
+Tags are found by a small tokenizer (comments skipped, quoted attribute values may hold ``>``)
+instead of a parse and re-serialisation, which would rewrite every number and attribute order.
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+__all__ = ["TAG", "fmt", "has_attr", "get_attr", "set_attr", "vector_attr", "tag_name_is"]
+
+#: one comment, start tag or end tag: groups (closing "/", tag name, attributes, self-closing "/")
+TAG = re.compile(r'<!--.*?-->|<(/?)([A-Za-z_][\w.:-]*)((?:[^>"\']|"[^"]*"|\'[^\']*\')*?)(/?)>', re.S)
+
+
+def fmt(v) -> str:
+    """Numbers as MJCF writes them (12 significant digits, tiny values as 0)."""
+    return " ".join(f"{float(c):.12g}" if abs(float(c)) > 1e-15 else "0" for c in np.ravel(v))
+
+
+def has_attr(tag: str, name: str) -> bool:
+    return re.search(r'\s' + re.escape(name) + r'\s*=', tag) is not None
+
+
+def get_attr(tag: str, name: str) -> str | None:
+    """The value of attribute ``name`` in start tag text ``tag``, or None."""
+    mt = re.search(r'\s' + re.escape(name) + r'\s*=\s*("([^"]*)"|\'([^\']*)\')', tag)
+    if mt is None:
+        return None
+    return mt.group(2) if mt.group(2) is not None else mt.group(3)
+
+
+def vector_attr(tag: str, name: str, default) -> np.ndarray:
+    """A numeric attribute as a float array, ``default`` when absent."""
+    v = get_attr(tag, name)
+    return np.array(default if v is None else v.split(), dtype=np.float64)
+
+
+def set_attr(tag: str, name: str, value: str | None) -> str:
+    """Set (or with ``value=None`` remove) attribute ``name`` in the start tag text ``tag``."""
+    pat = re.compile(r'(\s)' + re.escape(name) + r'\s*=\s*("[^"]*"|\'[^\']*\')')
+    if value is None:
+        return pat.sub("", tag)
+    if pat.search(tag):
+        return pat.sub(lambda mt: f'{mt.group(1)}{name}="{value}"', tag, count=1)
+    end = len(tag) - (2 if tag.endswith("/>") else 1)
+    return tag[:end].rstrip() + f' {name}="{value}"' + tag[end:]
+
+
+def tag_name_is(tag: str, name: str) -> bool:
+    """Whether start tag text ``tag`` has ``name="<name>"``."""
+    return get_attr(tag, "name") == name
