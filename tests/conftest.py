@@ -61,15 +61,18 @@ FIXTURE_SPECS = {
     "square_d1": dict(task="Square_D1", n_demos=2, side="any", seed=0),
     "square_d2": dict(task="Square_D2", n_demos=2, side="any", seed=3),
     "nutassembly_d0": dict(task="NutAssembly_D0", n_demos=2, side="any", seed=1),
+    # issue #13: mirror-image objects (the can is a mesh; the door is hinged and latched)
+    "pickplacecan": dict(task="PickPlaceCan", n_demos=2, side="any", seed=0),
+    "door": dict(task="Door", n_demos=2, side="any", seed=0),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
                      "nutassembly_d0"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1",
+_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_d1", "stackthree_d0", "square_d2", "square_d1",
                  "square_d0", "stack_d1", "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e",
-                 "lift_kinova3", "lift_iiwa", "lift_lowdim", "lift_jaco")
+                 "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "lift_jaco")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
 
@@ -296,6 +299,20 @@ def square_d2(request, tmp_path_factory) -> Path:
 def nutassembly_d0(request, tmp_path_factory) -> Path:
     """2 MimicGen NutAssembly_D0 demos (scripted: the square nut onto peg1, then the round nut onto peg2)."""
     return _recording(request, tmp_path_factory, "nutassembly_d0")
+
+
+@pytest.fixture(scope="session")
+def pickplacecan(request, tmp_path_factory) -> Path:
+    """2 robosuite PickPlaceCan demos (robomimic's "Can"; scripted: the can, a mesh object, into bin2)."""
+    return _recording(request, tmp_path_factory, "pickplacecan")
+
+
+@pytest.fixture(scope="session")
+def door(request, tmp_path_factory) -> Path:
+    """2 robosuite Door demos (scripted: 45 steps of approach, then the handle pressed down until
+    the latch has turned 0.3 rad; the door itself is not opened). Each demo has its own
+    ``model_file``: Door places its door frame in the model at reset."""
+    return _recording(request, tmp_path_factory, "door")
 
 
 @pytest.fixture(scope="session")

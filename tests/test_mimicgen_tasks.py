@@ -42,22 +42,71 @@ pytestmark = pytest.mark.sim
 #: fixture -> MimicGen task
 TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
          "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
-         "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1"}
+         "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1",
+         "pickplacecan": "PickPlaceCan", "door": "Door"}
+#: robosuite's own tasks (no mimicgen needed), whose objects become mirror images: the can
+#: (a mesh) and the door (hinged, latched)
+ROBOSUITE = {"pickplacecan", "door"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {"threepiece_d1_motion"}
+#: fixtures whose demos must move the arm this many steps before the first contact
+MIN_STEPS_BEFORE_CONTACT = {"door": 40}
 PRE_CONTACT_TOL = 1e-3
 POST_CONTACT_TOL = 5e-3
 POST_CONTACT_STEPS = 20
 FLOAT64_TOL, FLOAT32_TOL = 1e-9, 2e-6
 
 
+def _require(name: str) -> None:
+    if name not in ROBOSUITE:
+        require_mimicgen()
+
+
 def _tracked(env) -> tuple[int, list[tuple[str, int]]]:
-    """The grip site id and the free bodies (name, body id) of the env's current model."""
+    """The grip site id and the moving scene bodies (name, body id) of the env's current model:
+    free bodies, and the bodies of hinge/slide joints outside the robot (Door's door and latch)."""
     m = env.sim.model._model
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
     bodies = [(m.body(int(m.jnt_bodyid[j])).name, int(m.jnt_bodyid[j])) for j in range(m.njnt)
-              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+              or not m.joint(j).name.startswith(("robot0_", "gripper0_"))]
     return site, bodies
+
+
+def _success(env) -> bool:
+    """robosuite's own success check."""
+    return bool(env._check_success())
+
+
+def _latch_turned(env) -> bool:
+    """Door: the goal of :class:`mirrorgen.validators.policies.DoorHandlePolicy` (the latch
+    turned by 0.3 rad; robosuite's success, hinge > 0.3, is not what it demonstrates)."""
+    return abs(float(env.sim.data.qpos[env.sim.model.get_joint_qpos_addr("Door_latch_joint")])) > 0.3
+
+
+#: fixture -> what its success means, when it is not robosuite's own check
+GOALS = {"door": _latch_turned}
+#: fixtures whose success check reads positions robosuite keeps in Python, not in the model:
+#: PickPlace's bin quadrant of each object (``not_in_bin``: object i belongs to one quadrant of
+#: bin2, which the mirror maps onto another). A twin's success is the check of its reflection,
+#: :func:`_reflected_goal`.
+PYTHON_SIDE_SUCCESS = {"pickplacecan"}
+OUT_OF_SCENE = 5.0  # m from the world origin
+
+
+def _reflected_goal(scene: SceneModel, goal):
+    """``goal`` evaluated at the reflection of the env's current state (the twin's states
+    mirrored back with the twin's own scene), the state restored after."""
+    from mirrorgen.scene.states import mirror_states
+    from mirrorgen.validators.record import reset_to_state
+
+    def check(env) -> bool:
+        x = env.sim.get_state().flatten()
+        reset_to_state(env, mirror_states(x, scene))
+        ok = bool(goal(env))
+        reset_to_state(env, x)
+        return ok
+    return check
 
 
 def _gripper_touches_object(env, objects: set[int]) -> bool:
@@ -70,38 +119,61 @@ def _gripper_touches_object(env, objects: set[int]) -> bool:
     return False
 
 
-def _walk(env, states) -> dict:
+def _walk(env, states, goal=_success) -> dict:
     """Grip site and free-body positions per state ``(len(states), 1 + K, 3)``, the first state
     with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
     that puts the sim in each state in turn (``env`` is in the demo's own scene)."""
     site, bodies = _tracked(env)
-    ids = {b for _, b in bodies}
+    m = env.sim.model._model
+    ids = {int(m.body_rootid[b]) for _, b in bodies}
     traj, contact, success = [], None, False
     for t, _ in enumerate(states):
         d = env.sim.data._data
         traj.append(np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]]))
         if contact is None and _gripper_touches_object(env, ids):
             contact = t
-        success = success or bool(env._check_success())
-    return {"traj": np.array(traj), "names": [n for n, _ in bodies], "contact": contact, "success": success}
+        success = success or bool(goal(env))
+    traj = np.array(traj)
+    # bodies robosuite cleared out of the task space (PickPlace's single-object modes stack the
+    # other objects at (10, 10, 10), where they tumble over each other) are not part of the demo
+    keep = np.r_[True, np.linalg.norm(traj[0, 1:], axis=-1) < OUT_OF_SCENE]
+    return {"traj": traj[:, keep], "names": [n for (n, _), k in zip(bodies, keep[1:]) if k], "contact": contact,
+            "success": success}
 
 
-def _recorded(env, grp) -> dict:
+def _load(env, xml: str) -> list[str]:
+    """Load ``xml`` as robomimic's replay does, then put back the fixed bodies the env's reset
+    moved away from where ``xml`` has them; returns their names. robosuite's PickPlace puts
+    its bins at Python-side places (``bin1_pos``/``bin2_pos``) on every reset, an XML reset
+    included, so without this a twin would be replayed among unmirrored bins."""
+    from mirrorgen.scene.mjcf import kinematic_model
+    from mirrorgen.validators.record import load_model_xml
+
+    load_model_xml(env, xml)
+    want, m = kinematic_model(xml), env.sim.model._model
+    moved = [b for b in range(1, m.nbody) if np.abs(m.body_pos[b] - want.body_pos[b]).max() > 1e-9]
+    for b in moved:
+        m.body_pos[b] = want.body_pos[b]
+    env.sim.forward()
+    return [m.body(b).name for b in moved]
+
+
+def _recorded(env, grp, goal=_success) -> dict:
     """The source as recorded: its ``states`` read out in its own scene (forward kinematics and
     collision detection; no stepping). The recorder's controller starts as a replay's does, so a
     replay of the source reproduces these states bit for bit: replaying it would only repeat them."""
-    from mirrorgen.validators.record import load_model_xml, reset_to_state
+    from mirrorgen.validators.record import reset_to_state
 
-    load_model_xml(env, grp.attrs["model_file"])
-    return _walk(env, (reset_to_state(env, s) for s in grp["states"][()]))
+    _load(env, grp.attrs["model_file"])
+    return _walk(env, (reset_to_state(env, s) for s in grp["states"][()]), goal)
 
 
-def _replay(env, grp) -> dict:
+def _replay(env, grp, goal=_success) -> dict:
     """Open-loop replay of one demo in its own scene from its first state: the state before
     every action and the one after the last."""
-    from mirrorgen.validators.record import load_model_xml, reset_to_state
+    from mirrorgen.validators.record import reset_to_state
 
-    load_model_xml(env, grp.attrs["model_file"])
+    _load(env, grp.attrs["model_file"])
     reset_to_state(env, grp["states"][0])
 
     def steps():
@@ -110,7 +182,7 @@ def _replay(env, grp) -> dict:
             env.step(a)
             env.sim.forward()
             yield
-    return _walk(env, steps())
+    return _walk(env, steps(), goal)
 
 
 @pytest.fixture(scope="module")
@@ -124,8 +196,12 @@ def replays(twins, replay_env):
             env = replay_env(src)
             with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
                 scene = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"])
-                out[name] = ([_recorded(env, fs["data"][d]) for d in fs["data"]],
-                             [_replay(env, ft["data"][d]) for d in fs["data"]], scene.plane)
+                goal = GOALS.get(name, _success)
+                twin_goal = {d: goal if name not in PYTHON_SIDE_SUCCESS else
+                             _reflected_goal(SceneModel.from_xml(ft["data"][d].attrs["model_file"]), goal)
+                             for d in fs["data"]}
+                out[name] = ([_recorded(env, fs["data"][d], goal) for d in fs["data"]],
+                             [_replay(env, ft["data"][d], twin_goal[d]) for d in fs["data"]], scene.plane)
         return out[name]
     return get
 
@@ -136,7 +212,7 @@ def _record(name: str, **numbers) -> None:
 
 @pytest.mark.parametrize("name", list(TASKS))
 def test_twin_replays_as_the_reflection_of_the_source(replays, name):
-    require_mimicgen()
+    _require(name)
     sources, twins, plane = replays(name)
     pre = post = 0.0
     for s, t in zip(sources, twins):
@@ -154,16 +230,19 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
         assert all(s["contact"] is None for s in sources), "an arm-motion demo touches an object"
     else:
         assert all(s["contact"] is not None for s in sources), "a demo never touches an object"
+        assert all(s["contact"] >= MIN_STEPS_BEFORE_CONTACT.get(name, 1) for s in sources), \
+            [s["contact"] for s in sources]
     assert pre <= PRE_CONTACT_TOL and post <= POST_CONTACT_TOL
 
 
 @pytest.mark.parametrize("name", [t for t in TASKS if t not in MOTION])
 def test_twins_succeed_like_their_sources(replays, name):
-    require_mimicgen()
+    _require(name)
     sources, twins, _ = replays(name)
     rs = np.mean([s["success"] for s in sources])
     rt = np.mean([t["success"] for t in twins])
-    _record(name, demos=len(sources), source_success=float(rs), twin_success=float(rt), solver="scripted")
+    _record(name, demos=len(sources), source_success=float(rs), twin_success=float(rt),
+            solver="scripted" if name not in GOALS else "scripted: handle turned, door not opened")
     assert rs > 0 and rt >= 0.95 * rs, (rs, rt)
 
 
@@ -179,7 +258,7 @@ def _tolerances(layouts: dict, key: str, width: int) -> np.ndarray:
 
 @pytest.mark.parametrize("name", list(TASKS))
 def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_env, name):
-    require_mimicgen()
+    _require(name)
     from mirrorgen.validators.record import load_model_xml, observation_at
 
     src, twin = twins.twin(name)

@@ -206,6 +206,11 @@ class ScriptedPolicy:
     def _act(self) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def goal_reached(self) -> bool:
+        """Whether the demo reached what the script is for: robosuite's own success check,
+        unless a policy demonstrates less than the task (:class:`DoorHandlePolicy`)."""
+        return bool(self.env._check_success())
+
     @property
     def done(self) -> bool:
         """True once the script has nothing left to do."""
@@ -375,6 +380,11 @@ class StackThreePolicy(StackPolicy):
             self.regrasps = 0
             self.goto("approach")
         return super()._act()
+
+    def goal_reached(self) -> bool:
+        """Whether the demo reached what the script is for: robosuite's own success check,
+        unless a policy demonstrates less than the task (:class:`DoorHandlePolicy`)."""
+        return bool(self.env._check_success())
 
     @property
     def done(self) -> bool:
@@ -569,12 +579,98 @@ class NutAssemblyPolicy(NutAssemblySquarePolicy):
             self.goto("approach")
         return super()._act()
 
+    def goal_reached(self) -> bool:
+        """Whether the demo reached what the script is for: robosuite's own success check,
+        unless a policy demonstrates less than the task (:class:`DoorHandlePolicy`)."""
+        return bool(self.env._check_success())
+
     @property
     def done(self) -> bool:
         return self.phase == "idle" and self.stage == 1
 
 
+class PickPlaceCanPolicy(ScriptedPolicy, _PickMixin):
+    """PickPlaceCan: grasp the can (a mesh object) from above, carry it over its target spot in
+    bin2 (``env.target_bin_placements``), lower it, release and rise (robosuite's success
+    check wants the gripper away from the can)."""
+
+    task = "PickPlaceCan"
+    carry_z = 1.05       # grip-site height while carrying (bin walls are at about 0.85)
+
+    def reset(self) -> None:
+        super().reset()
+        i = self.env.object_to_id["can"]
+        self.grasp_object = self.env.objects[i]
+        self.can_id = self.env.obj_body_id[self.grasp_object.name]
+        self.target = np.array(self.env.target_bin_placements[i], dtype=float)
+        self.yaw = self.eef_yaw()
+
+    def _act(self):
+        can = self.body_pos(self.can_id)
+        self.check_regrasp(("lift", "carry", "lower"))
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            action = self.pick_phases(can + [0.0, 0.0, 0.01], self.yaw)
+            if action is not None:
+                return action
+        eef = self.eef_pos()
+        above = np.array([self.target[0], self.target[1], self.carry_z])
+        if self.phase == "lift":
+            if eef[2] > self.carry_z - 0.02 or self.phase_steps > 60:
+                self.goto("carry")
+            return self.servo([*self._lift_xy, self.carry_z], self.yaw, CLOSE)
+        if self.phase == "carry":
+            if np.linalg.norm((above - eef)[:2]) < 0.01 or self.phase_steps > 120:
+                self.goto("lower")
+            return self.servo(above, self.yaw, CLOSE)
+        if self.phase == "lower":
+            if eef[2] < self.target[2] + 0.08 or self.phase_steps > 60:
+                self.goto("release")
+            return self.servo([*above[:2], self.target[2] + 0.07], self.yaw, CLOSE, max_pos=0.5)
+        if self.phase == "release":
+            if self.phase_steps >= 10:
+                self.goto("idle")
+            return self.servo(eef, self.yaw, OPEN)
+        return self.servo([*above[:2], self.carry_z], self.yaw, OPEN)  # rise and hold
+
+
+class DoorHandlePolicy(ScriptedPolicy):
+    """Door, as far as turning the handle: come slowly over the end of the handle (the
+    ``Door_handle`` site) 6 cm above it, then press it down 7 cm with the gripper closed, which
+    turns the latch. Not an opener: its goal (:meth:`goal_reached`) is the latch turned by
+    0.3 rad, not robosuite's success (hinge > 0.3)."""
+
+    task = "Door"
+    approach_steps = 45  # the arm moves this long before it can touch the handle
+
+    def reset(self) -> None:
+        super().reset()
+        self.site_id = self.sim.model.site_name2id("Door_handle")
+        self.latch_adr = self.sim.model.get_joint_qpos_addr("Door_latch_joint")
+        self.yaw = self.eef_yaw()
+        self.start = self.sim.data.site_xpos[self.site_id].copy()
+
+    def goal_reached(self) -> bool:
+        return abs(float(self.sim.data.qpos[self.latch_adr])) > 0.3
+
+    def _act(self):
+        above = self.start + [0.0, 0.0, 0.06]
+        if self.phase == "approach":
+            if self.phase_steps >= self.approach_steps:
+                self.goto("press")
+            return self.servo(above, self.yaw, CLOSE, max_pos=0.25)
+        if self.phase == "press":
+            if self.phase_steps > 60:
+                self.goto("idle")
+            return self.servo(self.start - [0.0, 0.0, 0.07], self.yaw, CLOSE, max_pos=0.4)
+        return self.servo(self.eef_pos(), self.yaw, CLOSE)
+
+
 POLICIES = {
+    "PickPlaceCan": PickPlaceCanPolicy,
+    "Door": DoorHandlePolicy,
     "Lift": LiftPolicy,
     "Stack": StackPolicy,
     "NutAssemblySquare": NutAssemblySquarePolicy,

@@ -68,7 +68,7 @@ SIDES = ("any", "left", "right")
 #: Episode step limits per task (the scripted policies finish well within these).
 MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600,
              "Stack_D0": 300, "Stack_D1": 300, "Square_D0": 400, "Square_D1": 400, "Square_D2": 400,
-             "NutAssembly_D0": 700}
+             "NutAssembly_D0": 700, "PickPlaceCan": 400, "Door": 130}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
@@ -303,7 +303,7 @@ def _rollout(env, policy, max_steps: int, post_success_steps: int):
         env.sim.forward()  # positions at the stepped state (robosuite forwards before each substep anyway)
         actions.append(action)
         states.append(env.sim.get_state().flatten())
-        success = bool(env._check_success())
+        success = policy.goal_reached()
         if success and first is None:
             first = t
         if first is not None and t >= first + post_success_steps:
@@ -375,8 +375,9 @@ def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_si
     return env, env_args, _load_own_model_xml(env), ranges
 
 
-def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list[str]):
-    """One seeded attempt: (actions, states, obs, next_obs, rewards, dones), or None if it failed."""
+def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list[str], model_xml: str):
+    """One seeded attempt: (actions, states, obs, next_obs, rewards, dones, model_xml), or None
+    if it failed (``model_xml``: the episode's, :func:`demo_model_xml`)."""
     from robosuite.utils import RandomizationError
 
     np.random.seed(a_seed)
@@ -385,13 +386,14 @@ def _attempt(env, task: str, a_seed: int, post_success_steps: int, cameras: list
         env.reset()
     except RandomizationError:  # placement sampler gave up: count as a failed attempt
         return None
+    xml = demo_model_xml(env, model_xml)
     align_controller_with_xml_reset(env)
     policy = make_policy(task, env, rng=np.random.default_rng(a_seed))
     policy.reset()
     states, actions, ok = _rollout(env, policy, MAX_STEPS[task], post_success_steps)
     if not ok:
         return None
-    return (actions, states, *extract_rendered(env, states, cameras))
+    return (actions, states, *extract_rendered(env, states, cameras), xml)
 
 
 def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed: int = 0,
@@ -431,12 +433,12 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
                         file=str(out_path), hint="raise max_attempts")
                 a_seed = _attempt_seed(seed, attempts)
                 attempts += 1
-                demo = _attempt(env, task, a_seed, post_success_steps, cameras)
+                demo = _attempt(env, task, a_seed, post_success_steps, cameras, model_xml)
                 if demo is None:
                     continue
-                actions, states, obs, next_obs, rewards, dones = demo
+                actions, states, obs, next_obs, rewards, dones, xml = demo
                 writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
-                                  rewards=rewards, dones=dones, model_file=model_xml,
+                                  rewards=rewards, dones=dones, model_file=xml,
                                   attrs={"mirrorgen_seed": a_seed})
                 total_steps += len(actions)
                 bar.update(1)
