@@ -309,3 +309,63 @@ def test_coffee_is_refused_in_one_line(tmp_path):
     assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "coffee_machine_lid_main_joint0" in r.stderr and "articulated free objects" in r.stderr, r.stderr
     assert not (tmp_path / "twin.hdf5").exists()
+
+
+@pytest.mark.parametrize("name", sorted(ROBOSUITE))
+def test_mirror_images_are_the_world_reflection_with_the_real_meshes(twins, name):
+    """The twin's ``model_file`` compiled with its mesh files (the recording machine's paths):
+    every vertex of the can's meshes (through ``mesh_vert``, ``geom_xpos``, ``geom_xmat``), every
+    box corner, site and joint anchor of the mirror images, at each twin state, is the world
+    reflection of the original's at the source state (1e-9 m); hinge axes are ``-S a``. The
+    twin of the twin gives back the source's geometry, states and ``model_file``."""
+    from test_mirror_image import _image_bodies, _kin, _points, _worst
+
+    src, twin, back = twins(name)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(back, "r") as fb:
+        for demo in fs["data"]:
+            xml, twin_xml = fs["data"][demo].attrs["model_file"], ft["data"][demo].attrs["model_file"]
+            scene = SceneModel.from_xml(xml)
+            m0, m1 = mujoco.MjModel.from_xml_string(xml), mujoco.MjModel.from_xml_string(twin_xml)
+            bodies = _image_bodies(m0, scene)
+            x, y = fs["data"][demo]["states"][()], ft["data"][demo]["states"][()]
+            worst = 0.0
+            for t in range(0, len(x), 10):
+                d0, d1 = _kin(m0, x[t]), _kin(m1, y[t])
+                worst = max(worst, _worst(_points(m1, d1, bodies), _points(m0, d0, bodies), scene.plane))
+                for j in range(m0.njnt):
+                    if int(m0.jnt_bodyid[j]) in bodies and m0.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+                        np.testing.assert_allclose(d1.xaxis[j], -scene.plane.reflect_vectors(d0.xaxis[j]), atol=1e-9)
+            print(f"\n{name} {demo}: mirror images {[b.body for b in scene.mirror_images]}, worst point "
+                  f"{worst:.1e} m")
+            assert worst < 1e-9
+            np.testing.assert_allclose(m1.body_mass, m0.body_mass, rtol=1e-9, atol=0)
+            assert fb["data"][demo].attrs["model_file"] == xml or _same_geometry(fb["data"][demo].attrs["model_file"], xml)
+            assert np.abs(fb["data"][demo]["states"][()] - x).max() < 1e-12
+
+
+def _same_geometry(a: str, b: str) -> bool:
+    ma, mb = mujoco.MjModel.from_xml_string(a), mujoco.MjModel.from_xml_string(b)
+    return all(np.allclose(getattr(ma, f), getattr(mb, f), rtol=0, atol=1e-9)
+               for f in ("body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "site_pos", "jnt_axis",
+                         "jnt_pos", "mesh_vert", "body_mass"))
+
+
+@pytest.mark.parametrize("name", sorted(ROBOSUITE))
+def test_inspect_and_provenance_name_the_mirror_images(twins, name):
+    from click.testing import CliRunner
+
+    from mirrorgen.cli.main import main
+
+    src, twin = twins.twin(name)
+    want = {"pickplacecan": {"Can_main", "Milk_main", "Bread_main", "Cereal_main", "VisualCan_main"},
+            "door": {"Door_main"}}[name]
+    r = CliRunner().invoke(main, ["--no-config", "inspect", "--json", str(src)], catch_exceptions=False)
+    images = {b["body"]: b for b in json.loads(r.stdout)["scene"]["mirror_images"]}
+    assert want <= set(images), images
+    if name == "door":
+        assert images["Door_main"]["joints"] == ["Door_hinge", "Door_latch_joint"]
+    text = CliRunner().invoke(main, ["--no-config", "inspect", str(src)], catch_exceptions=False).stdout
+    assert "mirror images" in text and all(f"{b} (" in text for b in want)
+    with h5py.File(twin, "r") as f:
+        recorded = {b["body"] for b in json.loads(f["data"].attrs["mirrorgen"])["mirror_images"]}
+    assert recorded == set(images)
