@@ -153,6 +153,7 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
     if scene is not None:
         notes["chiral_objects"] = list(scene.chiral_objects)
         notes["chiral_fixed_bodies"] = list(scene.chiral_fixed_bodies)
+        notes["mirror_images"] = [b.body for b in scene.mirror_images]
         notes["arm_mirror"] = scene.arm_mirror
         if scene.arm_mirror == "ik":
             notes["images"] = (f"{scene.ik_reason}: the twin's arm joints come from IK, so its flipped camera images "
@@ -821,8 +822,8 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     lines.append(line)
     env = report["environment"]
     lines.append(f"environment {env.get('env_name')}: {env.get('success_check')}")
-    if env.get("chiral_objects"):
-        lines.append(f"objects without a mirror symmetry: {', '.join(env['chiral_objects'])}")
+    if env.get("mirror_images"):
+        lines.append(f"replaced by their mirror images in the twin's model_file: {', '.join(env['mirror_images'])}")
     if env.get("version"):
         lines.append(env["version"])
     if env.get("images"):

@@ -16,8 +16,12 @@ asset files, no robosuite import; the core runs without the simulator extra).
   symmetric in place (e.g. NutAssembly's pegs): their XML pose is reflected the same way by
   :func:`mirrorgen.scene.states.mirror_model_xml`; fixed bodies that already map onto themselves
   (the table) are left alone;
-* anything else with degrees of freedom is *uncovered*: :func:`mirrorgen.scene.states.mirror_states`
-  refuses such scenes instead of guessing.
+* chiral bodies (no symmetry axis: mesh geoms, chiral primitives) among both, and top-level
+  jointless bodies with hinge/slide joints below them (Door), are *mirror images*
+  (:attr:`MovedBody.mirror_normal`): the twin's ``model_file`` holds their reflection
+  (:mod:`mirrorgen.scene.mirror_image`), their joints keep their values;
+* anything else with degrees of freedom (ball joints, joints inside a free object) is
+  *uncovered*: :func:`mirrorgen.scene.states.mirror_states` refuses such scenes instead of guessing.
 
 Symmetry of a body's geoms is decided by :mod:`mirrorgen.scene.symmetry`.
 """

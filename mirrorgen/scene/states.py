@@ -11,6 +11,8 @@ The mirror acts on each block of the state (``P(x) = S x + d`` the plane's refle
 * gripper joints: ``q*[i] = sign_i q[partner_i]``, velocities alike, the partners and signs
   read from the gripper's kinematic tree (:mod:`mirrorgen.scene.gripper`; Panda: ``(-q2, -q1)``,
   Robotiq 2F-85 / 2F-140: the six joints swap sides);
+* hinge/slide joints inside a mirror image (Door's hinge and latch; the twin's ``model_file``
+  reflects their axes, :mod:`mirrorgen.scene.mirror_image`): unchanged;
 * free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
   frame]`` (MuJoCo's free joint convention): ``p* = P(p)``, orientation ``R* = S R C`` with the
   object's own mirror symmetry ``C = I - 2 m m^T`` (local normal ``m``), as the quaternion
@@ -266,7 +268,8 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     ``"first"`` picks each object's symmetry from the first state (continuous quaternions;
     the same as :func:`object_symmetry_normals`), ``"each"`` per state. ``normals`` (body name
     -> body-frame normal) fixes an object's symmetry instead. Raises :class:`MirrorgenError` when the layout does not fit the
-    scene, when a joint is not covered by the mirror, or when a free object is chiral. For an
+    scene or when a joint is not covered by the mirror (a chiral free object is mirrored with
+    the reflection its mirror image in ``model_file`` is written with). For an
     arm mirrored by IK (``scene.arm_mirror == "ik"``) a dict ``ik_stats`` receives the worst
     IK errors (``ik_error_mm``, ``ik_error_deg``).
     """

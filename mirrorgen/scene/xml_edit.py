@@ -11,7 +11,7 @@ import re
 
 import numpy as np
 
-__all__ = ["TAG", "fmt", "has_attr", "get_attr", "set_attr", "vector_attr", "tag_name_is"]
+__all__ = ["TAG", "fmt", "has_attr", "get_attr", "set_attr", "vector_attr"]
 
 #: one comment, start tag or end tag: groups (closing "/", tag name, attributes, self-closing "/")
 TAG = re.compile(r'<!--.*?-->|<(/?)([A-Za-z_][\w.:-]*)((?:[^>"\']|"[^"]*"|\'[^\']*\')*?)(/?)>', re.S)
@@ -49,8 +49,3 @@ def set_attr(tag: str, name: str, value: str | None) -> str:
         return pat.sub(lambda mt: f'{mt.group(1)}{name}="{value}"', tag, count=1)
     end = len(tag) - (2 if tag.endswith("/>") else 1)
     return tag[:end].rstrip() + f' {name}="{value}"' + tag[end:]
-
-
-def tag_name_is(tag: str, name: str) -> bool:
-    """Whether start tag text ``tag`` has ``name="<name>"``."""
-    return get_attr(tag, "name") == name
