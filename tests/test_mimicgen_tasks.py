@@ -151,9 +151,10 @@ def _load(env, xml: str) -> list[str]:
 
     load_model_xml(env, xml)
     want, m = kinematic_model(xml), env.sim.model._model
-    moved = [b for b in range(1, m.nbody) if np.abs(m.body_pos[b] - want.body_pos[b]).max() > 1e-9]
+    moved = [b for b in range(1, m.nbody) if np.abs(m.body_pos[b] - want.body_pos[b]).max() > 1e-9
+             or np.abs(m.body_quat[b] - want.body_quat[b]).max() > 1e-9]
     for b in moved:
-        m.body_pos[b] = want.body_pos[b]
+        m.body_pos[b], m.body_quat[b] = want.body_pos[b], want.body_quat[b]
     env.sim.forward()
     return [m.body(b).name for b in moved]
 
@@ -318,7 +319,7 @@ def test_mirror_images_are_the_world_reflection_with_the_real_meshes(twins, name
     box corner, site and joint anchor of the mirror images, at each twin state, is the world
     reflection of the original's at the source state (1e-9 m); hinge axes are ``-S a``. The
     twin of the twin gives back the source's geometry, states and ``model_file``."""
-    from test_mirror_image import _image_bodies, _kin, _points, _worst
+    from toy_scene import image_bodies, kin, points, worst as worst_of
 
     src, twin, back = twins(name)
     with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(back, "r") as fb:
@@ -326,12 +327,12 @@ def test_mirror_images_are_the_world_reflection_with_the_real_meshes(twins, name
             xml, twin_xml = fs["data"][demo].attrs["model_file"], ft["data"][demo].attrs["model_file"]
             scene = SceneModel.from_xml(xml)
             m0, m1 = mujoco.MjModel.from_xml_string(xml), mujoco.MjModel.from_xml_string(twin_xml)
-            bodies = _image_bodies(m0, scene)
+            bodies = image_bodies(m0, scene)
             x, y = fs["data"][demo]["states"][()], ft["data"][demo]["states"][()]
             worst = 0.0
             for t in range(0, len(x), 10):
-                d0, d1 = _kin(m0, x[t]), _kin(m1, y[t])
-                worst = max(worst, _worst(_points(m1, d1, bodies), _points(m0, d0, bodies), scene.plane))
+                d0, d1 = kin(m0, x[t]), kin(m1, y[t])
+                worst = max(worst, worst_of(points(m1, d1, bodies), points(m0, d0, bodies), scene.plane))
                 for j in range(m0.njnt):
                     if int(m0.jnt_bodyid[j]) in bodies and m0.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
                         np.testing.assert_allclose(d1.xaxis[j], -scene.plane.reflect_vectors(d0.xaxis[j]), atol=1e-9)

@@ -13,95 +13,13 @@ from mirrorgen.geometry.reflection import Plane
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import (mirror_free_pose_wxyz, mirror_model_xml, mirror_states,
                               object_symmetry_normals, quat_wxyz_to_matrix)
+from toy_scene import ARM as _ARM, OBJECTS as _OBJECTS, TOY_QREF  # noqa: F401
+from toy_scene import random_states as _random_states, scene_xml as _scene_xml
 
 PANDA_S = [-1, 1, -1, 1, -1, 1, -1]
 
-# ---------------------------------------------------------------------------------------
-# A small made-up scene: a planar-symmetric 3-joint arm with a 2-finger gripper, objects.
-# ---------------------------------------------------------------------------------------
-
-_ARM = """
-    <body name="robot0_base" pos="-0.5 0 0.8">
-      <geom type="cylinder" size="0.05 0.05"/>
-      <body name="robot0_link1" pos="0 0 0.1">
-        <joint name="robot0_joint1" type="hinge" axis="0 0 1"/>
-        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
-        <body name="robot0_link2" pos="0 0 0.3">
-          <joint name="robot0_joint2" type="hinge" axis="0 1 0"/>
-          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
-          <body name="robot0_link3" pos="0.3 0 0" quat="0.7071068 0 0.7071068 0">
-            <joint name="robot0_joint3" type="hinge" axis="0 0 1"/>
-            <geom type="box" size="0.02 0.04 0.02"/>
-            <body name="gripper0_leftfinger" pos="0 0 0.05">
-              <joint name="gripper0_finger_joint1" type="slide" axis="0 1 0" range="0 0.04"/>
-              <geom type="box" size="0.01 0.005 0.03" pos="0 0.01 0.03"/>
-            </body>
-            <body name="gripper0_rightfinger" pos="0 0 0.05">
-              <joint name="gripper0_finger_joint2" type="slide" axis="0 1 0" range="-0.04 0"/>
-              <geom type="box" size="0.01 0.005 0.03" pos="0 -0.01 0.03"/>
-            </body>
-            <site name="gripper0_grip_site" pos="0 0 0.1"/>
-          </body>
-        </body>
-      </body>
-    </body>"""
-
-_OBJECTS = """
-    <body name="table" pos="0 0 0.4"><geom type="box" size="0.4 0.4 0.4"/></body>
-    <body name="post" pos="0.1 0.2 0.9" quat="0.9238795 0 0 0.3826834">
-      <geom type="box" size="0.02 0.03 0.1"/>
-    </body>
-    <body name="box_main" pos="0 0.1 0.85">
-      <freejoint name="box_joint"/>
-      <geom type="box" size="0.02 0.03 0.04"/>
-      <geom type="box" size="0.02 0.03 0.04" contype="0" conaffinity="0" group="1"/>
-    </body>
-    <body name="ell_main" pos="0.1 -0.1 0.85" quat="0.8 0.2 0.1 0.556776436">
-      <freejoint name="ell_joint"/>
-      <geom type="box" size="0.05 0.01 0.01"/>
-      <geom type="box" size="0.01 0.02 0.01" pos="-0.04 0.03 0"/>
-      <geom type="box" size="0.01 0.01 0.01" pos="0 0 0.02"/>
-    </body>"""
-
-
-def _scene_xml(objects: str = _OBJECTS, extra_assets: str = "") -> str:
-    return f"""<mujoco model="toy">
-  <compiler angle="radian" autolimits="true"/>
-  <option gravity="0 0 0"/>
-  <asset>{extra_assets}</asset>
-  <worldbody>
-    <geom name="floor" type="plane" size="2 2 0.1"/>
-{_ARM}
-{objects}
-  </worldbody>
-</mujoco>"""
-
-
-TOY_QREF = [0.0, 0.3, 0.0]
-
-
 def _toy_scene(objects: str = _OBJECTS, **kw) -> SceneModel:
     return SceneModel.from_xml(_scene_xml(objects), q_ref=TOY_QREF, **kw)
-
-
-def _random_states(scene: SceneModel, T: int, rng) -> np.ndarray:
-    m = scene.model
-    x = np.zeros((T, scene.state_size))
-    x[:, 0] = np.arange(T) * 0.05
-    x[:, 1:1 + m.nq] = m.qpos0
-    for j in scene.arm_joints:
-        x[:, 1 + j.qpos_adr] = rng.uniform(-1.5, 1.5, T)
-    if scene.gripper is not None:
-        a, b = scene.gripper.qpos_adr
-        x[:, 1 + a] = rng.uniform(0, 0.04, T)
-        x[:, 1 + b] = rng.uniform(-0.04, 0, T)
-    for o in scene.free_objects:
-        a = 1 + o.qpos_adr
-        x[:, a:a + 3] = rng.normal([0, 0.1, 0.9], 0.1, (T, 3))
-        q = rng.normal(size=(T, 4))
-        x[:, a + 3:a + 7] = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x[:, 1 + m.nq:] = rng.normal(size=(T, m.nv))
-    return x
 
 
 def test_free_pose_mirror_is_S_R_C_in_wxyz():
