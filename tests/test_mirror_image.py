@@ -101,3 +101,10 @@ def test_what_the_rule_cannot_cover_is_refused_in_one_line():
     xml = scene_xml(OBJECTS + shared, MESH)
     with pytest.raises(MirrorgenError, match="mesh 'wedge' is used by 1 geom"):
         mirror_model_xml(xml, SceneModel.from_xml(xml, q_ref=TOY_QREF))
+    weld = scene_xml(OBJECTS + IMAGES, MESH).replace("</worldbody>", "</worldbody><equality>"
+                                                     '<weld body1="cab_drawer" body2="post"/></equality>')
+    with pytest.raises(MirrorgenError, match="<weld> equality constraint on 'cab_drawer'"):
+        mirror_model_xml(weld, SceneModel.from_xml(weld, q_ref=TOY_QREF))
+    coupled = scene_xml(OBJECTS + IMAGES, MESH).replace("</worldbody>", "</worldbody><equality>"
+                                                        '<joint joint1="cab_hinge" joint2="cab_slide"/></equality>')
+    mirror_model_xml(coupled, SceneModel.from_xml(coupled, q_ref=TOY_QREF))  # joint values kept: fine

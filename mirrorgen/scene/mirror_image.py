@@ -40,7 +40,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from mirrorgen.scene.xml_edit import TAG, fmt, get_attr, has_attr, set_attr, vector_attr
 
-__all__ = ["MeshReflections", "reflect_subtree", "reflect_meshes", "reflection"]
+__all__ = ["MeshReflections", "reflect_subtree", "reflect_meshes", "reflection", "refuse_frame_constraints"]
 
 _OTHER_ORIENTATIONS = ("euler", "axisangle", "xyaxes", "zaxis")
 _ALLOWED = {"body", "geom", "site", "inertial", "joint", "freejoint"}
@@ -243,3 +243,24 @@ def reflect_meshes(xml: str, meshes: MeshReflections) -> str:
     if missing:
         raise MirrorgenError(f"no <mesh name={missing[0]!r}> asset in the XML", key="model_file")
     return out
+
+
+def refuse_frame_constraints(xml: str, bodies: set[str], sites: set[str]) -> None:
+    """Refuse ``connect``/``weld`` equality constraints on the bodies or sites of a mirror image:
+    their anchors and relative poses are given in a body frame the mirror image reflects, and
+    are not rewritten here. Joint and tendon couplings need nothing (joint values are kept)."""
+    in_equality = False
+    for tok in TAG.finditer(xml):
+        name = tok.group(2)
+        if name == "equality":
+            in_equality = not tok.group(1) and not tok.group(4)
+            continue
+        if not in_equality or tok.group(1) or name not in ("connect", "weld"):
+            continue
+        tag = tok.group(0)
+        hit = ({get_attr(tag, "body1"), get_attr(tag, "body2")} & bodies
+               or {get_attr(tag, "site1"), get_attr(tag, "site2")} & sites)
+        if hit:
+            raise MirrorgenError(f"<{name}> equality constraint on {sorted(hit)[0]!r}, part of an object replaced "
+                                 "by its mirror image: its anchor is not reflected", key="model_file",
+                                 hint="remove the constraint, or mirror only scenes without one on such objects")

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import re
 
+import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
@@ -47,7 +48,8 @@ from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
 from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
+from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree, refuse_frame_constraints
+from mirrorgen.scene.mjcf import mj_name
 from mirrorgen.scene.symmetry import choose_axis
 from mirrorgen.scene.xml_edit import fmt, has_attr, set_attr
 
@@ -309,8 +311,6 @@ def body_quats_xyzw(states, scene: SceneModel, bodies) -> dict[str, np.ndarray]:
     quaternions along the tree (free joints: the qpos quaternion, normalised), continuous in
     the state and never canonicalised. Unknown body names raise.
     """
-    import mujoco
-
     x = np.asarray(states, dtype=np.float64)
     x = x[None] if x.ndim == 1 else x
     if x.shape[-1] != scene.state_size:
@@ -394,6 +394,12 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     for o in scene.free_objects:
         if o.mirror_image:
             out = reflect_subtree(out, o.body, o.mirror_normal, meshes, free_top=True)[0]
+    bodies = set(scene.mirror_image_normals)
+    if bodies:
+        m = scene.model
+        sites = {mj_name(m, mujoco.mjtObj.mjOBJ_SITE, s) for s in range(m.nsite)
+                 if mj_name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.site_bodyid[s])) in bodies}
+        refuse_frame_constraints(out, bodies, sites - {None})
     return reflect_meshes(out, meshes)
 
 
