@@ -13,95 +13,13 @@ from mirrorgen.geometry.reflection import Plane
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import (mirror_free_pose_wxyz, mirror_model_xml, mirror_states,
                               object_symmetry_normals, quat_wxyz_to_matrix)
+from toy_scene import ARM as _ARM, OBJECTS as _OBJECTS, TOY_QREF  # noqa: F401
+from toy_scene import random_states as _random_states, scene_xml as _scene_xml
 
 PANDA_S = [-1, 1, -1, 1, -1, 1, -1]
 
-# ---------------------------------------------------------------------------------------
-# A small made-up scene: a planar-symmetric 3-joint arm with a 2-finger gripper, objects.
-# ---------------------------------------------------------------------------------------
-
-_ARM = """
-    <body name="robot0_base" pos="-0.5 0 0.8">
-      <geom type="cylinder" size="0.05 0.05"/>
-      <body name="robot0_link1" pos="0 0 0.1">
-        <joint name="robot0_joint1" type="hinge" axis="0 0 1"/>
-        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
-        <body name="robot0_link2" pos="0 0 0.3">
-          <joint name="robot0_joint2" type="hinge" axis="0 1 0"/>
-          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
-          <body name="robot0_link3" pos="0.3 0 0" quat="0.7071068 0 0.7071068 0">
-            <joint name="robot0_joint3" type="hinge" axis="0 0 1"/>
-            <geom type="box" size="0.02 0.04 0.02"/>
-            <body name="gripper0_leftfinger" pos="0 0 0.05">
-              <joint name="gripper0_finger_joint1" type="slide" axis="0 1 0" range="0 0.04"/>
-              <geom type="box" size="0.01 0.005 0.03" pos="0 0.01 0.03"/>
-            </body>
-            <body name="gripper0_rightfinger" pos="0 0 0.05">
-              <joint name="gripper0_finger_joint2" type="slide" axis="0 1 0" range="-0.04 0"/>
-              <geom type="box" size="0.01 0.005 0.03" pos="0 -0.01 0.03"/>
-            </body>
-            <site name="gripper0_grip_site" pos="0 0 0.1"/>
-          </body>
-        </body>
-      </body>
-    </body>"""
-
-_OBJECTS = """
-    <body name="table" pos="0 0 0.4"><geom type="box" size="0.4 0.4 0.4"/></body>
-    <body name="post" pos="0.1 0.2 0.9" quat="0.9238795 0 0 0.3826834">
-      <geom type="box" size="0.02 0.03 0.1"/>
-    </body>
-    <body name="box_main" pos="0 0.1 0.85">
-      <freejoint name="box_joint"/>
-      <geom type="box" size="0.02 0.03 0.04"/>
-      <geom type="box" size="0.02 0.03 0.04" contype="0" conaffinity="0" group="1"/>
-    </body>
-    <body name="ell_main" pos="0.1 -0.1 0.85" quat="0.8 0.2 0.1 0.556776436">
-      <freejoint name="ell_joint"/>
-      <geom type="box" size="0.05 0.01 0.01"/>
-      <geom type="box" size="0.01 0.02 0.01" pos="-0.04 0.03 0"/>
-      <geom type="box" size="0.01 0.01 0.01" pos="0 0 0.02"/>
-    </body>"""
-
-
-def _scene_xml(objects: str = _OBJECTS, extra_assets: str = "") -> str:
-    return f"""<mujoco model="toy">
-  <compiler angle="radian" autolimits="true"/>
-  <option gravity="0 0 0"/>
-  <asset>{extra_assets}</asset>
-  <worldbody>
-    <geom name="floor" type="plane" size="2 2 0.1"/>
-{_ARM}
-{objects}
-  </worldbody>
-</mujoco>"""
-
-
-TOY_QREF = [0.0, 0.3, 0.0]
-
-
 def _toy_scene(objects: str = _OBJECTS, **kw) -> SceneModel:
     return SceneModel.from_xml(_scene_xml(objects), q_ref=TOY_QREF, **kw)
-
-
-def _random_states(scene: SceneModel, T: int, rng) -> np.ndarray:
-    m = scene.model
-    x = np.zeros((T, scene.state_size))
-    x[:, 0] = np.arange(T) * 0.05
-    x[:, 1:1 + m.nq] = m.qpos0
-    for j in scene.arm_joints:
-        x[:, 1 + j.qpos_adr] = rng.uniform(-1.5, 1.5, T)
-    if scene.gripper is not None:
-        a, b = scene.gripper.qpos_adr
-        x[:, 1 + a] = rng.uniform(0, 0.04, T)
-        x[:, 1 + b] = rng.uniform(-0.04, 0, T)
-    for o in scene.free_objects:
-        a = 1 + o.qpos_adr
-        x[:, a:a + 3] = rng.normal([0, 0.1, 0.9], 0.1, (T, 3))
-        q = rng.normal(size=(T, 4))
-        x[:, a + 3:a + 7] = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x[:, 1 + m.nq:] = rng.normal(size=(T, m.nv))
-    return x
 
 
 def test_free_pose_mirror_is_S_R_C_in_wxyz():
@@ -153,11 +71,14 @@ def test_toy_scene_classification():
     assert chk.max_body_pos_err < 1e-9 and chk.max_site_pos_err < 1e-9 and chk.max_site_rot_err_deg < 1e-6
 
 
-def test_chiral_object_refused_and_symmetric_scene_involution():
+def test_chiral_object_becomes_its_mirror_image_and_symmetric_scene_involution():
     sc = _toy_scene()
     rng = np.random.default_rng(0)
-    with pytest.raises(MirrorgenError, match="ell_main.*chiral"):
-        mirror_states(_random_states(sc, 3, rng), sc)
+    ell = sc.free_object("ell_main")
+    assert ell.mirror_image and not sc.free_object("box_main").mirror_image   # tests/test_mirror_image.py
+    x = _random_states(sc, 3, rng)
+    assert np.abs(mirror_states(mirror_states(x, sc), sc) - x).max() < 1e-12
+    assert object_symmetry_normals(x, sc)["ell_main"].tolist() == ell.mirror_normal.tolist()
     only_box = _OBJECTS.split('<body name="ell_main"')[0]
     sc = _toy_scene(only_box)
     x = _random_states(sc, 50, rng)
@@ -184,12 +105,12 @@ def test_mesh_object_is_reported_chiral_without_mesh_files():
 
 def test_uncovered_joint_and_bad_inputs_raise():
     objs = _OBJECTS.split('<body name="ell_main"')[0] + """
-    <body name="drawer" pos="0.2 0.2 0.9"><joint name="drawer_slide" type="slide" axis="1 0 0"/>
+    <body name="drawer" pos="0.2 0.2 0.9"><joint name="drawer_ball" type="ball"/>
       <geom type="box" size="0.05 0.05 0.02"/></body>"""
-    sc = _toy_scene(objs)
-    assert [n for n, _ in sc.uncovered] == ["drawer_slide"]
+    sc = _toy_scene(objs)   # hinge/slide joints below a fixed body are covered (tests/test_mirror_image.py)
+    assert [n for n, _ in sc.uncovered] == ["drawer_ball"]
     x = _random_states(sc, 2, np.random.default_rng(1))
-    with pytest.raises(MirrorgenError, match="drawer_slide"):
+    with pytest.raises(MirrorgenError, match="drawer_ball"):
         mirror_states(x, sc)
     sc = _toy_scene(_OBJECTS.split('<body name="ell_main"')[0])
     x = _random_states(sc, 2, np.random.default_rng(1))
@@ -221,14 +142,17 @@ def test_mirror_model_xml_reflects_fixed_bodies_only():
     xml_e = xml.replace('quat="0.9238795 0 0 0.3826834"', 'euler="0 0 0.7853982"')
     out_e = mirror_model_xml(xml_e, SceneModel.from_xml(xml_e, q_ref=TOY_QREF))
     assert "euler" not in out_e.split('name="post"')[1].split(">")[0]
-    # a chiral fixed body is refused
+    # a chiral fixed body becomes its mirror image: reflected position, orientation kept,
+    # contents reflected (its geometry: tests/test_mirror_image.py)
     chiral = xml.replace('<geom type="box" size="0.02 0.03 0.1"/>',
                          '<geom type="box" size="0.05 0.01 0.01"/><geom type="box" size="0.01 0.02 0.01" '
                          'pos="-0.04 0.03 0"/><geom type="box" size="0.01 0.01 0.01" pos="0 0 0.02"/>')
     sc_c = SceneModel.from_xml(chiral, q_ref=TOY_QREF)
-    assert sc_c.chiral_fixed_bodies == ("post",)
-    with pytest.raises(MirrorgenError, match="post"):
-        mirror_model_xml(chiral, sc_c)
+    assert sc_c.chiral_fixed_bodies == ("post",) and sc_c.fixed_body("post").mirror_image
+    out_c = mujoco.MjModel.from_xml_string(mirror_model_xml(chiral, sc_c))
+    g = mujoco.mj_name2id(out_c, mujoco.mjtObj.mjOBJ_BODY, "post")
+    np.testing.assert_allclose(out_c.body_quat[g], sc_c.fixed_body("post").quat_wxyz, atol=1e-12)
+    np.testing.assert_allclose(out_c.body_pos[g], sc_c.plane.reflect_points(sc_c.fixed_body("post").pos), atol=1e-12)
 
 
 def _assert_box_reflected(p0, r0, p1, r1, size, plane, atol=1e-9):
