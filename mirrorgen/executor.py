@@ -67,22 +67,13 @@ def check_executor(executor: str, ray_address: str | None = None) -> None:
 
 def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterable, *, workers: int = 1,
                 close: Callable | None = None, executor: str = "local", ray_address: str | None = None,
-                chunk_size: int | None = None, worker_env: dict[str, str] | None = None,
-                here: Callable[[Any], Any] | None = None) -> Iterator[Any]:
+                chunk_size: int | None = None, worker_env: dict[str, str] | None = None) -> Iterator[Any]:
     """Yield ``task(state, item)`` for every item, in the order of ``items``. ``worker_env``:
-    environment variables local worker processes start with (this process's are restored).
-
-    ``here``: with local workers, this process takes a share of the items itself, every
-    ``workers``-th, as ``here(item)`` (its result stands for ``task``'s), beside ``workers - 1``
-    worker processes. For work whose results this process must handle anyway (``mirror`` copies
-    every demo into its output) that share skips the trip to a worker and back."""
+    environment variables local worker processes start with (this process's are restored)."""
     check_executor(executor, ray_address)
     if executor == "ray":
         yield from _ray_map(init, init_args, task, list(items), workers=workers, close=close,
                             address=ray_address, chunk_size=chunk_size)
-        return
-    if here is not None and workers >= 2:
-        yield from _shared_map(init, init_args, task, items, workers, close, worker_env, here)
         return
     if workers <= 1:
         state = init(*init_args)
@@ -111,42 +102,6 @@ def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterabl
 
 
 _END = object()
-
-
-def _shared_map(init, init_args, task, items, workers: int, close, worker_env, here) -> Iterator[Any]:
-    """:func:`ordered_map` with this process as one of ``workers``: item ``i`` runs here when
-    ``i % workers == 0``, the others in ``workers - 1`` processes, queued ahead (at most two
-    each) so they keep working while this process does its share."""
-    helpers = workers - 1
-    with _one_blas_thread_per_worker(), _environment(worker_env or {}), \
-            ProcessPoolExecutor(helpers, mp_context=mp.get_context("spawn"), initializer=_local_init,
-                                initargs=(init, init_args, close)) as pool:
-        pending: deque = deque()  # (item, future or None: runs here), in input order
-        in_pool = 0
-        it = enumerate(items)
-
-        def fill() -> None:
-            nonlocal in_pool
-            while in_pool < 2 * helpers:
-                nxt = next(it, _END)
-                if nxt is _END:
-                    return
-                i, item = nxt
-                if i % workers == 0:
-                    pending.append((item, None))
-                else:
-                    pending.append((item, pool.submit(_local_task, task, item)))
-                    in_pool += 1
-
-        fill()
-        while pending:
-            item, future = pending.popleft()
-            if future is None:
-                yield here(item)
-            else:
-                in_pool -= 1
-                yield future.result()
-            fill()
 
 #: read by numpy's OpenBLAS / OpenMP / MKL when a spawned worker imports numpy
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")

@@ -58,9 +58,9 @@ class _Outputs:
     """Where each mirrored demo goes: the twin, and optionally the centred source and the zarr store."""
 
     def __init__(self, f: h5py.File, data: tuple[h5py.Group, WriteBehind],
-                 centred: tuple[h5py.Group, WriteBehind] | None, store, lerobot):
+                 centred: tuple[h5py.Group, WriteBehind] | None, store, lerobot, packed: bool):
         (self.data, self.behind), (self.centred, self.centred_behind) = data, centred or (None, None)
-        self.f, self.store = f, store
+        self.f, self.store, self.packed = f, store, packed
         self.lerobot = lerobot
         self.digests: list[tuple[str, Any]] = []  # (demo, its content digest or a future of it)
 
@@ -88,7 +88,7 @@ class _Outputs:
         """Write one demo as the workers delivered it; its number of steps."""
         src_grp = self.f["data"][name]
         self.digests.append((name, digest))
-        if isinstance(payload, bytes):  # a worker's file image (the demos this process mirrored come as arrays)
+        if self.packed:
             copy_image_groups(payload, {"twin": self.data, "centred": self.centred}, name)
             arrays = attrs_or_arrays
         else:
@@ -108,7 +108,7 @@ class _Outputs:
 
 
 def _open_outputs(stack, f, src: Path, dst: Path, options: MirrorOptions, provenance, zarr_path,
-                  image_codec: str, centred_source, lerobot_path, lerobot_settings) -> _Outputs:
+                  image_codec: str, centred_source, packed: bool, lerobot_path, lerobot_settings) -> _Outputs:
     """Every output of the run, opened in the order they are published (zarr, LeRobot,
     centred, twin)."""
     store, lerobot = open_episode_stores(stack, f, zarr_path=zarr_path, image_codec=image_codec,
@@ -120,7 +120,7 @@ def _open_outputs(stack, f, src: Path, dst: Path, options: MirrorOptions, proven
     if centred_source is not None:
         centred = _open_hdf5_output(stack, centred_source, f, options, size)
     data = _open_hdf5_output(stack, dst, f, options, size)
-    return _Outputs(f, data, centred, store, lerobot)
+    return _Outputs(f, data, centred, store, lerobot, packed)
 
 
 def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None = None, *,
@@ -155,7 +155,7 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         packed = workers > 1 or executor != "local"
         provenance = builder.provenance(f)
         outputs = _open_outputs(stack, f, src, dst, options, provenance, zarr_path, image_codec,
-                                centred_source, lerobot_path, lerobot_settings)
+                                centred_source, packed, lerobot_path, lerobot_settings)
         packing = Packing(centred=outputs.centred is not None, arrays=outputs.want_arrays) if packed else None
         demos = mirrored_demos(builder, f, workers, want_original=outputs.want_original, executor=executor,
                                ray_address=ray_address, packing=packing)

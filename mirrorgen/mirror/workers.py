@@ -171,25 +171,7 @@ def mirrored_demos(builder: TwinBuilder, f: h5py.File, workers: int, want_origin
             builder.planned() if packing is not None else None)
     from mirrorgen.executor import ordered_map  # multiprocessing's import: only when there are workers
 
-    here = None
-    digests = None
-    if executor == "local" and packing is not None:
-        # this process mirrors a share of the demos itself (with the file and plan it has),
-        # and writes those directly: they need no file image, and no copy of one
-        digests = DigestThread()
-        state = {"builder": builder, "file": f, "want_original": want_original, "digests": digests}
-
-        def here(name):
-            demo, digest = mirror_with_digest(state, name)
-            return name, demo.arrays, demo.attrs, demo.original, digest, demo.tree
-    try:
-        # mirror workers never render: MuJoCo imports without its OpenGL backend (half its import)
-        yield from ordered_map(worker_init, args, worker_pack if packing is not None else worker_mirror,
-                               builder.names, workers=workers, close=worker_close, executor=executor,
-                               ray_address=ray_address, worker_env={"MUJOCO_GL": "disable"}, here=here)
-    except BaseException:
-        if digests is not None:
-            digests.close(cancel=True)
-        raise
-    if digests is not None:
-        digests.close()
+    # mirror workers never render: MuJoCo imports without its OpenGL backend (half its import)
+    yield from ordered_map(worker_init, args, worker_pack if packing is not None else worker_mirror,
+                           builder.names, workers=workers, close=worker_close, executor=executor,
+                           ray_address=ray_address, worker_env={"MUJOCO_GL": "disable"})
