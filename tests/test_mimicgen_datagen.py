@@ -159,6 +159,18 @@ def _one_step_before(xml: str, states: np.ndarray, site: str, bodies) -> tuple[n
     return np.array(eef), {b: np.array(v) for b, v in objs.items()}
 
 
+def _deviation_from_mujoco(grp: h5py.Group, names: list[str]) -> dict[str, float]:
+    """Per key, the largest |value - MuJoCo's one physics step before the demo's states| of
+    its eef and object poses (``names``: MimicGen's object names, bodies ``<name>_main``)."""
+    eef, objs = _one_step_before(grp.attrs["model_file"], grp["states"][()], "gripper0_grip_site",
+                                 [f"{n}_main" for n in names])
+    dev = {"datagen_info/eef_pose": np.abs(grp["datagen_info/eef_pose"][()] - eef).max(),
+           "obs/robot0_eef_pos": np.abs(grp["obs/robot0_eef_pos"][()] - eef[:, :3, 3]).max()}
+    dev.update({f"datagen_info/object_poses/{n}": np.abs(grp[f"datagen_info/object_poses/{n}"][()]
+                                                          - objs[f"{n}_main"]).max() for n in names})
+    return dev
+
+
 def test_mimicgen_generates_from_a_twin_and_its_output_mirrors(prepared, tmp_path):
     """MimicGen's ``generate_dataset`` with a twin as its source. Its output is what users
     download from MimicGen: ``src_demo_inds`` / ``src_demo_labels`` per demo, and observations
@@ -199,16 +211,7 @@ def test_mimicgen_generates_from_a_twin_and_its_output_mirrors(prepared, tmp_pat
             names = list(gt["datagen_info/object_poses"])
             # MimicGen's values differ from MuJoCo's by its own rounding (eef rotations, ~2e-7):
             # the twin's must differ from the twin's MuJoCo poses by no more than the source's do
-            deviation = {}
-            for g in (gs, gt):
-                eef, objs = _one_step_before(g.attrs["model_file"], g["states"][()], "gripper0_grip_site",
-                                             [f"{n}_main" for n in names])
-                dev = {"datagen_info/eef_pose": np.abs(g["datagen_info/eef_pose"][()] - eef).max(),
-                       "obs/robot0_eef_pos": np.abs(g["obs/robot0_eef_pos"][()] - eef[:, :3, 3]).max()}
-                dev.update({f"datagen_info/object_poses/{n}": np.abs(g[f"datagen_info/object_poses/{n}"][()]
-                                                                      - objs[f"{n}_main"]).max() for n in names})
-                deviation[g.file.filename] = dev
-            src_dev, twin_dev = deviation[gs.file.filename], deviation[gt.file.filename]
+            src_dev, twin_dev = (_deviation_from_mujoco(g, names) for g in (gs, gt))
             for key, err in twin_dev.items():
                 assert err <= src_dev[key] + POSE_TOL, (d, key, err, src_dev[key])
                 worst = max(worst, err - src_dev[key])

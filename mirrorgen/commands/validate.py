@@ -38,6 +38,7 @@ from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.progress import progress_bar
 from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.object_state import load_object_layout
+from mirrorgen.scene.states import set_qpos_of_state
 
 _DEFAULT_ROLES = RoleRegistry()
 
@@ -113,8 +114,7 @@ class _Kinematics:
 
     def eef(self, xml: str, states: np.ndarray, substep_before: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Grip-site positions and hand ``xquat`` (wxyz) of each state, or with ``substep_before``
-        one physics step before it (``qpos - dt qvel``: where robosuite's ``env.step``
-        observations are computed, :func:`mirrorgen.scene.derived_layout.scene_candidates`)."""
+        one physics step before it (:func:`mirrorgen.scene.states.set_qpos_of_state`)."""
         m, d, sid, bid = self.get(xml)
         if sid < 0 or bid < 0:
             raise MirrorgenError(f"model_file has no {GRIP_SITE if sid < 0 else HAND_BODY}", key="model_file")
@@ -124,9 +124,7 @@ class _Kinematics:
         pos = np.empty((len(states), 3))
         quat = np.empty((len(states), 4))
         for t, s in enumerate(states):
-            d.qpos[:] = s[1:1 + m.nq]
-            if substep_before:
-                mujoco.mj_integratePos(m, d.qpos, s[1 + m.nq:1 + m.nq + m.nv], -m.opt.timestep)
+            set_qpos_of_state(m, d, s, substep_before=substep_before)
             mujoco.mj_kinematics(m, d)
             pos[t] = d.site_xpos[sid]
             quat[t] = d.xquat[bid]
@@ -141,7 +139,7 @@ def _object_quat_slices(env_name: str) -> list[tuple[str, slice]]:
     return [(c.name, c.slice) for c in layout.components if c.kind in _QUAT_KINDS and c.width == 4]
 
 
-def per_step(path: str) -> bool:
+def _per_step(path: str) -> bool:
     """Whether ``path`` has one row per step by its default role (MimicGen's ``src_demo_inds``
     is a value of the whole demo)."""
     role = _DEFAULT_ROLES.role_of(path)
@@ -157,7 +155,7 @@ def _check_rows(grp: h5py.Group, name: str, findings: Findings) -> tuple[dict[st
     arrays: dict[str, np.ndarray] = {}
     bad_finite = None
     for path, ds in datasets(grp):
-        if bad_len is None and per_step(path) and (ds.ndim == 0 or ds.shape[0] != T):
+        if bad_len is None and _per_step(path) and (ds.ndim == 0 or ds.shape[0] != T):
             bad_len = (path, f"has {ds.shape[0] if ds.ndim else 0} rows but actions has {T}")
         if ds.dtype.kind == "f":
             x = ds[()]

@@ -43,6 +43,7 @@ from mirrorgen.geometry.rotations import matrix_to_quat_xyzw
 from mirrorgen.scene.mjcf import PLACEHOLDER, mj_name
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.object_state import EEF_SITE, ObjectLayout, layout_from_dict
+from mirrorgen.scene.states import quat_wxyz_to_matrix, set_qpos_of_state
 from mirrorgen.scene.symmetry import choose_axis
 
 __all__ = ["MATCH_TOL", "Candidate", "scene_candidates", "match_columns", "derive_layout",
@@ -147,10 +148,8 @@ def _ids(model, name: str, obj) -> int:
 def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneModel, joints,
                 substep_before: bool = False) -> _Kinematics:
     """Forward kinematics of every state; frame poses gathered per type. ``substep_before``: of
-    each state moved back by one physics step, ``qpos - dt qvel`` (``mj_integratePos`` with
-    ``-timestep``, the exact inverse of the last position update of ``mj_step``)."""
+    each state moved back by one physics step (:func:`~mirrorgen.scene.states.set_qpos_of_state`)."""
     d = mujoco.MjData(model)
-    nq, nv, dt = model.nq, model.nv, float(model.opt.timestep)
     T, N = len(states), len(frames)
     sid, hid = _ids(model, scene.grip_site, _S), _ids(model, HAND_BODY, _B)
     adr = [int(model.jnt_qposadr[j]) for j in joints]
@@ -160,9 +159,7 @@ def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneMod
     raw = {t: (np.empty((T,) + xp.shape), np.empty((T,) + xm.shape)) for t, (xp, xm) in sources.items()}
     xq, jq = np.empty((T, model.nbody, 4)), np.empty((T, len(joints)))
     for t, row in enumerate(states):
-        d.qpos[:] = row[1:1 + nq]
-        if substep_before:
-            mujoco.mj_integratePos(model, d.qpos, row[1 + nq:1 + nq + nv], -dt)
+        set_qpos_of_state(model, d, row, substep_before=substep_before)
         mujoco.mj_kinematics(model, d)
         for typ, (xp, xm) in sources.items():
             raw[typ][0][t], raw[typ][1][t] = xp, xm
@@ -475,8 +472,6 @@ def fixed_body_normals(scene: SceneModel) -> dict[str, np.ndarray]:
     uses them (:func:`mirrorgen.scene.states.mirror_model_xml`); bodies symmetric in place map
     onto themselves, ``m = R^T n``."""
     n, out = scene.plane.normal, {}
-    from mirrorgen.scene.states import quat_wxyz_to_matrix
-
     for b in scene.fixed_bodies:
         if not b.chiral:
             out[b.body] = np.asarray(choose_axis(b.preferred_axes, quat_wxyz_to_matrix(b.quat_wxyz).T @ n), float)

@@ -63,7 +63,22 @@ __all__ = [
     "body_quats_xyzw",
     "mirror_model_xml",
     "quat_wxyz_to_matrix",
+    "set_qpos_of_state",
 ]
+
+
+def set_qpos_of_state(model, data, state, *, substep_before: bool = False) -> None:
+    """``data.qpos`` from one flattened robosuite state ``[time, qpos (nq), qvel (nv), ...]``.
+
+    ``substep_before``: the positions one physics step (``model.opt.timestep``) before the
+    state, ``mj_integratePos`` with ``-timestep``: the exact inverse of the last position
+    update of ``mj_step``, which ran the kinematics before it. Those are the positions
+    robosuite computes ``env.step``'s observations from, so files that store those beside the
+    state after the step (MimicGen's ``generate_dataset``) have observations of that time."""
+    nq, nv = model.nq, model.nv
+    data.qpos[:] = state[1:1 + nq]
+    if substep_before:
+        mujoco.mj_integratePos(model, data.qpos, state[1 + nq:1 + nq + nv], -model.opt.timestep)
 
 
 def quat_wxyz_to_matrix(q_wxyz) -> np.ndarray:
