@@ -68,16 +68,34 @@ FIXTURE_SPECS = {
     # issue #13: mirror-image objects (the can is a mesh; the door is hinged and latched)
     "pickplacecan": dict(task="PickPlaceCan", n_demos=2, side="any", seed=0),
     "door": dict(task="Door", n_demos=2, side="any", seed=0),
+    # issue #13: tasks without a scripted solver, recorded by PushPolicy (the arm moves >= 45
+    # steps, then pushes every free body the arm can move by 3 cm): record_push
+    "coffee_d0_push": dict(task="Coffee_D0", n_demos=2, seed=0, recorder="push"),
+    "coffee_d1_push": dict(task="Coffee_D1", n_demos=1, seed=0, recorder="push"),
+    "coffee_d2_push": dict(task="Coffee_D2", n_demos=2, seed=0, recorder="push"),
+    "threading_d0_push": dict(task="Threading_D0", n_demos=1, seed=0, recorder="push"),
+    "threading_d1_push": dict(task="Threading_D1", n_demos=1, seed=0, recorder="push"),
+    # tasks neither a solver nor the push policy covers yet: arm motion without contact (60 steps)
+    "threepiece_d1_motion": dict(task="ThreePieceAssembly_D1", n_demos=2, seed=0, recorder="motion"),
+    "threepiece_d0_motion": dict(task="ThreePieceAssembly_D0", n_demos=1, seed=0, recorder="motion"),
+    "coffeeprep_d0_motion": dict(task="CoffeePreparation_D0", n_demos=1, seed=0, recorder="motion"),
+    "mugcleanup_d0_motion": dict(task="MugCleanup_D0", n_demos=1, seed=0, recorder="motion"),
+    "pickplace_d0_motion": dict(task="PickPlace_D0", n_demos=1, seed=0, recorder="motion"),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
-                     "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3"}
+                     "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "coffee_d0_push",
+                     "coffee_d1_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
+                     "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_motion",
+                     "pickplace_d0_motion"}
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_d1", "stackthree_d0", "square_d2",
                  "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1",
                  "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
-                 "door", "lift_jaco")
+                 "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
+                 "coffee_d1_push", "lift_jaco", "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion",
+                 "threepiece_d0_motion", "mugcleanup_d0_motion")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
 
@@ -136,11 +154,7 @@ class _Recorder:
         return self.paths[name]
 
     def _submit(self, name: str) -> None:
-        from mirrorgen.validators.record import record_dataset
-
-        spec = dict(FIXTURE_SPECS[name])
-        self.futures[name] = self.pool.submit(record_dataset, self._path(name), spec.pop("task"),
-                                              spec.pop("n_demos"), progress=False, **spec)
+        self.futures[name] = self.pool.submit(*_recorder_call(self._path(name), FIXTURE_SPECS[name]))
 
     def _cache_file(self, name: str) -> Path | None:
         if not self.cache:
@@ -166,11 +180,8 @@ class _Recorder:
                     self._submit(name)
                 RECORDINGS[name] = self.futures[name].result()
             else:
-                from mirrorgen.validators.record import record_dataset
-
-                spec = dict(FIXTURE_SPECS[name])
-                RECORDINGS[name] = record_dataset(self._path(name), spec.pop("task"), spec.pop("n_demos"),
-                                                  progress=False, **spec)
+                fn, *args = _recorder_call(self._path(name), FIXTURE_SPECS[name])
+                RECORDINGS[name] = fn(*args)
             if all(n in RECORDINGS for n in self.futures):
                 self.wall = time.perf_counter() - self.t0
             target = self._cache_file(name)
@@ -197,6 +208,23 @@ class _Recorder:
 
 
 _RECORDER: _Recorder | None = None
+
+
+def _recorder_call(path: Path, spec: dict) -> tuple:
+    """``(function, *args)`` recording a fixture spec: ``record_push`` for ``recorder="push"``,
+    ``record_motion`` (60 steps a demo) for ``"motion"``, else ``record_dataset`` (a scripted solver)."""
+    from functools import partial
+
+    from mirrorgen.validators.record import record_dataset, record_motion, record_push
+
+    spec = dict(spec)
+    recorder = spec.pop("recorder", None)
+    task, n = spec.pop("task"), spec.pop("n_demos")
+    if recorder == "push":
+        return partial(record_push, **spec), path, task, n
+    if recorder == "motion":
+        return partial(record_motion, steps=60, **spec), path, task, n
+    return partial(record_dataset, progress=False, **spec), path, task, n
 
 
 def _recording(request, tmp_path_factory, name: str) -> Path:
@@ -339,18 +367,66 @@ def door(request, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def coffee_d0_push(request, tmp_path_factory) -> Path:
+    """2 MimicGen Coffee_D0 push demos (no solver: PushPolicy pushes the pod 3 cm; the machine,
+    6.6 kg, is a free object with a hinged lid, a mirror image in the twin)."""
+    return _recording(request, tmp_path_factory, "coffee_d0_push")
+
+
+@pytest.fixture(scope="session")
+def coffee_d1_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen Coffee_D1 push demo (as Coffee_D0; the machine placed over a wider range)."""
+    return _recording(request, tmp_path_factory, "coffee_d1_push")
+
+
+@pytest.fixture(scope="session")
+def coffee_d2_push(request, tmp_path_factory) -> Path:
+    """2 MimicGen Coffee_D2 push demos (the MirrorDuo paper's task; the machine placed and turned at random)."""
+    return _recording(request, tmp_path_factory, "coffee_d2_push")
+
+
+@pytest.fixture(scope="session")
+def threading_d0_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen Threading_D0 push demo: the needle, then the tripod, each pushed 3 cm."""
+    return _recording(request, tmp_path_factory, "threading_d0_push")
+
+
+@pytest.fixture(scope="session")
+def threading_d1_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen Threading_D1 push demo (the objects placed over a wider range)."""
+    return _recording(request, tmp_path_factory, "threading_d1_push")
+
+
+@pytest.fixture(scope="session")
 def threepiece_d1_motion(request, tmp_path_factory) -> Path:
     """2 MimicGen ThreePieceAssembly_D1 demos of arm motion without contact (no scripted solver):
     every observable, MimicGen's object-centric ``robot0_eef_*_rel_*`` keys included."""
-    if not HAVE_ROBOSUITE:
-        pytest.skip("robosuite is not installed (pip install 'mirrorgen[sim]')")
-    require_mimicgen()
-    from mirrorgen.validators.record import record_motion
+    return _recording(request, tmp_path_factory, "threepiece_d1_motion")
 
-    path = tmp_path_factory.mktemp("threepiece") / "threepiece_d1_motion.hdf5"
-    RECORDINGS["threepiece_d1_motion"] = dict(record_motion(path, "ThreePieceAssembly_D1", 2, steps=60),
-                                              attempts=2, success_rate=float("nan"), steps=120)
-    return path
+
+@pytest.fixture(scope="session")
+def threepiece_d0_motion(request, tmp_path_factory) -> Path:
+    """1 MimicGen ThreePieceAssembly_D0 demo of arm motion without contact."""
+    return _recording(request, tmp_path_factory, "threepiece_d0_motion")
+
+
+@pytest.fixture(scope="session")
+def coffeeprep_d0_motion(request, tmp_path_factory) -> Path:
+    """1 MimicGen CoffeePreparation_D0 demo of arm motion without contact (the machine with its
+    lid, the pod, the mug and the drawer)."""
+    return _recording(request, tmp_path_factory, "coffeeprep_d0_motion")
+
+
+@pytest.fixture(scope="session")
+def mugcleanup_d0_motion(request, tmp_path_factory) -> Path:
+    """1 MimicGen MugCleanup_D0 demo of arm motion without contact (the mug and the drawer)."""
+    return _recording(request, tmp_path_factory, "mugcleanup_d0_motion")
+
+
+@pytest.fixture(scope="session")
+def pickplace_d0_motion(request, tmp_path_factory) -> Path:
+    """1 MimicGen PickPlace_D0 demo of arm motion without contact (four mesh objects, the bins)."""
+    return _recording(request, tmp_path_factory, "pickplace_d0_motion")
 
 
 class _Twins:

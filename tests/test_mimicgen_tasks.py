@@ -43,14 +43,22 @@ pytestmark = pytest.mark.sim
 TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
          "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
          "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1",
-         "pickplacecan": "PickPlaceCan", "door": "Door"}
+         "pickplacecan": "PickPlaceCan", "door": "Door", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
+         "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
+         "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
+         "mugcleanup_d0_motion": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0"}
 #: robosuite's own tasks (no mimicgen needed), whose objects become mirror images: the can
 #: (a mesh) and the door (hinged, latched)
 ROBOSUITE = {"pickplacecan", "door"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
-MOTION = {"threepiece_d1_motion"}
+MOTION = {name for name in TASKS if name.endswith("_motion")}
+#: fixtures without a scripted solver whose demos push every free body the arm can move by
+#: >= 2 cm after >= 40 steps of arm motion (:class:`mirrorgen.validators.policies.PushPolicy`):
+#: checks 1 and 2, and every such body moved >= 2 cm in the twin's replay too
+PUSH = {name for name in TASKS if name.endswith("_push")}
+PUSHED = 0.02  # m
 #: fixtures whose demos must move the arm this many steps before the first contact
-MIN_STEPS_BEFORE_CONTACT = {"door": 40}
+MIN_STEPS_BEFORE_CONTACT = {"door": 40, **{name: 40 for name in PUSH}}
 PRE_CONTACT_TOL = 1e-3
 POST_CONTACT_TOL = 5e-3
 POST_CONTACT_STEPS = 20
@@ -236,7 +244,38 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
     assert pre <= PRE_CONTACT_TOL and post <= POST_CONTACT_TOL
 
 
-@pytest.mark.parametrize("name", [t for t in TASKS if t not in MOTION])
+def _moved(walk: dict) -> dict[str, float]:
+    """How far (m, horizontally) each tracked body got from where it started."""
+    d = np.linalg.norm(walk["traj"][:, 1:, :2] - walk["traj"][:1, 1:, :2], axis=-1).max(axis=0)
+    return dict(zip(walk["names"], d.tolist()))
+
+
+@pytest.mark.parametrize("name", sorted(PUSH))
+def test_push_demos_move_every_free_body_and_so_do_their_twins(replays, twins, replay_env, name):
+    """Every free body the push policy can move (<= 2 kg) moved >= 2 cm in each source and in
+    its twin's open-loop replay; heavier ones (Coffee's machine) are listed."""
+    _require(name)
+    from mirrorgen.validators.policies import PushPolicy
+
+    sources, replayed, _ = replays(name)
+    src, _ = twins.twin(name)
+    model = replay_env(src).sim.model._model  # the real model (meshes and their masses)
+    free = {model.body(int(model.jnt_bodyid[j])).name: float(model.body_subtreemass[int(model.jnt_bodyid[j])])
+            for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+            and not model.joint(j).name.startswith(("robot0_", "gripper0_"))}
+    light = sorted(b for b, mass in free.items() if mass <= PushPolicy.max_mass)
+    assert light, free
+    worst = {b: min(min(_moved(s)[b], _moved(t)[b]) for s, t in zip(sources, replayed)) for b in light}
+    _record(name, demos=len(sources), solver="push (no solver): every free body the arm can move pushed 3 cm",
+            pushed_cm={b: round(v * 100, 2) for b, v in worst.items()},
+            not_pushed=sorted(set(free) - set(light)))
+    print(f"\n{name}: least push of each body over sources and twins (cm): "
+          + ", ".join(f"{b} {v * 100:.2f}" for b, v in worst.items()))
+    assert min(worst.values()) >= PUSHED, worst
+
+
+
+@pytest.mark.parametrize("name", [t for t in TASKS if t not in MOTION | PUSH])
 def test_twins_succeed_like_their_sources(replays, name):
     _require(name)
     sources, twins, _ = replays(name)
@@ -293,26 +332,16 @@ def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_
     assert "object" in worst
 
 
-def test_coffee_is_refused_in_one_line(tmp_path):
-    """Coffee_D2's machine is a free object with a hinged lid: articulated *free* objects are
-    not mirrored (hinged bodies below a fixed body are: Door), so mirror refuses with one line
-    naming the joint and the object, and writes nothing."""
-    require_mimicgen()
-    from click.testing import CliRunner
-
-    from mirrorgen.cli.main import main
-    from mirrorgen.validators.record import record_motion
-
-    src = tmp_path / "coffee.hdf5"
-    record_motion(src, "Coffee_D2", 1, steps=20)
-    r = CliRunner().invoke(main, ["--no-config", "mirror", str(src), str(tmp_path / "twin.hdf5")],
-                           catch_exceptions=False)
-    assert r.exit_code == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "coffee_machine_lid_main_joint0" in r.stderr and "articulated free objects" in r.stderr, r.stderr
-    assert not (tmp_path / "twin.hdf5").exists()
+#: fixtures whose scenes hold mirror images: the can (a mesh), the door (hinged, latched under a
+#: fixed body), Coffee's pod (a mesh) and machine (a free object with a hinged lid)
+MIRROR_IMAGES = {"pickplacecan": {"Can_main", "Milk_main", "Bread_main", "Cereal_main", "VisualCan_main"},
+                 "door": {"Door_main"}, "coffee_d0_push": {"coffee_pod_main", "coffee_machine_root"},
+                 "coffee_d2_push": {"coffee_pod_main", "coffee_machine_root"}}
+IMAGE_JOINTS = {"Door_main": ["Door_hinge", "Door_latch_joint"],
+                "coffee_machine_root": ["coffee_machine_lid_main_joint0"]}
 
 
-@pytest.mark.parametrize("name", sorted(ROBOSUITE))
+@pytest.mark.parametrize("name", sorted(MIRROR_IMAGES))
 def test_mirror_images_are_the_world_reflection_with_the_real_meshes(twins, name):
     """The twin's ``model_file`` compiled with its mesh files (the recording machine's paths):
     every vertex of the can's meshes (through ``mesh_vert``, ``geom_xpos``, ``geom_xmat``), every
@@ -321,6 +350,7 @@ def test_mirror_images_are_the_world_reflection_with_the_real_meshes(twins, name
     twin of the twin gives back the source's geometry, states and ``model_file``."""
     from toy_scene import image_bodies, kin, points, worst as worst_of
 
+    _require(name)
     src, twin, back = twins(name)
     with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(back, "r") as fb:
         for demo in fs["data"]:
@@ -351,20 +381,21 @@ def _same_geometry(a: str, b: str) -> bool:
                          "jnt_pos", "mesh_vert", "body_mass"))
 
 
-@pytest.mark.parametrize("name", sorted(ROBOSUITE))
+@pytest.mark.parametrize("name", sorted(MIRROR_IMAGES))
 def test_inspect_and_provenance_name_the_mirror_images(twins, name):
     from click.testing import CliRunner
 
     from mirrorgen.cli.main import main
 
+    _require(name)
     src, twin = twins.twin(name)
-    want = {"pickplacecan": {"Can_main", "Milk_main", "Bread_main", "Cereal_main", "VisualCan_main"},
-            "door": {"Door_main"}}[name]
+    want = MIRROR_IMAGES[name]
     r = CliRunner().invoke(main, ["--no-config", "inspect", "--json", str(src)], catch_exceptions=False)
     images = {b["body"]: b for b in json.loads(r.stdout)["scene"]["mirror_images"]}
     assert want <= set(images), images
-    if name == "door":
-        assert images["Door_main"]["joints"] == ["Door_hinge", "Door_latch_joint"]
+    for body, joints in IMAGE_JOINTS.items():
+        if body in want:
+            assert images[body]["joints"] == joints and images[body]["reason"] == f"articulated ({', '.join(joints)})"
     text = CliRunner().invoke(main, ["--no-config", "inspect", str(src)], catch_exceptions=False).stdout
     assert "mirror images" in text and all(f"{b} (" in text for b in want)
     with h5py.File(twin, "r") as f:

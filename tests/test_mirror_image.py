@@ -39,12 +39,15 @@ def _assert_exact(r: dict) -> None:
 
 def test_scene_sorts_mirror_images():
     _, sc = scene_and_xml()
-    assert [b.body for b in sc.mirror_images] == ["ell_main", "wedge_main", "cabinet"]
+    assert [b.body for b in sc.mirror_images] == ["ell_main", "wedge_main", "kettle_main", "cabinet"]
     assert not sc.free_object("box_main").mirror_image           # symmetric: its own symmetry
     assert sc.fixed_body("cabinet").joints == ("cab_hinge", "cab_slide")
+    assert sc.free_object("kettle_main").joints == ("kettle_lid_hinge", "kettle_knob_slide")  # articulated free object
     assert not sc.uncovered
     info = {i["body"]: i for i in sc.mirror_image_info()}
     assert info["cabinet"]["reason"] == "articulated (cab_hinge, cab_slide)"
+    assert info["kettle_main"]["reason"] == "articulated (kettle_lid_hinge, kettle_knob_slide)"
+    assert info["kettle_main"]["kind"] == "free object"
     assert "wedge" in info["wedge_main"]["reason"] and info["wedge_main"]["kind"] == "free object"
 
 

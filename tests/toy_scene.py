@@ -123,9 +123,22 @@ IMAGES = """
           <geom name="cab_box" type="box" size="0.02 0.02 0.01" pos="0.01 0.005 0"/>
         </body>
       </body>
+    </body>
+    <body name="kettle_main" pos="-0.1 -0.2 0.95" quat="0.9 0.1 -0.2 0.3">
+      <freejoint name="kettle_joint"/>
+      <geom name="kettle_pot" type="box" size="0.04 0.03 0.05" pos="0.005 0 0" density="400"/>
+      <body name="kettle_lid" pos="0.01 0.02 0.05" quat="0.97 0.1 0.2 -0.05">
+        <joint name="kettle_lid_hinge" type="hinge" pos="0.02 -0.01 0" axis="0.3 1 0.1" range="0 2"/>
+        <geom name="kettle_lid_g" type="box" size="0.03 0.03 0.004" pos="0 0.01 0.002" quat="0.9 0 0.1 0.3"/>
+        <site name="kettle_lid_tip" pos="0.03 0.02 0.01" size="0.002"/>
+        <body name="kettle_knob" pos="0.01 0 0.01">
+          <joint name="kettle_knob_slide" type="slide" axis="0.2 0.1 1" range="0 0.01"/>
+          <geom name="kettle_knob_g" type="capsule" fromto="0 0 0 0.01 0.004 0.01" size="0.003"/>
+        </body>
+      </body>
     </body>"""
 MESH = '<mesh name="wedge" vertex="0 0 0  0.05 0 0  0 0.03 0  0 0 0.02  0.012 0.021 0.033"/>'
-SCENE = OBJECTS + IMAGES  # box (symmetric), ell (chiral primitives), post (fixed), wedge, cabinet
+SCENE = OBJECTS + IMAGES  # box (symmetric), ell (chiral primitives), post (fixed), wedge, cabinet, kettle
 ATOL = 1e-9
 
 
@@ -137,7 +150,7 @@ def scene_and_xml():
 def image_states(sc, seed):
     rng = np.random.default_rng(seed)
     x = random_states(sc, 3, rng)
-    for b in sc.fixed_bodies:
+    for b in sc.free_objects + sc.fixed_bodies:
         for a, name in zip(b.joint_qpos_adr, b.joints):
             j = mujoco.mj_name2id(sc.model, mujoco.mjtObj.mjOBJ_JOINT, name)
             x[:, 1 + a] = rng.uniform(*sc.model.jnt_range[j], 3)
@@ -209,7 +222,7 @@ def reflection_errors(seed: int) -> dict:
     bodies, S = image_bodies(m0, sc), sc.plane.linear
     x = image_states(sc, seed)
     y = mirror_states(x, sc)
-    adr = 1 + np.array([a for b in sc.fixed_bodies for a in b.joint_qpos_adr], int)
+    adr = 1 + np.array([a for b in sc.free_objects + sc.fixed_bodies for a in b.joint_qpos_adr], int)
     out = {"points": 0.0, "axes": 0.0, "inertia": 0.0, "com": 0.0,
            "mass": float(np.max(np.abs(m1.body_mass - m0.body_mass) / np.maximum(m0.body_mass, 1e-12))),
            "joint_values": float(np.abs(y[:, adr] - x[:, adr]).max())}

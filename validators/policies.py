@@ -697,6 +697,100 @@ class DoorHandlePolicy(ScriptedPolicy):
         return self.servo(self.eef_pos(), self.yaw, CLOSE)
 
 
+class PushPolicy(ScriptedPolicy):
+    """Any task, no solver: the arm moves for at least :attr:`min_steps_before_contact` steps,
+    then pushes every free body of the scene in turn by :attr:`push_distance` along world +x
+    (away from the robot), low on its near side, with the gripper closed; between pushes it
+    rises above every body. It demonstrates contact and object motion, not the task: its goal
+    (:meth:`goal_reached`) is every body pushed. Bodies heavier than :attr:`max_mass` (Coffee's
+    machine, 6.6 kg: the OSC controller's push is a few newtons) are left alone (``heavy``).
+
+    Body extents come from MuJoCo's geom bounding boxes (``geom_aabb``, MuJoCo >= 3; the
+    bounding sphere ``geom_rbound`` before), read at the start of each push."""
+
+    task = "push"
+    min_steps_before_contact = 45
+    push_distance = 0.03   # m each body is pushed (the goal: >= 2 cm)
+    standoff = 0.04        # m between the body's near side and the grip site before a push
+    clearance = 0.07       # m above the tallest body while moving between pushes
+    direction = np.array([1.0, 0.0, 0.0])
+    max_mass = 2.0         # kg
+
+    def reset(self) -> None:
+        super().reset()
+        m = self.sim.model._model
+        free = [int(m.jnt_bodyid[j]) for j in range(m.njnt)
+                if m.jnt_type[j] == 0 and not m.body(int(m.jnt_bodyid[j])).name.startswith(("robot", "gripper"))
+                and np.linalg.norm(self.sim.data.body_xpos[int(m.jnt_bodyid[j])]) < 5.0]
+        self.heavy = [b for b in free if m.body_subtreemass[b] > self.max_mass]
+        self.bodies = [b for b in free if b not in self.heavy]
+        self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
+        self.yaw = self.eef_yaw()
+        self.index = 0
+        self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance if self.bodies else 1.0
+
+    def extent(self, body: int) -> tuple[float, float, float]:
+        """The body subtree's lowest and highest points (world z) and its reach behind its
+        origin against the push direction (m)."""
+        m, d = self.sim.model._model, self.sim.data._data
+        lo, hi, back = np.inf, -np.inf, 0.0
+        origin = d.xpos[body]
+        for g in range(m.ngeom):
+            if int(m.body_rootid[m.geom_bodyid[g]]) != body:
+                continue
+            R = d.geom_xmat[g].reshape(3, 3)
+            if hasattr(m, "geom_aabb"):
+                c, h = R @ m.geom_aabb[g, :3] + d.geom_xpos[g], m.geom_aabb[g, 3:]
+                half_z, half_d = np.abs(R[2]) @ h, np.abs(R.T @ self.direction) @ h
+            else:
+                c, half_z = d.geom_xpos[g], m.geom_rbound[g]
+                half_d = half_z
+            lo, hi = min(lo, c[2] - half_z), max(hi, c[2] + half_z)
+            back = max(back, -float((c - origin) @ self.direction) + half_d)
+        return float(lo), float(hi), float(back)
+
+    def goal_reached(self) -> bool:
+        return all(np.linalg.norm(self.body_pos(b)[:2] - self.starts[b][:2]) >= 0.02 for b in self.bodies)
+
+    def _plan(self, body: int) -> None:
+        lo, hi, back = self.extent(body)
+        p = self.body_pos(body)
+        self.push_z = min(lo + 0.02, hi - 0.005)
+        self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff)), self.push_z])
+        self.push_from = self.body_pos(body).copy()
+
+    def _act(self):
+        if self.index >= len(self.bodies):
+            self.goto("idle")
+            return self.servo(self.eef_pos(), self.yaw, CLOSE)
+        body = self.bodies[self.index]
+        if self.phase == "approach":  # up and over the near side of the body, slowly at first
+            self._plan(body)
+            above = np.array([*self.approach[:2], self.safe_z])
+            if (np.linalg.norm(above - self.eef_pos()) < 0.01 and self.steps >= self.min_steps_before_contact) \
+                    or self.phase_steps > 120:
+                self.goto("descend")
+            return self.servo(above, self.yaw, CLOSE, max_pos=0.5)
+        if self.phase == "descend":
+            if np.linalg.norm(self.approach - self.eef_pos()) < 0.005 or self.phase_steps > 60:
+                self.goto("push")
+            return self.servo(self.approach, self.yaw, CLOSE, max_pos=0.5, xy_first=0.004)
+        if self.phase == "push":
+            moved = np.linalg.norm(self.body_pos(body)[:2] - self.push_from[:2])
+            if moved >= self.push_distance or self.phase_steps > 100:
+                self.goto("retreat")
+            # 1 cm ahead of the grip site along the push, at the push height: a steady slow push
+            ahead = np.array([*(self.eef_pos()[:2] + self.direction[:2] * 0.01), self.push_z])
+            return self.servo(ahead, self.yaw, CLOSE, max_pos=0.3)
+        if self.phase == "retreat":  # back off the body, then up above everything
+            if self.phase_steps > 30 or self.eef_pos()[2] > self.safe_z - 0.01:
+                self.index += 1
+                self.goto("approach")
+            back = self.eef_pos() - self.direction * 0.02
+            return self.servo([back[0], back[1], self.safe_z], self.yaw, CLOSE, max_pos=0.5)
+        return self.servo(self.eef_pos(), self.yaw, CLOSE)
+
+
 POLICIES = {
     "PickPlaceCan": PickPlaceCanPolicy,
     "Door": DoorHandlePolicy,

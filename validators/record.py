@@ -468,6 +468,47 @@ def _motion_actions(steps: int, rng: np.random.Generator) -> np.ndarray:
     return a
 
 
+def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: bool = False,
+                robot: str = "Panda", max_attempts: int | None = None) -> dict:
+    """Demos of contact for tasks without a scripted solver: the arm moves for at least 45
+    steps, then pushes every free body of the scene by 3 cm
+    (:class:`mirrorgen.validators.policies.PushPolicy`). A demo is kept when every body moved
+    at least 2 cm; observations are extracted from the states as :func:`record_dataset` does."""
+    from mirrorgen.validators.policies import PushPolicy
+
+    t_start = time.perf_counter()
+    out_path, n_demos = Path(out_path), int(n_demos)
+    max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 4
+    import_robosuite()
+    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84, robot)
+    attempts = steps = 0
+    try:
+        with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
+            while len(writer.demo_names) < n_demos:
+                if attempts >= max_attempts:
+                    raise MirrorgenError(f"only {len(writer.demo_names)} of {n_demos} {task} push demos moved every "
+                                         f"free body 2 cm in {attempts} attempts", file=str(out_path))
+                np.random.seed(_attempt_seed(seed, attempts))
+                attempts += 1
+                env.reset()
+                xml = demo_model_xml(env, model_xml)
+                align_controller_with_xml_reset(env)
+                policy = PushPolicy(env)
+                policy.reset()
+                states, actions, ok = _rollout(env, policy, 170 * len(policy.bodies) + 60, 5)
+                if not ok:
+                    continue
+                obs, next_obs, rewards, dones = extract_observations(env, states, ())
+                writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
+                                  rewards=rewards, dones=dones, model_file=xml)
+                steps += len(actions)
+            writer.write_train_valid_masks(val_ratio=0.5, seed=seed)
+    finally:
+        env.close()
+    return {"path": str(out_path), "task": task, "demos": n_demos, "attempts": attempts,
+            "success_rate": n_demos / attempts, "steps": steps, "seconds": time.perf_counter() - t_start}
+
+
 def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: int = 0,
                   overwrite: bool = False, robot: str = "Panda") -> dict:
     """Demos of arm motion without contact, for tasks without a scripted solver (or arms it does
@@ -499,4 +540,5 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
             writer.write_train_valid_masks(val_ratio=0.5, seed=seed)
     finally:
         env.close()
-    return {"path": str(out_path), "task": task, "demos": int(n_demos), "seconds": time.perf_counter() - t_start}
+    return {"path": str(out_path), "task": task, "demos": int(n_demos), "attempts": int(n_demos),
+            "success_rate": float("nan"), "steps": int(n_demos) * int(steps), "seconds": time.perf_counter() - t_start}

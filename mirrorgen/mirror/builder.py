@@ -272,7 +272,7 @@ class TwinBuilder:
             try:
                 scene = SceneModel.from_xml(xml)
                 plane = resolve_plane(scene, self.options.normal, self.options.point)
-                self._scenes[key] = frames_at_reference(scene, plane, self.options.camera)
+                self._scenes[key] = frames_at_reference(scene, plane, self.options.camera, xml)
             except MirrorgenError as exc:
                 raise exc.at(file=self.file, demo=demo, key="model_file") from None
         return self._scenes[key]

@@ -19,8 +19,9 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane_distance_at
 from mirrorgen.io.dataset import ActionSpace
+from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.states import body_quats_xyzw, mirror_states
+from mirrorgen.scene.states import body_quats_xyzw, mirror_model_xml, mirror_states
 
 HAND_BODY = "robot0_right_hand"
 
@@ -40,6 +41,26 @@ class SceneFrames:
     #: (3, 3), which the OSC controller of a replay from ``model_file`` holds as its stale first
     #: snapshot (see :func:`mirrorgen.mirror.rules.first_action_for_stale_snapshot`); None otherwise
     init_site: tuple[np.ndarray, np.ndarray] | None = None
+    #: the scene's ``model_file`` (its twin's kinematic model is compiled from it when needed)
+    xml: str = field(default="", repr=False)
+    _twin_model: Any = field(default=None, repr=False)
+
+    def twin_model(self) -> mujoco.MjModel:
+        """The kinematic model of the twin's ``model_file`` (compiled once), in which the twin's
+        states place its bodies."""
+        if self._twin_model is None:
+            self._twin_model = kinematic_model(mirror_model_xml(self.xml, self.scene, self.plane))
+        return self._twin_model
+
+    def body_model(self) -> mujoco.MjModel:
+        """A model that gives the twin's body frames from the twin's states: the scene's own when
+        its twin differs only in what the states place and in geoms (mirror images without
+        joints); with reflected fixed bodies, or hinges inside a mirror image (their axes
+        reversed), a body's ``xquat`` in the twin is the twin model's alone."""
+        scene = self.scene
+        if not scene.fixed_bodies and not any(b.joints for b in scene.mirror_images):
+            return scene.model
+        return self.twin_model()
 
     @property
     def site_flip(self) -> np.ndarray:
@@ -88,8 +109,9 @@ def camera_check(scene: SceneModel, d: mujoco.MjData, plane: Plane, camera: str)
     return check
 
 
-def frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFrames:
-    """The scene's :class:`SceneFrames`, read at the robot's reference configuration."""
+def frames_at_reference(scene: SceneModel, plane: Plane, camera: str, xml: str = "") -> SceneFrames:
+    """The scene's :class:`SceneFrames`, read at the robot's reference configuration
+    (``xml``: the scene's ``model_file``)."""
     m, d = scene.model, _kinematics_at_reference(scene)
     hid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
     flip = scene.flip_normal_world if scene.arm_mirror == "ik" else plane.normal  # IK: the gripper's own
@@ -105,7 +127,7 @@ def frames_at_reference(scene: SceneModel, plane: Plane, camera: str) -> SceneFr
     sign = 1.0 if float(formula @ q_hand) >= 0.0 else -1.0
     init_site = (d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()) if scene.arm_mirror == "ik" else None
     return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site,
-                       camera_check(scene, d, plane, camera), sign, init_site)
+                       camera_check(scene, d, plane, camera), sign, init_site, xml)
 
 
 @dataclass
@@ -160,7 +182,8 @@ class DemoContext:
             scene = self.frames.scene
             bodies = {HAND_BODY, body, *(o.body for o in scene.free_objects)}
             try:
-                self._xquat.update(body_quats_xyzw(self.mirrored_states(), scene, sorted(bodies)))
+                self._xquat.update(body_quats_xyzw(self.mirrored_states(), scene, sorted(bodies),
+                                                   model=self.frames.body_model()))
             except MirrorgenError as exc:
                 raise self.place(exc, key) from None
         q = self._xquat[body]

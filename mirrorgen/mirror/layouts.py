@@ -64,7 +64,8 @@ class _Candidates:
 
     def __init__(self, xml: str, frames, ctx):
         self.scene, self.ctx = frames.scene, ctx
-        self.twin_model = kinematic_model(mirror_model_xml(xml, frames.scene, frames.plane))
+        self.twin_model = frames.twin_model() if frames.xml == xml else kinematic_model(
+            mirror_model_xml(xml, frames.scene, frames.plane))
         self._by_timing: dict[bool, list] = {}
 
     def __call__(self, substep_before: bool = False) -> list:

@@ -21,7 +21,7 @@ geoms are excluded because the kinematic model replaces their meshes, which move
 * ``hinge_angle`` of each hinge/slide joint outside the robot;
 * ``scalar_unchanged``: distances ``|p_A - p_B|``, which the mirror keeps.
 
-Relative quantities between two frames of one top-level body are left out: they are constants
+Relative quantities between two frames of one rigid body are left out: they are constants
 of the model and would match any constant column.
 
 Matching is exact up to float32 rounding (``MATCH_TOL``), on the first demo. Two candidates that
@@ -76,25 +76,26 @@ class Candidate:
 
 @dataclass
 class _Frame:
-    """A frame of the scene (``type``, ``name``), its top-level body and its place in it."""
+    """A frame of the scene (``type``, ``name``), the body it moves rigidly with (``host``,
+    :func:`_rigid_host`) and its place in it."""
 
     type: str
     name: str
     idx: int
-    top: str
-    pos_in_top: np.ndarray
-    quat_in_top: np.ndarray
+    host: str
+    pos_in_host: np.ndarray
+    quat_in_host: np.ndarray
 
     def fields(self, prefix: str = "") -> dict[str, Any]:
         # plain floats: this runs for every candidate, and numpy's per-call cost is 20x these sums
-        on_origin = all(abs(v) <= 1e-12 for v in self.pos_in_top.tolist())
+        on_origin = all(abs(v) <= 1e-12 for v in self.pos_in_host.tolist())
         identity = all(abs(abs(v) - w) <= 1e-12 + 1e-5 * w  # np.allclose(|q|, [0, 0, 0, 1], atol=1e-12)
-                       for v, w in zip(self.quat_in_top.tolist(), (0.0, 0.0, 0.0, 1.0)))
-        out = {f"{prefix}body" if prefix else "body": self.top,
+                       for v, w in zip(self.quat_in_host.tolist(), (0.0, 0.0, 0.0, 1.0)))
+        out = {f"{prefix}body" if prefix else "body": self.host,
                f"{prefix}frame": {"type": self.type, "name": self.name}}
         if self.type != "body" or not (on_origin and identity):
-            out[f"{prefix}frame_pos_in_body"] = self.pos_in_top.tolist()
-            out[f"{prefix}frame_quat_in_body_xyzw"] = self.quat_in_top.tolist()
+            out[f"{prefix}frame_pos_in_body"] = self.pos_in_host.tolist()
+            out[f"{prefix}frame_quat_in_body_xyzw"] = self.quat_in_host.tolist()
         return out
 
 
@@ -112,8 +113,11 @@ class _Kinematics:
     joints: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
-def _top_of(model, b: int) -> int:
-    while model.body_parentid[b] != 0:
+def _rigid_host(model, b: int) -> int:
+    """The body that body ``b`` moves rigidly with: ``b`` itself or its nearest ancestor with
+    a joint (a free object's root, Door's hinged door and latch, Coffee's lid), else its
+    top-level body. A frame's place in its host is a constant of the model."""
+    while model.body_jntnum[b] == 0 and model.body_parentid[b] != 0:
         b = int(model.body_parentid[b])
     return b
 
@@ -134,7 +138,7 @@ def _frames(scene: SceneModel) -> list[_Frame]:
         b = int(m.geom_bodyid[g])
         if b != 0 and b not in robot and mj_name(m, _G, g) and not placeholders[g]:
             out.append(("geom", mj_name(m, _G, g), g, b))
-    return [_Frame(t, n, i, mj_name(m, _B, _top_of(m, b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
+    return [_Frame(t, n, i, mj_name(m, _B, _rigid_host(m, b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
             for t, n, i, b in out]
 
 
@@ -179,14 +183,14 @@ def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneMod
 
 
 def _place_frames(frames: list[_Frame], kin: _Kinematics) -> None:
-    """Each frame's constant pose in its top-level body (read at the first state)."""
+    """Each frame's constant pose in its host body (read at the first state)."""
     index = {f.name: k for k, f in enumerate(frames) if f.type == "body"}
-    tops = [index[f.top] for f in frames]
+    tops = [index[f.host] for f in frames]
     r_top = np.swapaxes(kin.rot[0, tops], -1, -2)
     pos = np.round(np.einsum("nij,nj->ni", r_top, kin.pos[0] - kin.pos[0, tops]), 12)
     quat = np.round(matrix_to_quat_xyzw(r_top @ kin.rot[0]), 12)
     for f, p, q in zip(frames, pos, quat):
-        f.pos_in_top, f.quat_in_top = p, q
+        f.pos_in_host, f.quat_in_host = p, q
 
 
 def _canonical(q: np.ndarray) -> np.ndarray:
@@ -249,7 +253,7 @@ def _relative_candidates(frames, k0: _Kinematics, k1: _Kinematics, grip_site: st
         rel_q = [_canonical(matrix_to_quat_xyzw(x)) for x in rel_r]
         ref = fb.fields("ref_")
         for k, f in enumerate(every):
-            if k == b or f.top == fb.top:  # two frames of one rigid object: a constant, matches any constant
+            if k == b or f.host == fb.host:  # two frames of one rigid body: a constant, matches any constant
                 continue
             base = {**ref, **({"frame": {"type": EEF_SITE, "name": grip_site}} if f is eef else f.fields())}
             what = f"{'grip site' if f is eef else f.type + ' ' + f.name} in body {fb.name}"
@@ -273,7 +277,7 @@ def _point_candidates(frames, k0: _Kinematics, k1: _Kinematics) -> list[Candidat
     out = []
     for a, fa in enumerate(names):
         for b, fb in enumerate(names):
-            if a == b or (fa is not None and fb is not None and fa.top == fb.top):
+            if a == b or (fa is not None and fb is not None and fa.host == fb.host):
                 continue
             pts = [_point_fields(f) for f in (fa, fb)]
             la, lb = (("grip site" if f is None else f"{f.type} {f.name}") for f in (fa, fb))

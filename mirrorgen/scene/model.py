@@ -127,6 +127,12 @@ class MovedBody:
     mirror_normal: np.ndarray | None = None
     #: with ``mirror_normal``: every body of the subtree -> its own normal ``m_B`` (body frame)
     body_normals: dict = field(default_factory=dict)
+    #: hinge/slide joints inside the subtree (an articulated body: Door's hinge and latch, the
+    #: coffee machine's lid): reflected in ``model_file`` so that their values and velocities
+    #: are unchanged; such a body is always a mirror image
+    joints: tuple[str, ...] = ()
+    joint_qpos_adr: tuple[int, ...] = ()
+    joint_qvel_adr: tuple[int, ...] = ()
 
     @property
     def chiral(self) -> bool:
@@ -154,11 +160,6 @@ class FixedBody(MovedBody):
 
     pos: np.ndarray
     quat_wxyz: np.ndarray
-    #: hinge/slide joints inside the subtree (an articulated body, e.g. Door's hinge and latch):
-    #: reflected in ``model_file`` so that their values and velocities are unchanged
-    joints: tuple[str, ...] = ()
-    joint_qpos_adr: tuple[int, ...] = ()
-    joint_qvel_adr: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,7 +197,7 @@ class _SceneReader:
         self.anchor_atol = 1e-4  # m: an in-plane joint axis this far off the plane is not its own mirror
         self.warnings: list[str] = []
         self.uncovered: list[tuple[str, str]] = []
-        self.articulated: dict[int, list[int]] = {}  # top-level jointless body -> hinge/slide joints below it
+        self.articulated: dict[int, list[int]] = {}  # top-level body -> hinge/slide joints in its subtree
         self.root_name = f"{robot_prefix}base"
         self.root_id = mujoco.mj_name2id(self.model, _B, self.root_name)
         if self.root_id < 0:
@@ -233,8 +234,6 @@ class _SceneReader:
     def classify_joints(self) -> tuple[list[int], list[int], list[int]]:
         """Arm, gripper and free-object joint ids; every other joint is recorded as uncovered."""
         m, arm, grip, free = self.model, [], [], []
-        free_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)
-                     if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and self.parent[int(m.jnt_bodyid[j])] == 0}
         for j in range(m.njnt):
             name = mj_name(m, _J, j) or f"<unnamed joint {j}>"
             b = int(m.jnt_bodyid[j])
@@ -250,16 +249,13 @@ class _SceneReader:
                                                  f"({self.gripper_prefix}*)"))
             elif kind == "free" and self.parent[b] == 0:
                 free.append(j)
-            elif kind in ("hinge", "slide") and self.top_of(b) not in free_tops:
+            elif kind in ("hinge", "slide"):  # inside a fixed body (Door) or a free object (Coffee's lid)
                 self.articulated.setdefault(self.top_of(b), []).append(j)
             else:
                 body = mj_name(m, _B, b) or f"<body {b}>"
-                top = mj_name(m, _B, self.top_of(b)) or f"<body {self.top_of(b)}>"
-                self.uncovered.append((name, f"{kind} joint of body {body!r} inside free object {top!r}: "
-                                             "articulated free objects are not mirrored (rigid free objects and "
-                                             "hinge/slide joints below a fixed body are)" if self.top_of(b) in free_tops
-                                       else f"{kind} joint of scene body {body!r}: only hinge and slide joints "
-                                            "below a fixed body are mirrored (as its mirror image)"))
+                self.uncovered.append((name, f"{kind} joint of scene body {body!r}: only free joints of top-level "
+                                             "bodies, and hinge and slide joints (mirrored with their body's "
+                                             "mirror image), are covered"))
         return arm, grip, free
 
     def resolve_q_ref(self, q_ref, robot_name: str | None, arm_ids: list[int]) -> np.ndarray:
@@ -438,13 +434,16 @@ class _SceneReader:
             b = int(m.jnt_bodyid[j])
             geoms = self.geoms_of(b)
             axes, pref, why = self.axes_for(b, geoms)
+            joints = self.articulated.get(b, [])
             mirror = None
-            if not axes:  # chiral: the body-frame axis nearest the mirror normal at its XML pose
-                mirror = _ro(choose_axis(AXES, self.data.xmat[b].reshape(3, 3).T @ self.plane.normal))
+            if joints or not axes:  # the body-frame axis nearest the mirror normal at its XML pose
+                local_normal = self.data.xmat[b].reshape(3, 3).T @ self.plane.normal
+                mirror = _ro(choose_axis(pref if joints and pref else AXES, local_normal))
             out.append(FreeObject(body=mj_name(m, _B, b) or f"<body {b}>", joint=mj_name(m, _J, j) or "",
                                   body_id=b, qpos_adr=int(m.jnt_qposadr[j]), qvel_adr=int(m.jnt_dofadr[j]),
                                   geoms=tuple(geoms), symmetry_axes=axes, preferred_axes=pref, chiral_reason=why,
-                                  mirror_normal=mirror, body_normals=self.subtree_normals(b, mirror)))
+                                  mirror_normal=mirror, body_normals=self.subtree_normals(b, mirror),
+                                  **self.joint_fields(joints)))
         return tuple(out)
 
     def subtree_normals(self, top: int, m_top: np.ndarray | None) -> dict[str, np.ndarray]:
@@ -473,7 +472,8 @@ class _SceneReader:
         """Top-level jointless bodies outside the robot: those the mirror moves, and the names
         of those symmetric in place (left alone)."""
         m = self.model
-        jointed_tops = {self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)} - set(self.articulated)
+        jointed_tops = ({self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)} - set(self.articulated)) | {
+            self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE}
         fixed, symmetric = [], []
         for b in range(1, m.nbody):
             if self.parent[b] != 0 or b in self.robot_ids or b in jointed_tops:
@@ -494,11 +494,15 @@ class _SceneReader:
             fixed.append(FixedBody(body=name or f"<body {b}>", body_id=b, pos=_ro(m.body_pos[b]),
                                    quat_wxyz=_ro(m.body_quat[b]), geoms=tuple(local), symmetry_axes=axes,
                                    preferred_axes=pref, chiral_reason=why, mirror_normal=mirror,
-                                   body_normals=self.subtree_normals(b, mirror),
-                                   joints=tuple(mj_name(m, _J, j) or f"<joint {j}>" for j in joints),
-                                   joint_qpos_adr=tuple(int(m.jnt_qposadr[j]) for j in joints),
-                                   joint_qvel_adr=tuple(int(m.jnt_dofadr[j]) for j in joints)))
+                                   body_normals=self.subtree_normals(b, mirror), **self.joint_fields(joints)))
         return tuple(fixed), tuple(symmetric)
+
+    def joint_fields(self, joints: list[int]) -> dict:
+        """The ``joints``, ``joint_qpos_adr`` and ``joint_qvel_adr`` of a moved body."""
+        m = self.model
+        return {"joints": tuple(mj_name(m, _J, j) or f"<joint {j}>" for j in joints),
+                "joint_qpos_adr": tuple(int(m.jnt_qposadr[j]) for j in joints),
+                "joint_qvel_adr": tuple(int(m.jnt_dofadr[j]) for j in joints)}
 
     def world_warnings(self) -> None:
         """Worldbody geoms that are not symmetric about the plane, and mocap bodies."""
@@ -606,7 +610,7 @@ class SceneModel:
         the joints reflected with it."""
         out = []
         for b in self.mirror_images:
-            joints = list(getattr(b, "joints", ()))
+            joints = list(b.joints)
             why = (f"articulated ({', '.join(joints)})" if joints else b.chiral_reason or "no mirror symmetry")
             out.append({"body": b.body, "kind": "free object" if isinstance(b, FreeObject) else "fixed body",
                         "reason": why, "normal": np.round(b.mirror_normal, 9).tolist(), "joints": joints})

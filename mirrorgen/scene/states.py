@@ -309,7 +309,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         _mirror_object(o, plane, qpos, qvel, oq, ov, m)
         done_q[o.qpos_adr:o.qpos_adr + 7] = True
         done_v[o.qvel_adr:o.qvel_adr + 6] = True
-    for b in scene.fixed_bodies:  # joints inside a mirror image keep their values (mirror_model_xml)
+    for b in scene.free_objects + scene.fixed_bodies:  # joints inside a mirror image keep their values
         done_q[list(b.joint_qpos_adr)] = True
         done_v[list(b.joint_qvel_adr)] = True
     if not (done_q.all() and done_v.all()):  # cannot happen for a consistent SceneModel
@@ -318,9 +318,11 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     return out[0] if single else out
 
 
-def body_quats_xyzw(states, scene: SceneModel, bodies) -> dict[str, np.ndarray]:
+def body_quats_xyzw(states, scene: SceneModel, bodies, *, model: mujoco.MjModel | None = None) -> dict[str, np.ndarray]:
     """What MuJoCo's forward kinematics reports as each body's ``xquat`` for each state,
     as xyzw ``(T, 4)`` per body name (robosuite's ``convert_quat(body_xquat, to="xyzw")``).
+    ``model``: the compiled model the states belong to (a twin's states: the twin's model,
+    :meth:`mirrorgen.mirror.frames.SceneFrames.twin_model`); default ``scene.model``.
 
     This is the sign a sensor reading ``xquat`` shows: a product of the bodies' and joints'
     quaternions along the tree (free joints: the qpos quaternion, normalised), continuous in
@@ -330,7 +332,7 @@ def body_quats_xyzw(states, scene: SceneModel, bodies) -> dict[str, np.ndarray]:
     x = x[None] if x.ndim == 1 else x
     if x.shape[-1] != scene.state_size:
         raise MirrorgenError(f"states have {x.shape[-1]} columns, expected {scene.state_size}", key="states")
-    model = scene.model
+    model = scene.model if model is None else model
     ids = {}
     for name in bodies:
         bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
