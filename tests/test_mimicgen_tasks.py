@@ -266,7 +266,7 @@ def test_push_demos_move_every_free_body_and_so_do_their_twins(replays, twins, r
     light = sorted(b for b, mass in free.items() if mass <= PushPolicy.max_mass)
     assert light, free
     worst = {b: min(min(_moved(s)[b], _moved(t)[b]) for s, t in zip(sources, replayed)) for b in light}
-    _record(name, demos=len(sources), solver="push (no solver): every free body the arm can move pushed 3 cm",
+    _record(name, demos=len(sources), solver="push policy",
             pushed_cm={b: round(v * 100, 2) for b, v in worst.items()},
             not_pushed=sorted(set(free) - set(light)))
     print(f"\n{name}: least push of each body over sources and twins (cm): "
@@ -401,3 +401,24 @@ def test_inspect_and_provenance_name_the_mirror_images(twins, name):
     with h5py.File(twin, "r") as f:
         recorded = {b["body"] for b in json.loads(f["data"].attrs["mirrorgen"])["mirror_images"]}
     assert recorded == set(images)
+
+
+@pytest.mark.parametrize("name", ["coffee_d0_push", "pickplacecan"])
+def test_replay_notes_say_whether_the_success_check_is_mirrored(twins, replay_env, name):
+    """``validate --replay``'s note on the success check, from the real env: Coffee's reads the
+    pod's and holder's sizes (extents, which the mirror keeps) besides the sim, so its twins are
+    judged fairly; PickPlace's reads ``bin2_pos``, a point off the mirror plane, so it is not."""
+    _require(name)
+    from mirrorgen.validators.replay import environment_notes
+
+    src, _ = twins.twin(name)
+    with h5py.File(src, "r") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        scene = SceneModel.from_xml(f["data/demo_0"].attrs["model_file"])
+    notes = environment_notes(replay_env(src), args, scene)
+    consts = {c["name"]: c["mirror_invariant"] for c in notes["python_side_state"]}
+    if name == "coffee_d0_push":
+        assert consts["pod_size"] is True and consts["pod_holder_size"] is True, consts
+        assert notes["success_check"].startswith("fine"), notes
+    else:
+        assert consts["bin2_pos"] is False and notes["success_check"].startswith("not mirrored"), notes

@@ -122,7 +122,9 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
 
     Python-side 3-vectors are treated as world points: on the mirror plane they are
     invariant (e.g. Stack's ``table_offset``, y = 0), off it they stay where the original
-    scene had them (PickPlace's ``bin2_pos``) and the mirrored task is judged against them."""
+    scene had them (PickPlace's ``bin2_pos``) and the mirrored task is judged against them.
+    Those named ``*size`` are extents (Coffee's ``pod_size``, ``pod_holder_size``: a radius and
+    a half height): invariant when the reflection maps each world axis onto itself."""
     name = env_args.get("env_name", "")
     notes: dict[str, Any] = {"env_name": name}
     if plane is None and scene is not None:
@@ -131,7 +133,9 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
     for attr in _python_constants(env):
         v = np.asarray(getattr(env, attr), dtype=np.float64)
         inv = None
-        if plane is not None and v.shape == (3,):
+        if plane is not None and v.shape == (3,) and attr.endswith("size"):
+            inv = bool(np.linalg.norm(np.abs(plane.linear) @ v - v) < 1e-6)
+        elif plane is not None and v.shape == (3,):
             inv = bool(np.linalg.norm(plane.reflect_points(v[None])[0] - v) < 1e-6)
         consts.append({"name": attr, "value": np.round(v, 6).tolist(), "mirror_invariant": inv})
     notes["python_side_state"] = consts
