@@ -24,9 +24,10 @@ def _row(task: str, r: dict) -> str:
     sensors = (f"{r['sensor_keys']} keys, worst {r['sensor_worst']:.0e}" if "sensor_keys" in r else "not run")
     success = (f"{r['source_success']:.0%} -> {r['twin_success']:.0%}" if "twin_success" in r else "no solver")
     if "pushed_cm" in r:  # PushPolicy: the least push of each body over sources and twins
-        pushed = ", ".join(f"{b} {v:.1f} cm" for b, v in r["pushed_cm"].items())
+        twin = r.get("twin_pushed_cm", {})
+        pushed = ", ".join(f"{b} {v:.1f} / {twin.get(b, float('nan')):.1f} cm" for b, v in r["pushed_cm"].items())
         heavy = f"; not pushed: {', '.join(r['not_pushed'])} (> 2 kg)" if r.get("not_pushed") else ""
-        success = f"no solver; pushed in sources and twins: {pushed}{heavy}"
+        success = f"no solver; pushed, sources / twins replayed: {pushed}{heavy}"
     derived = ", ".join(k.split("/", 1)[1] for k in r.get("derived_keys", [])) or "-"
     return (f"| {task} | {r.get('demos', '?')} ({r.get('solver', '?')}) | {replay} | {sensors} | {success} "
             f"| {derived} |")

@@ -75,6 +75,7 @@ FIXTURE_SPECS = {
     "coffee_d2_push": dict(task="Coffee_D2", n_demos=2, seed=0, recorder="push"),
     "threading_d0_push": dict(task="Threading_D0", n_demos=1, seed=0, recorder="push"),
     "threading_d1_push": dict(task="Threading_D1", n_demos=1, seed=0, recorder="push"),
+    "toolhang_push": dict(task="ToolHang", n_demos=1, seed=0, recorder="push"),
     # tasks neither a solver nor the push policy covers yet: arm motion without contact (60 steps)
     "threepiece_d1_motion": dict(task="ThreePieceAssembly_D1", n_demos=2, seed=0, recorder="motion"),
     "threepiece_d0_motion": dict(task="ThreePieceAssembly_D0", n_demos=1, seed=0, recorder="motion"),
@@ -94,7 +95,7 @@ _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_
                  "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1",
                  "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
                  "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
-                 "coffee_d1_push", "lift_jaco", "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion",
+                 "coffee_d1_push", "toolhang_push", "lift_jaco", "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion",
                  "threepiece_d0_motion", "mugcleanup_d0_motion")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
@@ -395,6 +396,13 @@ def threading_d0_push(request, tmp_path_factory) -> Path:
 def threading_d1_push(request, tmp_path_factory) -> Path:
     """1 MimicGen Threading_D1 push demo (the objects placed over a wider range)."""
     return _recording(request, tmp_path_factory, "threading_d1_push")
+
+
+@pytest.fixture(scope="session")
+def toolhang_push(request, tmp_path_factory) -> Path:
+    """1 robomimic ToolHang push demo: the frame, then the tool, each pushed 3 cm (the stand is
+    over 2 kg and not pushed)."""
+    return _recording(request, tmp_path_factory, "toolhang_push")
 
 
 @pytest.fixture(scope="session")

@@ -248,9 +248,18 @@ def postprocess_xml(env, model_file: str) -> str:
 
 
 def load_model_xml(env, model_file: str) -> None:
-    """Reset ``env`` to the MJCF ``model_file`` (robomimic's ``reset_to({"model": ...})``)."""
+    """Reset ``env`` to the MJCF ``model_file`` (robomimic's ``reset_to({"model": ...})``).
+
+    ``reset_from_xml_string`` builds a new sim; robosuite points its observables' sensors at it
+    only on a hard reset. With ``hard_reset=False`` (the recorder's and replay's envs) a sensor
+    that captured one of the old sim's arrays (ToolHang's object sensors keep
+    ``sim.data.geom_xpos`` itself) would read the old sim forever, so the sensors are renewed
+    here as robosuite's hard reset does."""
     env.reset_from_xml_string(postprocess_xml(env, model_file))
     env.sim.reset()
+    if not getattr(env, "hard_reset", True):
+        for name, observable in env._setup_observables().items():
+            env.modify_observable(observable_name=name, attribute="sensor", modifier=observable._sensor)
 
 
 def playback(env, model_file: str, states: np.ndarray, actions: np.ndarray, *,

@@ -30,6 +30,7 @@ __all__ = [
     "quat_xyzw_multiply",
     "quat_xyzw_signs_like",
     "quat_xyzw_w_nonnegative",
+    "matrix_to_quat_xyzw_mat2quat",
     "mean_rotation",
     "is_rotation",
     "project_to_so3",
@@ -281,6 +282,40 @@ def quat_xyzw_w_nonnegative(quat_xyzw) -> np.ndarray:
     neg = q[..., 3] < 0.0
     q[neg] *= -1.0
     return q
+
+
+def matrix_to_quat_xyzw_mat2quat(matrices) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` as robosuite's ``transform_utils.mat2quat`` gives them
+    (xyzw): the eigenvector of Bar-Itzhack's symmetric 4x4 matrix ``K``, built in float32 from
+    the matrix, for its largest eigenvalue, negated when ``w < 0``. robosuite compiles
+    ``mat2quat`` with numba (its default ``macros.ENABLE_NUMBA``), whose ``eigh`` is LAPACK's
+    float32 ``ssyevd`` as SciPy ships it, so this calls ``scipy.linalg.eigh(driver="evd")``:
+    the same bits (NumPy's own ``eigh`` differs in the last float32 digit). For half turns
+    ``w`` is 0 up to that rounding and the sign of the whole quaternion is the solver's: only
+    the same float32 matrix gives the same quaternion, which is why a twin's half turns are
+    read from the twin's own state (:func:`mirrorgen.mirror.rules.mirror_with_layout`).
+
+    >>> matrix_to_quat_xyzw_mat2quat(np.diag([-1.0, -1.0, 1.0])).round(6).tolist()
+    [0.0, 0.0, 1.0, 0.0]
+    """
+    r = np.asarray(matrices, dtype=np.float64).astype(np.float32)
+    single = r.ndim == 2
+    r = r.reshape(-1, 3, 3)
+    m = {(i, j): r[:, i, j] for i in range(3) for j in range(3)}
+    z = np.zeros_like(m[0, 0])
+    k = np.stack([np.stack([m[0, 0] - m[1, 1] - m[2, 2], z, z, z], -1),
+                  np.stack([m[0, 1] + m[1, 0], m[1, 1] - m[0, 0] - m[2, 2], z, z], -1),
+                  np.stack([m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], m[2, 2] - m[0, 0] - m[1, 1], z], -1),
+                  np.stack([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], m[0, 0] + m[1, 1] + m[2, 2]], -1)],
+                 axis=-2) / np.float32(3.0)
+    from scipy.linalg import eigh  # only here: mirror runs without SciPy otherwise (start-up)
+
+    best = np.empty((len(k), 4), dtype=np.float32)
+    for n, kn in enumerate(k):  # the lower triangle, as numba's eigh reads it
+        w, v = eigh(kn, lower=True, driver="evd", check_finite=False)
+        best[n] = v[:, int(np.argmax(w))]  # x y z w
+    best = np.where(best[:, 3:4] < 0.0, -best, best).astype(np.float64)
+    return best[0] if single else best.reshape(np.shape(matrices)[:-2] + (4,))
 
 
 # --------------------------------------------------------------------------------------

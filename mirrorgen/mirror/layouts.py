@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.scene.derived_layout import MATCH_TOL, derive_layout, scene_candidates
+from mirrorgen.scene.derived_layout import MATCH_TOL, SUBSTEP_NOTE, derive_layout, scene_candidates
 from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.object_state import ObjectLayout, load_object_layout
 from mirrorgen.scene.states import mirror_model_xml
@@ -75,21 +75,70 @@ class _Candidates:
         return self._by_timing[substep_before]
 
 
-#: the layout source's note for observations one physics step behind their states
-SUBSTEP_NOTE = "observations one physics step before their states (robosuite's env.step, as MimicGen writes them)"
 
 
 def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple[ObjectLayout, list]:
     """The layout of ``key`` and the candidates it was matched with: the states' own
-    quantities, else the quantities one physics step before them (:func:`scene_candidates`)."""
+    quantities, else the quantities one physics step before them (:func:`scene_candidates`),
+    else (``obs/object``) the same around the shipped table's 0/1 flags (:func:`_table_flags`)."""
+    shipped = shipped_layout(env_name) if key == OBJECT_KEY else None
+    reference = shipped if shipped is not None and shipped.width == x.shape[1] else None
     try:
-        return derive_layout(key, x, cands(), env_name), cands()
+        return _derive_timed(key, x, cands, env_name, reference)
+    except MirrorgenError as exact:
+        flags = _table_flags(x, reference)
+        if not flags:
+            raise
+        flag_cols = {c for f in flags for c in range(f.start, f.stop)}
+        keep = [c for c in range(x.shape[1]) if c not in flag_cols]
+        try:  # the reference's columns are the key's: it breaks ties only through the mapping below
+            layout, matched = _derive_timed(key, x[:, keep], cands, env_name, _without(reference, keep))
+        except MirrorgenError:
+            raise exact from None
+        comps = []
+        for c in layout.components:  # back to the key's own columns
+            start, stop = keep[c.start], keep[c.stop - 1] + 1
+            if stop - start != c.stop - c.start:
+                raise exact from None
+            comps.append(dataclasses.replace(c, start=start, stop=stop))
+        spans = ", ".join(f"[{f.start}:{f.stop}] {f.name}" for f in flags)
+        return dataclasses.replace(layout, components=tuple(sorted(comps + flags, key=lambda c: c.start)),
+                                   source=f"{layout.source}; 0/1 flags of the task's code from the shipped table: "
+                                          f"{spans}"), matched
+
+
+def _derive_timed(key: str, x: np.ndarray, cands: _Candidates, env_name: str,
+                  reference: ObjectLayout | None = None) -> tuple[ObjectLayout, list]:
+    try:
+        return derive_layout(key, x, cands(), env_name, reference), cands()
     except MirrorgenError as exact:
         try:
-            layout = derive_layout(key, x, cands(substep_before=True), env_name)
+            layout = derive_layout(key, x, cands(substep_before=True), env_name, reference)
         except MirrorgenError:
             raise exact from None
         return dataclasses.replace(layout, source=f"{layout.source}; {SUBSTEP_NOTE}"), cands(substep_before=True)
+
+
+def _table_flags(x: np.ndarray, reference: ObjectLayout | None) -> list:
+    """The shipped table's mirror-invariant scalars of ``obs/object`` that are 0/1 flags in the
+    data (ToolHang's ``frame_is_assembled``, ``tool_on_frame``): booleans the task's own code
+    computes, which no forward kinematics gives and whose invariance only the table (read from
+    the task's source) knows. Empty without a table of the key's width, or for columns holding
+    other values."""
+    if reference is None:
+        return []
+    return [c for c in reference.components if c.kind == "scalar_unchanged" and c.body is None
+            and np.isin(x[:, c.start:c.stop], (0.0, 1.0)).all()]
+
+
+def _without(reference: ObjectLayout | None, keep: list[int]) -> ObjectLayout | None:
+    """``reference`` on the columns ``keep`` only (components wholly inside them, renumbered)."""
+    if reference is None:
+        return None
+    index = {c: i for i, c in enumerate(keep)}
+    comps = [dataclasses.replace(c, start=index[c.start], stop=index[c.stop - 1] + 1) for c in reference.components
+             if all(k in index for k in range(c.start, c.stop))]
+    return dataclasses.replace(reference, components=tuple(comps))
 
 
 def _check_twin(key: str, layout: ObjectLayout, mirrored: np.ndarray, cands) -> None:

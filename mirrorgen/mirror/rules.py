@@ -15,10 +15,12 @@ from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positi
                                        mirror_parallel_gripper)
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.geometry.recentre import RHO
-from mirrorgen.geometry.rotations import matrix_to_rotvec, quat_xyzw_signs_like, rotvec_to_matrix
+from mirrorgen.geometry.rotations import (matrix_to_quat_xyzw_mat2quat, matrix_to_rotvec, quat_xyzw_signs_like,
+                                          rotvec_to_matrix)
 from mirrorgen.io.buffers import large_arrays
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
+from mirrorgen.scene.derived_layout import SUBSTEP_NOTE
 from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
 
@@ -244,19 +246,46 @@ def rule_world_pseudovector(x, ctx, key):
 
 def mirror_with_layout(x, ctx, key, layout):
     """``x`` (rows of ``key``) mirrored component by component by ``layout``, quaternion signs
-    as the twin's own states give them."""
+    as the twin's own states give them (half turns of ``mat2quat`` sensors: :func:`_half_turns`)."""
     try:
         refs = {}
         for name, body in sensor_quat_bodies(layout).items():
             ref = ctx.simulated_quats_xyzw(key, body)
             if ref is not None:
                 refs[name] = ref
-        return mirror_object_obs(x, layout, ctx.plane, object_normals=ctx.object_normals,
-                                 eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs,
-                                 eef_site_normal=ctx.frames.site_normal,
-                                 mirror_image_bodies=ctx.mirror_image_bodies)
+        out = mirror_object_obs(x, layout, ctx.plane, object_normals=ctx.object_normals,
+                                eef_tool_normal=ctx.frames.hand_normal, sensor_quats_xyzw=refs,
+                                eef_site_normal=ctx.frames.site_normal,
+                                mirror_image_bodies=ctx.mirror_image_bodies)
+        return _half_turns(out, ctx, key, layout)
     except MirrorgenError as exc:
         raise ctx.place(exc, key) from None
+
+
+#: |w| at or below which a ``mat2quat`` quaternion is a half turn whose sign float32 rounding decides
+HALF_TURN_W = 1e-4
+
+
+def _half_turns(out, ctx, key, layout):
+    """``out`` with the half turns of its float32 ``world_quat`` components (``|w| <=``
+    :data:`HALF_TURN_W`) read from the twin's own state, as robosuite's sensor reads them
+    (``mat2quat`` of the frame's rotation, :func:`matrix_to_quat_xyzw_mat2quat`). There ``w`` is
+    0 up to float32 rounding, and the sign of the whole quaternion goes with it: the mirror of
+    the source's rounded value has its own rounding, so only the twin's state gives robosuite's
+    sign (a twin of an object at yaw 0 whose symmetry normal is its x axis is a half turn)."""
+    substep = SUBSTEP_NOTE in layout.source
+    for c in layout.components:
+        if c.kind != "world_quat" or c.precision != "float32" or not c.frame or c.frame[0] not in ("body", "geom", "site"):
+            continue
+        rows = np.flatnonzero(np.abs(out[..., c.stop - 1]) <= HALF_TURN_W) if out.ndim == 2 else np.zeros(0, int)
+        if not rows.size:
+            continue
+        rot = ctx.twin_rotations(key, [tuple(c.frame)], rows, substep_before=substep)
+        if rot is None:
+            continue
+        known = ~np.isnan(rot[0, :, 0, 0])
+        out[rows[known], c.start:c.stop] = matrix_to_quat_xyzw_mat2quat(rot[0, known])
+    return out
 
 
 def rule_object(x, ctx, key):

@@ -46,11 +46,13 @@ from mirrorgen.scene.object_state import EEF_SITE, ObjectLayout, layout_from_dic
 from mirrorgen.scene.states import quat_wxyz_to_matrix, set_qpos_of_state
 from mirrorgen.scene.symmetry import choose_axis
 
-__all__ = ["MATCH_TOL", "Candidate", "scene_candidates", "match_columns", "derive_layout",
+__all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "Candidate", "scene_candidates", "match_columns", "derive_layout",
            "fixed_body_normals", "HAND_BODY"]
 
 #: |data - candidate| allowed for a match: float32 rounding of robosuite's transform_utils
 MATCH_TOL = 2e-5
+#: the layout source's note for observations one physics step behind their states
+SUBSTEP_NOTE = "observations one physics step before their states (robosuite's env.step, as MimicGen writes them)"
 HAND_BODY = "robot0_right_hand"
 _WIDTHS = (3, 4, 1)
 _NEAREST = 3
@@ -423,8 +425,12 @@ def _preferred(key: str, hits: list[Candidate], previous: Candidate | None) -> l
 
 
 def _pick(key: str, start: int, stop: int, hits: list[Candidate], tol: float,
-          previous: Candidate | None = None) -> Candidate:
-    """The one candidate of a slice; an error when matching ones differ in the twin."""
+          previous: Candidate | None = None, tie_break=None) -> Candidate:
+    """The one candidate of a slice: the one ``tie_break(start, stop, hits)`` names, else the
+    preferred one; an error when matching ones differ in the twin."""
+    chosen = tie_break(start, stop, hits) if tie_break is not None else None
+    if chosen is not None:
+        return chosen
     hits = _preferred(key, hits, previous)
     first = hits[0]
     for other in hits[1:]:
@@ -438,9 +444,11 @@ def _pick(key: str, start: int, stop: int, hits: list[Candidate], tol: float,
     return first
 
 
-def match_columns(key: str, data, candidates: Sequence[Candidate], tol: float = MATCH_TOL) -> list[tuple[int, int, Candidate]]:
+def match_columns(key: str, data, candidates: Sequence[Candidate], tol: float = MATCH_TOL,
+                  tie_break=None) -> list[tuple[int, int, Candidate]]:
     """``(start, stop, candidate)`` tiling the columns of ``data`` ``(T, D)``; raises naming the key,
-    the slice and the candidates when a slice matches nothing or matches things that mirror apart."""
+    the slice and the candidates when a slice matches nothing or matches things that mirror apart
+    (unless ``tie_break(start, stop, hits)`` returns the one it is, :func:`derive_layout`)."""
     x = np.asarray(data, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] == 0:
         raise MirrorgenError(f"expected a (T, D) array to identify, got shape {x.shape}", key=key)
@@ -450,15 +458,23 @@ def match_columns(key: str, data, candidates: Sequence[Candidate], tol: float = 
         raise m.unmatched_error()
     out, prev = [], None
     for a, b, hits in tiles:
-        prev = _pick(key, a, b, hits, tol, prev)
+        prev = _pick(key, a, b, hits, tol, prev, tie_break)
         out.append((a, b, prev))
     return out
 
 
-def derive_layout(key: str, data, candidates: Sequence[Candidate], env_name: str) -> ObjectLayout:
-    """The layout of ``key``'s columns (see :func:`match_columns`), each named after what it is."""
+def derive_layout(key: str, data, candidates: Sequence[Candidate], env_name: str,
+                  reference: ObjectLayout | None = None) -> ObjectLayout:
+    """The layout of ``key``'s columns (see :func:`match_columns`), each named after what it is.
+
+    ``reference`` (the shipped table's layout of the env) settles a slice that several
+    quantities match in this demo: the one of the reference's body, kind and precision for
+    those columns. Two may mirror differently (ToolHang's stand, never turned, has the table's
+    orientation), or only in their sign (a body's ``xquat`` and its ``mat2quat``, ``w >= 0``,
+    agree while it stays near its start)."""
     comps, seen = [], set()
-    for a, b, c in match_columns(key, data, candidates):
+    tie_break = None if reference is None else (lambda a, b, hits: _as_in(reference, a, b, hits))
+    for a, b, c in match_columns(key, data, candidates, tie_break=tie_break):
         d = dict(c.fields, start=a, stop=b)
         name, n = d["name"], 2
         while d["name"] in seen:
@@ -469,6 +485,18 @@ def derive_layout(key: str, data, candidates: Sequence[Candidate], env_name: str
     lay = layout_from_dict(env_name, {"components": comps}, source=f"derived from {key}, model_file and states",
                            verified_in_sim=False)
     return lay
+
+
+def _as_in(reference: ObjectLayout, start: int, stop: int, hits: list[Candidate]) -> Candidate | None:
+    """The hit that is what ``reference`` has at columns ``[start, stop)``: the same kind and
+    body (its precision preferred); None when the reference has no such component or it names
+    none of the hits."""
+    comp = next((c for c in reference.components if c.start == start and c.stop == stop), None)
+    if comp is None:
+        return None
+    same = [h for h in hits if h.fields.get("kind") == comp.kind and h.fields.get("body") == comp.body]
+    same.sort(key=lambda h: h.fields.get("precision", "float64") != comp.precision)
+    return same[0] if same else None
 
 
 def fixed_body_normals(scene: SceneModel) -> dict[str, np.ndarray]:
