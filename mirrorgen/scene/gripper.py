@@ -25,6 +25,17 @@ model.
 Candidate normals ``m`` are the root frame's x, y and z axes; every candidate under which each
 joint has a partner is a symmetry, and the one nearest the mirror normal seen from the hand
 (``R_root^T n``) is used.
+
+**A gripper with no joint mirror map** (the Jaco's three-finger hand: its thumb has no partner)
+gets the rule for chiral objects (:func:`gripper_mirror_image`): the twin's scene holds the
+*mirror image* of the hand, its subtree written reflected into ``model_file`` under
+``C = I - 2 m m^T`` (:func:`mirrorgen.scene.mirror_image.reflect_subtree`, ``m`` in the root
+body's frame), so its joints keep their values (the map is the identity with signs +1) and every
+point of the twin's hand is the world reflection of the original's, provided the twin's root
+body frame is ``P X C``. An arm mirrored by its joint map puts it there only for
+``m = R_root^T n`` at ``q_ref`` (the arm's own reflection of that body); an arm mirrored by IK
+targets the grip site at ``P X C`` (``SceneModel.flip_normal``), and ``m`` is then the root
+frame's coordinate axis nearest ``R_root^T n``, as for free objects.
 """
 from __future__ import annotations
 
@@ -33,7 +44,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-__all__ = ["GripperJoints", "gripper_symmetry", "gripper_root", "coupling_error"]
+__all__ = ["GripperJoints", "gripper_symmetry", "gripper_mirror_image", "gripper_root", "coupling_error"]
 
 _SLIDE = int(mujoco.mjtJoint.mjJNT_SLIDE)
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
@@ -44,7 +55,11 @@ class GripperJoints:
     """A gripper's joints (in model order, which is robosuite's ``gripper.joints`` order and so
     the column order of ``robot0_gripper_qpos``) and their mirror map:
     ``q*[i] = signs[i] * q[partner[i]]``. ``normal`` is the gripper's symmetry normal ``m`` in
-    its ``root`` body's frame."""
+    its ``root`` body's frame.
+
+    ``mirror_image``: the gripper has no joint mirror map (``reason`` says why) and the twin's
+    scene holds its mirror image, reflected under ``I - 2 m m^T`` (``m = normal``): the map is
+    the identity, joint values and velocities unchanged."""
 
     names: tuple[str, ...]
     qpos_adr: tuple[int, ...]
@@ -53,6 +68,8 @@ class GripperJoints:
     signs: tuple[int, ...]
     root: str = ""
     normal: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    mirror_image: bool = False
+    reason: str | None = None
 
     @property
     def k(self) -> int:
@@ -185,3 +202,24 @@ def gripper_symmetry(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list
                       tuple(float(x) for x in m))
     why = coupling_error(model, g)
     return (None, why) if why else (g, None)
+
+
+def gripper_mirror_image(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list[int], prefix: str,
+                         normal_world: np.ndarray, reason: str, *, exact: bool) -> GripperJoints:
+    """The map of a gripper that becomes its own mirror image in the twin's scene: identity,
+    signs +1 (joint values kept; the twin's ``model_file`` reflects the hand's axes), and the
+    reflection's normal ``m`` in the root body's frame, from ``data`` (the kinematics at the
+    reference configuration): ``R_root^T n`` itself with ``exact`` (an arm mirrored by its joint
+    map: the twin's root frame is then ``P X C`` for exactly that ``m``), else the root frame's
+    coordinate axis nearest it (an arm mirrored by IK, which targets whichever ``C`` is used)."""
+    root = gripper_root(model, joint_ids, prefix)
+    seen = data.xmat[root].reshape(3, 3).T @ np.asarray(normal_world, dtype=np.float64)
+    if exact:
+        m = seen / np.linalg.norm(seen)
+    else:
+        m = np.eye(3)[int(np.argmax(np.abs(seen)))]
+    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids)
+    return GripperJoints(names, tuple(int(model.jnt_qposadr[j]) for j in joint_ids),
+                         tuple(int(model.jnt_dofadr[j]) for j in joint_ids), tuple(range(len(joint_ids))),
+                         (1,) * len(joint_ids), mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root) or "",
+                         tuple(float(x) for x in m), mirror_image=True, reason=reason)

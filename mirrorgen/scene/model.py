@@ -20,6 +20,9 @@ asset files, no robosuite import; the core runs without the simulator extra).
   jointless bodies with hinge/slide joints below them (Door), are *mirror images*
   (:attr:`MovedBody.mirror_normal`): the twin's ``model_file`` holds their reflection
   (:mod:`mirrorgen.scene.mirror_image`), their joints keep their values;
+* a gripper with no joint mirror map (the Jaco's three-finger hand) is a mirror image too
+  (:class:`GripperImage`): its subtree is reflected in ``model_file`` about the normal the tool
+  flip uses, its joints keep their values (:func:`mirrorgen.scene.gripper.gripper_mirror_image`);
 * anything else with degrees of freedom (ball joints, joints inside a free object) is
   *uncovered*: :func:`mirrorgen.scene.states.mirror_states` refuses such scenes instead of guessing.
 
@@ -36,7 +39,8 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import joint_mirror_signs
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
-from mirrorgen.scene.gripper import GripperJoints, gripper_symmetry
+from mirrorgen.scene.gripper import GripperJoints, gripper_mirror_image, gripper_symmetry
+from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
 from mirrorgen.scene.reference import find_reference
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
@@ -50,6 +54,7 @@ __all__ = [
     "FreeObject",
     "FixedBody",
     "MovedBody",
+    "GripperImage",
     "SceneModel",
     "quat_wxyz_to_rotation",
 ]
@@ -161,6 +166,16 @@ class FixedBody(MovedBody):
     joint_qvel_adr: tuple[int, ...] = ()
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class GripperImage(MovedBody):
+    """A gripper with no joint mirror map, replaced by its mirror image in the twin's
+    ``model_file``: ``body`` is its root body (its start tag, the attachment to the arm, is kept),
+    ``mirror_normal`` the reflection's normal in that frame (``GripperJoints.normal``), ``joints``
+    the gripper joints (values and velocities unchanged)."""
+
+    joints: tuple[str, ...] = ()
+
+
 @dataclass(frozen=True, eq=False)
 class RobotSymmetryCheck:
     """Result of :meth:`SceneModel.check_robot_symmetry` (metres / degrees)."""
@@ -190,6 +205,7 @@ class _SceneReader:
         if symmetry_geoms not in ("all", "collision"):
             raise MirrorgenError(f"symmetry_geoms must be 'all' or 'collision', got {symmetry_geoms!r}")
         self.model = kinematic_model(xml_string)
+        self.xml = xml_string
         self.mesh_of = mesh_names_by_geom(xml_string)
         self.robot_prefix, self.gripper_prefix, self.mount_prefix = robot_prefix, gripper_prefix, mount_prefix
         self.axis_atol, self.sym_atol, self.symmetry_geoms = axis_atol, sym_atol, symmetry_geoms
@@ -352,17 +368,36 @@ class _SceneReader:
                     "(see mirrorgen.scene.states.mirror_limit_slack)")
         return tuple(joints)
 
-    def gripper(self, grip_ids: list[int]) -> GripperJoints | None:
+    def gripper(self, grip_ids: list[int], ik: bool) -> GripperJoints | None:
         """The gripper's joint mirror map, read from its kinematic tree
-        (:func:`mirrorgen.scene.gripper.gripper_symmetry`), or None (then its joints are
-        uncovered, with the reason)."""
+        (:func:`mirrorgen.scene.gripper.gripper_symmetry`); without one, the map of its mirror
+        image (:func:`mirrorgen.scene.gripper.gripper_mirror_image`) when its subtree can be
+        written reflected, else None (then its joints are uncovered, with the reasons)."""
         if not grip_ids:
             return None
         g, why = gripper_symmetry(self.model, self.data, grip_ids, self.gripper_prefix, self.plane.normal)
-        if g is None:
-            self.uncovered.extend((mj_name(self.model, _J, j), f"gripper has no joint mirror map: {why}")
-                                  for j in grip_ids)
+        if g is not None:
+            return g
+        g = gripper_mirror_image(self.model, self.data, grip_ids, self.gripper_prefix, self.plane.normal, why,
+                                 exact=not ik)
+        try:  # a dry run of what mirror_model_xml will write: refused here, in one line, naming the hand
+            meshes = MeshReflections()
+            reflect_meshes(reflect_subtree(self.xml, g.root, g.normal, meshes, free_top=False)[0], meshes)
+        except MirrorgenError as exc:
+            self.uncovered.extend((mj_name(self.model, _J, j), f"gripper {g.root!r} has no joint mirror map ({why}), "
+                                   f"and its mirror image cannot be written either: {exc.message}") for j in grip_ids)
+            return None
         return g
+
+    def gripper_image(self, g: GripperJoints | None) -> GripperImage | None:
+        """The record of a gripper that is its own mirror image (None for a mapped gripper)."""
+        if g is None or not g.mirror_image:
+            return None
+        b = mujoco.mj_name2id(self.model, _B, g.root)
+        m = _ro(g.normal)
+        return GripperImage(body=g.root, body_id=int(b), geoms=(), symmetry_axes=(), preferred_axes=(),
+                            chiral_reason=f"the hand has no joint mirror map: {g.reason}", mirror_normal=m,
+                            body_normals=self.subtree_normals(b, m), joints=g.names)
 
     def flip_normal(self, gripper: GripperJoints | None, ik: bool) -> np.ndarray:
         """The world normal of the tool flip ``C`` at ``q_ref``: the mirror normal itself for arms
@@ -548,6 +583,8 @@ class SceneModel:
     ik_reason: str | None = None
     #: world normal of the tool flip ``C`` at ``q_ref`` (the plane's normal for a joint map)
     flip_normal_world: np.ndarray | None = None
+    #: a gripper without a joint mirror map, replaced by its mirror image (``gripper.mirror_image``)
+    gripper_image: GripperImage | None = None
 
     # -- convenience ------------------------------------------------------------------------
     @property
@@ -590,9 +627,11 @@ class SceneModel:
 
     @property
     def mirror_images(self) -> tuple[MovedBody, ...]:
-        """Free objects and fixed bodies whose twin is their mirror image, written into
-        ``model_file`` (chiral and articulated ones: :mod:`mirrorgen.scene.mirror_image`)."""
-        return tuple(b for b in self.free_objects + self.fixed_bodies if b.mirror_image)
+        """Free objects, fixed bodies and a gripper whose twin is their mirror image, written into
+        ``model_file`` (chiral and articulated ones, a gripper without a joint mirror map:
+        :mod:`mirrorgen.scene.mirror_image`)."""
+        hand = (self.gripper_image,) if self.gripper_image is not None else ()
+        return tuple(b for b in self.free_objects + self.fixed_bodies if b.mirror_image) + hand
 
     @property
     def mirror_image_normals(self) -> dict[str, np.ndarray]:
@@ -602,14 +641,17 @@ class SceneModel:
 
     def mirror_image_info(self) -> list[dict]:
         """What the twin's scene replaces by its mirror image, and why (provenance, ``inspect``):
-        body, ``free object`` / ``fixed body``, the reason, the reflection's body-frame normal,
-        the joints reflected with it."""
+        body, ``free object`` / ``fixed body`` / ``gripper``, the reason, the reflection's
+        body-frame normal, the joints reflected with it."""
         out = []
         for b in self.mirror_images:
             joints = list(getattr(b, "joints", ()))
-            why = (f"articulated ({', '.join(joints)})" if joints else b.chiral_reason or "no mirror symmetry")
-            out.append({"body": b.body, "kind": "free object" if isinstance(b, FreeObject) else "fixed body",
-                        "reason": why, "normal": np.round(b.mirror_normal, 9).tolist(), "joints": joints})
+            kind = ("gripper" if isinstance(b, GripperImage) else "free object" if isinstance(b, FreeObject)
+                    else "fixed body")
+            why = (b.chiral_reason if kind == "gripper" else f"articulated ({', '.join(joints)})" if joints
+                   else b.chiral_reason or "no mirror symmetry")
+            out.append({"body": b.body, "kind": kind, "reason": why, "normal": np.round(b.mirror_normal, 9).tolist(),
+                        "joints": joints})
         return out
 
     def free_object(self, name: str) -> FreeObject:
@@ -658,7 +700,7 @@ class SceneModel:
         plane = r.at_reference(q_ref, arm_ids)
         q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name)
         arm_joints = r.arm_joints(arm_ids, q_ref, ik=ik_reason is not None)
-        gripper = r.gripper(grip_ids)
+        gripper = r.gripper(grip_ids, ik=ik_reason is not None)
         flip = r.flip_normal(gripper, ik_reason is not None)
         grip_site, tool_normal = r.tool(flip)
         free_objects = r.free_objects(free_ids)
@@ -670,7 +712,7 @@ class SceneModel:
                    fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
                    plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
                    robot_body_ids=tuple(sorted(r.robot_ids)), arm_mirror="ik" if ik_reason else "joint_map",
-                   ik_reason=ik_reason, flip_normal_world=flip)
+                   ik_reason=ik_reason, flip_normal_world=flip, gripper_image=r.gripper_image(gripper))
 
     # -- checks -------------------------------------------------------------------------------
     def mirror_robot_qpos(self, qpos: np.ndarray) -> np.ndarray:

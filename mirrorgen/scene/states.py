@@ -10,7 +10,8 @@ The mirror acts on each block of the state (``P(x) = S x + d`` the plane's refle
 * arm joints: ``q* = q_ref + s (q - q_ref)``, ``qd* = s qd`` (:mod:`mirrorgen.geometry.joints`);
 * gripper joints: ``q*[i] = sign_i q[partner_i]``, velocities alike, the partners and signs
   read from the gripper's kinematic tree (:mod:`mirrorgen.scene.gripper`; Panda: ``(-q2, -q1)``,
-  Robotiq 2F-85 / 2F-140: the six joints swap sides);
+  Robotiq 2F-85 / 2F-140: the six joints swap sides); a gripper with no joint mirror map (the
+  Jaco's hand) is a mirror image in the twin's ``model_file``: its joints unchanged;
 * hinge/slide joints inside a mirror image (Door's hinge and latch; the twin's ``model_file``
   reflects their axes, :mod:`mirrorgen.scene.mirror_image`): unchanged;
 * free objects, qpos ``[p (3), quat wxyz (4)]`` and qvel ``[v (3) world frame, w (3) body
@@ -390,8 +391,11 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     primitives) or with hinge/slide joints inside (Door) has ``C`` the reflection of its
     mirror image (:attr:`~mirrorgen.scene.model.MovedBody.mirror_normal`) and its contents
     rewritten by :func:`mirrorgen.scene.mirror_image.reflect_subtree` (meshes by their
-    ``scale``); free objects keep their start tag (the state places them). The rest of the
-    string, asset paths included, is kept byte for byte; the robot is symmetric.
+    ``scale``); free objects keep their start tag (the state places them). A gripper with no
+    joint mirror map (:attr:`~mirrorgen.scene.model.SceneModel.gripper_image`) has its subtree
+    rewritten the same way about its normal, its root's start tag (the attachment) kept: the twin's
+    arm puts that frame at ``P X C`` (joint map or IK). The rest of the string, asset paths
+    included, is kept byte for byte; the rest of the robot is symmetric or mirrored by its joints.
     """
     plane = scene.check_plane(plane)
     out = xml_string
@@ -409,6 +413,9 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     for o in scene.free_objects:
         if o.mirror_image:
             out = reflect_subtree(out, o.body, o.mirror_normal, meshes, free_top=True)[0]
+    if scene.gripper_image is not None:
+        out = reflect_subtree(out, scene.gripper_image.body, scene.gripper_image.mirror_normal, meshes,
+                              free_top=False)[0]
     bodies = set(scene.mirror_image_normals)
     if bodies:
         m = scene.model
