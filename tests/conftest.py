@@ -52,7 +52,7 @@ FIXTURE_SPECS = {
     "lift_iiwa": dict(task="Lift", n_demos=2, side="left", seed=0, robot="IIWA"),
     "lift_kinova3": dict(task="Lift", n_demos=2, side="left", seed=0, robot="Kinova3"),
     "lift_ur5e": dict(task="Lift", n_demos=2, side="left", seed=0, robot="UR5e"),
-    "lift_jaco": dict(task="Lift", n_demos=1, side="left", seed=0, robot="Jaco"),
+    "lift_jaco": dict(task="Lift", n_demos=2, side="left", seed=0, robot="Jaco"),
     # issue #14's MimicGen robot-transfer task: Square_D0 with the other arms (the Panda's is square_d0)
     "square_d0_iiwa": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="IIWA"),
     "square_d0_ur5e": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="UR5e"),
@@ -254,7 +254,7 @@ def lift_ur5e(request, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def lift_jaco(request, tmp_path_factory) -> Path:
-    """1 Lift demo (left) with the Jaco and its three-finger hand (mirror refuses it)."""
+    """2 Lift demos (left) with the Jaco and its three-finger hand (its twin holds the hand's mirror image)."""
     return _recording(request, tmp_path_factory, "lift_jaco")
 
 

@@ -14,7 +14,10 @@ and arm (tests/robot_checks.py, :data:`CASES`):
   drives with other inertias, and where they do not meet the bounds the measured numbers are
   asserted against bounds just above them (:data:`CASES`, the table in docs/tasks.md);
 * every low-dim key equals robosuite's own observation of the twin's states (1e-9 / 2e-6);
-* the Jaco's three-finger hand is refused with one line naming its joints.
+* the Jaco's three-finger hand (its thumb has no partner joint) becomes its mirror image in the
+  twin's ``model_file``: every vertex, site and joint anchor of the twin's hand at the twin's
+  states is the world reflection of the original's, and the mirror image of the mirror image is
+  the original hand; a hand that cannot be written reflected is refused in one line naming it.
 
 ``test_supported_robots_table`` renders the rows as the table in docs/tasks.md; with
 ``MIRRORGEN_UPDATE_DOCS=1`` it writes it there, otherwise it checks the table there is current.
@@ -52,6 +55,8 @@ CASES = {
     "lift_kinova3": dict(task="Lift", robot="Kinova3", open_mm=8.0, servo_mm=2.0),
     # the UR5e (6 joints, no null space) goal-consistently: measured 10.3 mm (open loop 17.8 mm)
     "lift_ur5e": dict(task="Lift", robot="UR5e", open_mm=25.0, servo_mm=12.0),
+    # the Jaco (IK arm, its hand a mirror image): measured 2.9 mm open loop, 1.5 mm with --servo
+    "lift_jaco": dict(task="Lift", robot="Jaco", open_mm=3.5, servo_mm=2.0),
     "square_d0": dict(task="Square_D0", robot="Panda", open_mm=2.0),
     # Square_D0's grasp of the nut's thin handle and its insertion onto the peg (a few mm of play)
     # amplify the drift: a grip a millimetre or two off the reflected one closes one finger first
@@ -158,25 +163,150 @@ def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
 
 
-@pytest.mark.parametrize("task", ["Lift", "Square_D0"])
-def test_jaco_hand_is_refused_in_one_line(request, task, tmp_path):
-    """The Jaco's hand is refused whatever the task: its Lift demo (scripted), and a Square_D0
-    demo of arm motion (the scripted solver does not drive its three fingers)."""
-    if task == "Lift":
-        src = request.getfixturevalue("lift_jaco")
-    else:
-        require_mimicgen()
-        from mirrorgen.validators.record import record_motion
+HAND = "gripper0_right_gripper"   # the Jaco hand's root body (below the arm's robot0_right_hand)
 
-        src = tmp_path / "square_d0_jaco.hdf5"
-        record_motion(src, task, 1, steps=10, robot="Jaco")
+
+def _hand_points(xml: str, states: np.ndarray, scene, stride: int = 5):
+    """The compiled model (mesh files included) and, per ``stride``-th state, the world points of
+    every body of the hand's mirror image (tests/toy_scene.py: mesh vertices in order, box
+    corners, sites, joint anchors) with the hinge axes."""
+    import mujoco
+    from toy_scene import image_bodies, kin, points
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    bodies = image_bodies(model, scene)
+    hinges = [j for j in range(model.njnt) if int(model.jnt_bodyid[j]) in bodies]
+    out = []
+    for x in states[::stride]:
+        d = kin(model, x)
+        out.append((points(model, d, bodies), d.xaxis[hinges].copy()))
+    return model, bodies, out
+
+
+def _with_fingers(states: np.ndarray, scene, seed: int) -> np.ndarray:
+    """``states`` with the hand's joints drawn at random inside their ranges."""
+    rng = np.random.default_rng(seed)
+    x = states.copy()
+    for name, adr in zip(scene.gripper.names, scene.gripper.qpos_adr):
+        lo, hi = scene.model.joint(name).range
+        x[:, 1 + adr] = rng.uniform(lo, hi, len(x))
+    return x
+
+
+def test_jaco_hand_is_its_mirror_image(twins):
+    """The Jaco's hand has no joint mirror map, so the twin's scene holds its mirror image: the
+    hand's subtree reflected in ``model_file`` (about its root frame's y axis, the axis the IK's
+    tool flip uses), its six joints, their velocities, ``robot0_gripper_qpos``/``_qvel`` and the
+    gripper action unchanged. Every mesh vertex, box corner, site and joint anchor of the twin's
+    hand at each twin state is the world reflection of the original's (1e-9 m), hinge axes are
+    ``-S a``; the twin of the twin has the original hand's geometry back, and its hand points
+    are the original's."""
+    from mirrorgen.scene.model import SceneModel
+    from toy_scene import worst
+
+    src, twin, back = twins("lift_jaco")
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(back, "r") as fb:
+        for demo in fs["data"]:
+            g0, g1, g2 = (f["data"][demo] for f in (fs, ft, fb))
+            xml = g0.attrs["model_file"]
+            scene = SceneModel.from_xml(xml)
+            assert scene.gripper.mirror_image and scene.gripper.root == HAND and not scene.uncovered
+            assert [b.body for b in scene.mirror_images] == [HAND]
+            assert "gripper0_joint_thumb" in scene.gripper.reason
+            nq, adr = scene.nq, [1 + a for a in scene.gripper.qpos_adr]
+            vadr = [1 + nq + a for a in scene.gripper.qvel_adr]
+            x, y, z = (g["states"][()] for g in (g0, g1, g2))
+            assert np.array_equal(y[:, adr + vadr], x[:, adr + vadr])
+            for key in ("obs/robot0_gripper_qpos", "obs/robot0_gripper_qvel", "next_obs/robot0_gripper_qpos"):
+                assert np.array_equal(g1[key][()], g0[key][()]), key
+            assert np.array_equal(g1["actions"][:, 6:], g0["actions"][:, 6:])
+            m0, bodies, want = _hand_points(xml, x, scene)
+            m1, _, got = _hand_points(g1.attrs["model_file"], y, scene)
+            m2, _, again = _hand_points(g2.attrs["model_file"], z, scene)
+            assert len(bodies) == 9 and sum(int(m0.geom_bodyid[g]) in bodies for g in range(m0.ngeom)) == 21
+            S = scene.plane.linear
+            err = max(worst(a[0], b[0], scene.plane) for a, b in zip(got, want))
+            err_axes = max(float(np.abs(a[1] + b[1] @ S.T).max()) for a, b in zip(got, want))
+            err_back = max(worst(a[0], b[0]) for a, b in zip(again, want))
+            print(f"\nJaco {demo}: hand points {err:.1e} m from the reflection, hinge axes {err_axes:.1e}, "
+                  f"twin of the twin {err_back:.1e} m")
+            assert err < 1e-9 and err_axes < 1e-9 and err_back < 1e-9
+            np.testing.assert_allclose(m1.body_mass, m0.body_mass, rtol=1e-12, atol=0)
+            for field in ("body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "site_pos", "jnt_axis",
+                          "jnt_pos", "mesh_vert", "body_mass", "body_inertia"):
+                assert np.abs(getattr(m2, field) - getattr(m0, field)).max() < 1e-9, field
+            assert (m1.mesh_scale < 0).sum() > 0 and np.array_equal(m2.mesh_scale, m0.mesh_scale)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_jaco_hand_mirror_image_at_any_finger_configuration(lift_jaco, seed):
+    """Property: at the recorded arm states with the hand's six joints drawn at random inside
+    their ranges, the twin's hand (mirror_states, mirror_model_xml) is the world reflection of
+    the original's, and mirroring twice gives back the original hand's points and joints."""
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_model_xml, mirror_states
+    from toy_scene import worst
+
+    with h5py.File(lift_jaco, "r") as f:
+        xml, states = f["data/demo_0"].attrs["model_file"], f["data/demo_0/states"][::8]
+    scene = SceneModel.from_xml(xml)
+    x = _with_fingers(states, scene, seed)
+    twin_xml, y = mirror_model_xml(xml, scene), mirror_states(x, scene)
+    twin_scene = SceneModel.from_xml(twin_xml)
+    assert twin_scene.gripper.mirror_image and np.allclose(twin_scene.gripper.normal, scene.gripper.normal)
+    back_xml, z = mirror_model_xml(twin_xml, twin_scene), mirror_states(y, twin_scene)
+    adr = [1 + a for a in scene.gripper.qpos_adr]
+    assert np.array_equal(y[:, adr], x[:, adr]) and np.array_equal(z[:, adr], x[:, adr])
+    _, _, want = _hand_points(xml, x, scene, stride=1)
+    _, _, got = _hand_points(twin_xml, y, scene, stride=1)
+    _, _, again = _hand_points(back_xml, z, scene, stride=1)
+    assert max(worst(a[0], b[0], scene.plane) for a, b in zip(got, want)) < 1e-9
+    assert max(worst(a[0], b[0]) for a, b in zip(again, want)) < 1e-9
+
+
+def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path):
+    """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (here a
+    camera inside it) stops mirror with one line naming the hand and why, and no output."""
+    import shutil
+
+    src = tmp_path / "camera_in_hand.hdf5"
+    shutil.copyfile(lift_jaco, src)
+    with h5py.File(src, "r+") as f:
+        for demo in f["data"]:
+            xml = f["data"][demo].attrs["model_file"]
+            tag = '<body name="gripper0_palm" quat="0 -1 0 0">'
+            assert tag in xml
+            f["data"][demo].attrs["model_file"] = xml.replace(tag, tag + '<camera name="palm_cam" pos="0 0 0"/>')
     r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(src), str(tmp_path / "t.hdf5")],
                        capture_output=True, text=True, timeout=300)
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
-    assert "gripper0_joint_thumb" in lines[0] and "no partner" in lines[0], lines[0]
+    assert f"gripper {HAND!r}" in lines[0] and "no partner for gripper0_joint_thumb" in lines[0], lines[0]
+    assert "<camera> inside it" in lines[0], lines[0]
     assert not (tmp_path / "t.hdf5").exists()
-    ROWS[task, "Jaco"] = {"robot": "Jaco", "refused": lines[0].split(": ", 1)[-1]}
+
+
+def test_inspect_provenance_and_replay_list_the_hand(twins, tmp_path):
+    """inspect (text and --json), the twin's provenance and validate --replay name the Jaco's hand
+    as a mirror image, with its kind, reason and joints."""
+    src, twin = twins.twin("lift_jaco")
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src), "--json"], capture_output=True,
+                       text=True, timeout=300)
+    images = {b["body"]: b for b in json.loads(r.stdout)["scene"]["mirror_images"]}
+    assert set(images) == {HAND} and images[HAND]["kind"] == "gripper", images
+    assert "gripper0_joint_thumb" in images[HAND]["reason"] and len(images[HAND]["joints"]) == 6, images
+    text = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src)], capture_output=True, text=True,
+                          timeout=300).stdout
+    assert "mirror images" in text and f"{HAND} (gripper, " in text, text
+    with h5py.File(twin, "r") as f:
+        prov = json.loads(f["data"].attrs["mirrorgen"])
+    assert [b["body"] for b in prov["mirror_images"]] == [HAND] and prov["mirror_images"][0]["kind"] == "gripper"
+    report = tmp_path / "replay.json"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", "--replay", str(twin), "--report", str(report)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"replaced by their mirror images in the twin's model_file: {HAND}" in r.stdout + r.stderr
+    assert json.loads(report.read_text())["environment"]["mirror_images"] == [HAND]
 
 
 GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR5e": "Robotiq 2F-85",
