@@ -264,6 +264,48 @@ def test_jaco_hand_mirror_image_at_any_finger_configuration(lift_jaco, seed):
     assert max(worst(a[0], b[0]) for a, b in zip(again, want)) < 1e-9
 
 
+def test_mirror_image_hand_on_an_arm_with_a_joint_map():
+    """The same hand on the Panda (``gripper_types="JacoThreeFingerGripper"``), whose arm mirrors by
+    its joint map: the hand's normal is then ``R_root^T n`` at ``q_ref`` exactly (the frame the
+    arm's own reflection gives that body), and at random arm and finger configurations the twin's
+    hand is the world reflection of the original's. The arm keeps its joint map."""
+    import mujoco
+    import robosuite
+
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_model_xml, mirror_states
+    from toy_scene import image_bodies, kin, points, worst
+
+    env = robosuite.make("Lift", robots="Panda", gripper_types="JacoThreeFingerGripper", has_renderer=False,
+                         has_offscreen_renderer=False, use_camera_obs=False)
+    try:
+        env.reset()
+        xml, x0 = env.sim.model.get_xml(), env.sim.get_state().flatten()
+    finally:
+        env.close()
+    scene = SceneModel.from_xml(xml)
+    assert scene.arm_mirror == "joint_map" and scene.gripper.mirror_image and not scene.uncovered
+    m0 = mujoco.MjModel.from_xml_string(xml)
+    d = kin(m0, np.concatenate([[0.0], m0.qpos0, np.zeros(m0.nv)]))
+    for j, q in zip(scene.arm_joints, scene.q_ref):
+        d.qpos[j.qpos_adr] = q
+    mujoco.mj_kinematics(m0, d)
+    root = m0.body(HAND).id
+    assert np.allclose(scene.gripper.normal, d.xmat[root].reshape(3, 3).T @ scene.plane.normal, atol=1e-12)
+    assert abs(scene.gripper.normal[0]) > 1e-4   # not a coordinate axis: the exact normal
+    rng = np.random.default_rng(0)
+    x = np.tile(x0, (8, 1))
+    for j, q in zip(scene.arm_joints, scene.q_ref):
+        x[:, 1 + j.qpos_adr] = q + rng.uniform(-0.4, 0.4, len(x))
+    x = _with_fingers(x, scene, 1)
+    y = mirror_states(x, scene)
+    m1 = mujoco.MjModel.from_xml_string(mirror_model_xml(xml, scene))
+    bodies = image_bodies(m0, scene)
+    err = max(worst(points(m1, kin(m1, b), bodies), points(m0, kin(m0, a), bodies), scene.plane) for a, b in zip(x, y))
+    print(f"\nPanda with the Jaco hand: hand points {err:.1e} m from the reflection")
+    assert len(bodies) == 9 and err < 1e-9
+
+
 def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path):
     """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (here a
     camera inside it) stops mirror with one line naming the hand and why, and no output."""
@@ -284,6 +326,44 @@ def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, 
     assert f"gripper {HAND!r}" in lines[0] and "no partner for gripper0_joint_thumb" in lines[0], lines[0]
     assert "<camera> inside it" in lines[0], lines[0]
     assert not (tmp_path / "t.hdf5").exists()
+
+
+#: why the Jaco's Square_D0 is arm motion only (measured with the scripted solver, 6 attempts)
+JACO_SQUARE_D0 = "arm motion recorded: the scripted solver does not hold the nut with the three fingers (below)"
+
+
+def test_jaco_square_d0_arm_motion_mirrors_exactly(tmp_path):
+    """MimicGen's Square_D0 with the Jaco, arm motion without contact (the scripted solver does
+    not hold the nut with its hand): mirrored with default settings, the twin's arm joints by IK
+    and its hand a mirror image; every low-dim key equals robosuite's observation of the twin's
+    states, and the twin replays its reflected path open loop (no contact: nothing to succeed at)."""
+    require_mimicgen()
+    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.validators.envs import make_env
+    from mirrorgen.validators.record import record_motion
+    from mirrorgen.validators.servo import scene_of
+
+    src, twin = tmp_path / "square_d0_jaco.hdf5", tmp_path / "twin.hdf5"
+    record_motion(src, "Square_D0", 1, steps=30, robot="Jaco")
+    mirror_file(src, twin, progress=False)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        env_args = json.loads(fs["data"].attrs["env_args"])
+        env = make_env(env_args, render_cameras=False)
+        try:
+            g0, g1 = fs["data/demo_0"], ft["data/demo_0"]
+            sensor, where = robot_checks.sensor_error(env, g1, env_args["env_name"])
+            orig, mirrored = robot_checks.replay(env, g0), robot_checks.replay(env, g1)
+        finally:
+            env.close()
+        plane = scene_of(g0.attrs["model_file"]).plane
+        gap = 1000 * robot_checks.reflected_gap(plane, orig[3], mirrored[3], len(orig[3]) - 1)
+        assert g1.attrs["mirrorgen_arm_joints"] == "ik" and float(g1.attrs["mirrorgen_ik_error_mm"]) < 1e-6
+        images = [b["body"] for b in json.loads(ft["data"].attrs["mirrorgen"])["mirror_images"]]
+    print(f"\nSquare_D0 Jaco (arm motion): sensors {sensor:.3f} of the tolerance ({where}), open-loop gap {gap:.2f} mm")
+    assert HAND in images
+    assert sensor <= 1.0, where
+    assert gap < 2.0
+    ROWS["Square_D0", "Jaco"] = {"robot": "Jaco", "motion": JACO_SQUARE_D0, "sensor_rel_err": sensor, "gap_mm": gap}
 
 
 def test_inspect_provenance_and_replay_list_the_hand(twins, tmp_path):
@@ -320,11 +400,9 @@ UNMEASURED = {("Square_D0", "Sawyer"): "not in the suite (3.3 min in the mujoco 
 
 def _row_line(task: str, robot: str, r: dict) -> str:
     name = f"{task} | {robot} ({GRIPPERS[robot]})"
-    if "refused" in r:
-        why = "refused: the hand has no mirror symmetry (its thumb has no partner joint)"
-        if task != "Lift":
-            why += "; arm motion recorded (the solver does not drive its fingers)"
-        return f"| {name} | {why} | - | - | - | - | - | - |"
+    if "motion" in r:
+        return (f"| {name} | IK (residual < 1e-6 mm); {r['motion']} | - | {r['gap_mm']:.1f} mm (arm motion, no "
+                f"contact) | - | - | equal ({r['sensor_rel_err']:.3f} of the tolerance) | mujoco 3.3.7 (robosuite 1.4.1) |")
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
     joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"

@@ -742,7 +742,8 @@ class SceneModel:
         S, off = self.plane.linear, self.plane.offset
         sid = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.grip_site) if self.grip_site else -1)
         C = np.eye(3) - 2.0 * np.outer(self.tool_normal, self.tool_normal) if sid >= 0 else None
-        bodies = list(self.robot_body_ids)
+        hand = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in self.mirror_image_normals}
+        bodies = [b for b in self.robot_body_ids if b not in hand]  # a mirror-image hand: only in the twin's model
         joints = [j.joint_id for j in self.arm_joints]
         if self.gripper is not None:
             joints += [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.gripper.names]
