@@ -149,8 +149,11 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
             ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, "
                       + (f"signs {robot['joint_signs']}" if robot.get("arm_mirror") != "ik"
                          else "twin joints from IK (no joint-space mirror)")
-                      + (f"; gripper {len(robot['gripper'])} joints, partners {robot['gripper_partners']}, "
-                         f"signs {robot['gripper_signs']}" if robot.get("gripper") else "")),
+                      + (f"; gripper {len(robot['gripper'])} joints, " + (
+                          "no joint mirror map: the hand is a mirror image, joints unchanged"
+                          if robot.get("gripper_mirror_image") else
+                          f"partners {robot['gripper_partners']}, signs {robot['gripper_signs']}")
+                         if robot.get("gripper") else "")),
             ("q_ref", _vec(robot["q_ref"])),
             ("objects", objs)]
     if scene["fixed_bodies"]:

@@ -378,6 +378,8 @@ def test_inspect_provenance_and_replay_list_the_hand(twins, tmp_path):
     text = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src)], capture_output=True, text=True,
                           timeout=300).stdout
     assert "mirror images" in text and f"{HAND} (gripper, " in text, text
+    assert "the hand is a mirror image, joints unchanged" in text, text
+    assert json.loads(r.stdout)["scene"]["robot"]["gripper_mirror_image"] is True
     with h5py.File(twin, "r") as f:
         prov = json.loads(f["data"].attrs["mirrorgen"])
     assert [b["body"] for b in prov["mirror_images"]] == [HAND] and prov["mirror_images"][0]["kind"] == "gripper"

@@ -210,6 +210,7 @@ def _scene_info(frames, options) -> dict[str, Any]:
                   "gripper": list(scene.gripper.names) if scene.gripper else None,
                   "gripper_partners": list(scene.gripper.partner) if scene.gripper else None,
                   "gripper_signs": list(scene.gripper.signs) if scene.gripper else None,
+                  "gripper_mirror_image": bool(scene.gripper and scene.gripper.mirror_image),
                   "arm_mirror": scene.arm_mirror},
         "tool_normals": {"grip_site": np.round(frames.site_normal, 9).tolist(),
                          "hand": np.round(frames.hand_normal, 9).tolist()},
