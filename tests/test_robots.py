@@ -34,6 +34,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import robot_checks
 from conftest import require_mimicgen
@@ -238,7 +240,8 @@ def test_jaco_hand_is_its_mirror_image(twins):
             assert (m1.mesh_scale < 0).sum() > 0 and np.array_equal(m2.mesh_scale, m0.mesh_scale)
 
 
-@pytest.mark.parametrize("seed", range(4))
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
 def test_jaco_hand_mirror_image_at_any_finger_configuration(lift_jaco, seed):
     """Property: at the recorded arm states with the hand's six joints drawn at random inside
     their ranges, the twin's hand (mirror_states, mirror_model_xml) is the world reflection of
