@@ -309,25 +309,38 @@ def test_mirror_image_hand_on_an_arm_with_a_joint_map():
     assert len(bodies) == 9 and err < 1e-9
 
 
-def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path):
-    """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (here a
-    camera inside it) stops mirror with one line naming the hand and why, and no output."""
+#: edits of the Jaco's model_file that its hand's mirror image cannot be written for: (what is
+#: replaced, by what, what the error says)
+UNREFLECTABLE_HANDS = {
+    "camera": ('<body name="gripper0_palm" quat="0 -1 0 0">',
+               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0"/>', "<camera> inside it"),
+    "shared_mesh": ("<worldbody>", '<worldbody><geom name="stand" type="mesh" mesh="gripper0_hand_3finger" '
+                    'pos="0.3 0.3 0.8" contype="0" conaffinity="0"/>',
+                    "mesh 'gripper0_hand_3finger' is used by 1 geom(s) outside"),
+}
+
+
+@pytest.mark.parametrize("edit", sorted(UNREFLECTABLE_HANDS))
+def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path, edit):
+    """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (a
+    camera inside it, a mesh it shares with a geom outside it) stops mirror with one line naming
+    the hand and why, and no output."""
     import shutil
 
-    src = tmp_path / "camera_in_hand.hdf5"
+    old, new, says = UNREFLECTABLE_HANDS[edit]
+    src = tmp_path / f"{edit}.hdf5"
     shutil.copyfile(lift_jaco, src)
     with h5py.File(src, "r+") as f:
         for demo in f["data"]:
             xml = f["data"][demo].attrs["model_file"]
-            tag = '<body name="gripper0_palm" quat="0 -1 0 0">'
-            assert tag in xml
-            f["data"][demo].attrs["model_file"] = xml.replace(tag, tag + '<camera name="palm_cam" pos="0 0 0"/>')
+            assert xml.count(old) == 1
+            f["data"][demo].attrs["model_file"] = xml.replace(old, new)
     r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(src), str(tmp_path / "t.hdf5")],
                        capture_output=True, text=True, timeout=300)
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
     assert f"gripper {HAND!r}" in lines[0] and "no partner for gripper0_joint_thumb" in lines[0], lines[0]
-    assert "<camera> inside it" in lines[0], lines[0]
+    assert says in lines[0], lines[0]
     assert not (tmp_path / "t.hdf5").exists()
 
 

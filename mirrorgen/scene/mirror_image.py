@@ -189,6 +189,8 @@ def reflect_subtree(xml: str, body: str, m_top, meshes: MeshReflections, *,
     if start.group(4):
         return xml, {body: np.asarray(m_top, float)}, ()
     walker = _Walker(body, m_top, free_top, meshes)
+    if has_attr(start.group(0), "childclass"):  # defaults its contents would take, unseen here
+        raise walker.refuse("<body childclass=...> (only quat orientations, no default classes)")
     stack: list[np.ndarray | None] = [walker.normals[body]]  # open elements (None: not a body)
     parts, last = [xml[:start.end()]], start.end()
     for tok in TAG.finditer(xml, start.end()):
