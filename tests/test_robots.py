@@ -313,7 +313,8 @@ def test_mirror_image_hand_on_an_arm_with_a_joint_map():
 #: replaced, by what, what the error says)
 UNREFLECTABLE_HANDS = {
     "camera": ('<body name="gripper0_palm" quat="0 -1 0 0">',
-               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0"/>', "<camera> inside it"),
+               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0"/>',
+               "<camera> inside it"),
     "shared_mesh": ("<worldbody>", '<worldbody><geom name="stand" type="mesh" mesh="gripper0_hand_3finger" '
                     'pos="0.3 0.3 0.8" contype="0" conaffinity="0"/>',
                     "mesh 'gripper0_hand_3finger' is used by 1 geom(s) outside"),
@@ -420,7 +421,8 @@ def _row_line(task: str, robot: str, r: dict) -> str:
     name = f"{task} | {robot} ({GRIPPERS[robot]})"
     if "motion" in r:
         return (f"| {name} | IK (residual < 1e-6 mm); {r['motion']} | - | {r['gap_mm']:.1f} mm (arm motion, no "
-                f"contact) | - | - | equal ({r['sensor_rel_err']:.3f} of the tolerance) | mujoco 3.3.7 (robosuite 1.4.1) |")
+                f"contact) | - | - | equal ({r['sensor_rel_err']:.3f} of the tolerance) | "
+                "mujoco 3.3.7 (robosuite 1.4.1) |")
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
     joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"

@@ -47,7 +47,8 @@ ROLES: dict[str, Role] = _table(
          rules.rule_site_pose),
     Role("object_pose", "4x4 world pose of a scene object: P X C_obj with the object's own symmetry",
          rules.rule_object_pose),
-    Role("gripper_qpos", "gripper joint positions: each to its mirror partner, with its sign (Panda: (q1, q2) -> (-q2, -q1))",
+    Role("gripper_qpos", "gripper joint positions: each to its mirror partner, with its sign (Panda: (q1, q2) -> (-q2, -q1); "
+                         "a hand with no joint mirror map, a mirror image in the twin's scene: unchanged)",
          rules.rule_gripper),
     Role("gripper_qvel", "gripper joint velocities: as the positions (Panda: (v1, v2) -> (-v2, -v1))",
          rules.rule_gripper),

@@ -185,8 +185,10 @@ def _match_object(ctx: DemoContext, key: str, pos0: np.ndarray) -> str:
 
 def rule_gripper(x, ctx, key):
     """Gripper joint positions or velocities, one column per gripper joint in model order (the
-    order of robosuite's ``gripper.joints``): ``x*[:, i] = sign_i x[:, partner_i]``. A file whose
-    model has no gripper joints keeps the two-finger rule ``(-q2, -q1)``."""
+    order of robosuite's ``gripper.joints``): ``x*[:, i] = sign_i x[:, partner_i]``; a hand with no
+    joint mirror map (the Jaco's) is a mirror image in the twin's ``model_file`` and its map the
+    identity: unchanged. A file whose model has no gripper joints keeps the two-finger rule
+    ``(-q2, -q1)``."""
     g = ctx.frames.scene.gripper
     if g is None:
         if ctx.frames.scene.uncovered and any(n.startswith(ctx.frames.scene.gripper_prefix)

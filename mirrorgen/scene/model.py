@@ -402,7 +402,9 @@ class _SceneReader:
     def flip_normal(self, gripper: GripperJoints | None, ik: bool) -> np.ndarray:
         """The world normal of the tool flip ``C`` at ``q_ref``: the mirror normal itself for arms
         with a joint map (the robot is its own mirror there); for IK arms the gripper's own
-        symmetry normal (the twin's hand is then the reflection of a real hand)."""
+        symmetry normal (the twin's hand is then the reflection of a real hand), or for a hand
+        that is a mirror image the normal it is reflected about (``gripper.normal``), so that the
+        IK puts the twin's hand frame at ``P X C`` and the reflected hand at the reflection."""
         if not ik or gripper is None:
             return self.plane.normal
         root = mujoco.mj_name2id(self.model, _B, gripper.root)
