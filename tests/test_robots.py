@@ -14,7 +14,10 @@ and arm (tests/robot_checks.py, :data:`CASES`):
   drives with other inertias, and where they do not meet the bounds the measured numbers are
   asserted against bounds just above them (:data:`CASES`, the table in docs/tasks.md);
 * every low-dim key equals robosuite's own observation of the twin's states (1e-9 / 2e-6);
-* the Jaco's three-finger hand is refused with one line naming its joints.
+* the Jaco's three-finger hand (its thumb has no partner joint) becomes its mirror image in the
+  twin's ``model_file``: every vertex, site and joint anchor of the twin's hand at the twin's
+  states is the world reflection of the original's, and the mirror image of the mirror image is
+  the original hand; a hand that cannot be written reflected is refused in one line naming it.
 
 ``test_supported_robots_table`` renders the rows as the table in docs/tasks.md; with
 ``MIRRORGEN_UPDATE_DOCS=1`` it writes it there, otherwise it checks the table there is current.
@@ -31,6 +34,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import robot_checks
 from conftest import require_mimicgen
@@ -52,6 +57,8 @@ CASES = {
     "lift_kinova3": dict(task="Lift", robot="Kinova3", open_mm=8.0, servo_mm=2.0),
     # the UR5e (6 joints, no null space) goal-consistently: measured 10.3 mm (open loop 17.8 mm)
     "lift_ur5e": dict(task="Lift", robot="UR5e", open_mm=25.0, servo_mm=12.0),
+    # the Jaco (IK arm, its hand a mirror image): measured 2.9 mm open loop, 1.5 mm with --servo
+    "lift_jaco": dict(task="Lift", robot="Jaco", open_mm=3.5, servo_mm=2.0),
     "square_d0": dict(task="Square_D0", robot="Panda", open_mm=2.0),
     # Square_D0's grasp of the nut's thin handle and its insertion onto the peg (a few mm of play)
     # amplify the drift: a grip a millimetre or two off the reflected one closes one finger first
@@ -158,25 +165,247 @@ def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
 
 
-@pytest.mark.parametrize("task", ["Lift", "Square_D0"])
-def test_jaco_hand_is_refused_in_one_line(request, task, tmp_path):
-    """The Jaco's hand is refused whatever the task: its Lift demo (scripted), and a Square_D0
-    demo of arm motion (the scripted solver does not drive its three fingers)."""
-    if task == "Lift":
-        src = request.getfixturevalue("lift_jaco")
-    else:
-        require_mimicgen()
-        from mirrorgen.validators.record import record_motion
+HAND = "gripper0_right_gripper"   # the Jaco hand's root body (below the arm's robot0_right_hand)
 
-        src = tmp_path / "square_d0_jaco.hdf5"
-        record_motion(src, task, 1, steps=10, robot="Jaco")
+
+def _hand_points(xml: str, states: np.ndarray, scene, stride: int = 5):
+    """The compiled model (mesh files included) and, per ``stride``-th state, the world points of
+    every body of the hand's mirror image (tests/toy_scene.py: mesh vertices in order, box
+    corners, sites, joint anchors) with the hinge axes."""
+    import mujoco
+    from toy_scene import image_bodies, kin, points
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    bodies = image_bodies(model, scene)
+    hinges = [j for j in range(model.njnt) if int(model.jnt_bodyid[j]) in bodies]
+    out = []
+    for x in states[::stride]:
+        d = kin(model, x)
+        out.append((points(model, d, bodies), d.xaxis[hinges].copy()))
+    return model, bodies, out
+
+
+def _with_fingers(states: np.ndarray, scene, seed: int) -> np.ndarray:
+    """``states`` with the hand's joints drawn at random inside their ranges."""
+    rng = np.random.default_rng(seed)
+    x = states.copy()
+    for name, adr in zip(scene.gripper.names, scene.gripper.qpos_adr):
+        lo, hi = scene.model.joint(name).range
+        x[:, 1 + adr] = rng.uniform(lo, hi, len(x))
+    return x
+
+
+def test_jaco_hand_is_its_mirror_image(twins):
+    """The Jaco's hand has no joint mirror map, so the twin's scene holds its mirror image: the
+    hand's subtree reflected in ``model_file`` (about its root frame's y axis, the axis the IK's
+    tool flip uses), its six joints, their velocities, ``robot0_gripper_qpos``/``_qvel`` and the
+    gripper action unchanged. Every mesh vertex, box corner, site and joint anchor of the twin's
+    hand at each twin state is the world reflection of the original's (1e-9 m), hinge axes are
+    ``-S a``; the twin of the twin has the original hand's geometry back, and its hand points
+    are the original's."""
+    from mirrorgen.scene.model import SceneModel
+    from toy_scene import worst
+
+    src, twin, back = twins("lift_jaco")
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft, h5py.File(back, "r") as fb:
+        for demo in fs["data"]:
+            g0, g1, g2 = (f["data"][demo] for f in (fs, ft, fb))
+            xml = g0.attrs["model_file"]
+            scene = SceneModel.from_xml(xml)
+            assert scene.gripper.mirror_image and scene.gripper.root == HAND and not scene.uncovered
+            assert [b.body for b in scene.mirror_images] == [HAND]
+            assert "gripper0_joint_thumb" in scene.gripper.reason
+            nq, adr = scene.nq, [1 + a for a in scene.gripper.qpos_adr]
+            vadr = [1 + nq + a for a in scene.gripper.qvel_adr]
+            x, y, z = (g["states"][()] for g in (g0, g1, g2))
+            assert np.array_equal(y[:, adr + vadr], x[:, adr + vadr])
+            for key in ("obs/robot0_gripper_qpos", "obs/robot0_gripper_qvel", "next_obs/robot0_gripper_qpos"):
+                assert np.array_equal(g1[key][()], g0[key][()]), key
+            assert np.array_equal(g1["actions"][:, 6:], g0["actions"][:, 6:])
+            m0, bodies, want = _hand_points(xml, x, scene)
+            m1, _, got = _hand_points(g1.attrs["model_file"], y, scene)
+            m2, _, again = _hand_points(g2.attrs["model_file"], z, scene)
+            assert len(bodies) == 9 and sum(int(m0.geom_bodyid[g]) in bodies for g in range(m0.ngeom)) == 21
+            S = scene.plane.linear
+            err = max(worst(a[0], b[0], scene.plane) for a, b in zip(got, want))
+            err_axes = max(float(np.abs(a[1] + b[1] @ S.T).max()) for a, b in zip(got, want))
+            err_back = max(worst(a[0], b[0]) for a, b in zip(again, want))
+            print(f"\nJaco {demo}: hand points {err:.1e} m from the reflection, hinge axes {err_axes:.1e}, "
+                  f"twin of the twin {err_back:.1e} m")
+            assert err < 1e-9 and err_axes < 1e-9 and err_back < 1e-9
+            np.testing.assert_allclose(m1.body_mass, m0.body_mass, rtol=1e-12, atol=0)
+            for field in ("body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "site_pos", "jnt_axis",
+                          "jnt_pos", "mesh_vert", "body_mass", "body_inertia"):
+                assert np.abs(getattr(m2, field) - getattr(m0, field)).max() < 1e-9, field
+            assert (m1.mesh_scale < 0).sum() > 0 and np.array_equal(m2.mesh_scale, m0.mesh_scale)
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_jaco_hand_mirror_image_at_any_finger_configuration(lift_jaco, seed):
+    """Property: at the recorded arm states with the hand's six joints drawn at random inside
+    their ranges, the twin's hand (mirror_states, mirror_model_xml) is the world reflection of
+    the original's, and mirroring twice gives back the original hand's points and joints."""
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_model_xml, mirror_states
+    from toy_scene import worst
+
+    with h5py.File(lift_jaco, "r") as f:
+        xml, states = f["data/demo_0"].attrs["model_file"], f["data/demo_0/states"][::8]
+    scene = SceneModel.from_xml(xml)
+    x = _with_fingers(states, scene, seed)
+    twin_xml, y = mirror_model_xml(xml, scene), mirror_states(x, scene)
+    twin_scene = SceneModel.from_xml(twin_xml)
+    assert twin_scene.gripper.mirror_image and np.allclose(twin_scene.gripper.normal, scene.gripper.normal)
+    back_xml, z = mirror_model_xml(twin_xml, twin_scene), mirror_states(y, twin_scene)
+    adr = [1 + a for a in scene.gripper.qpos_adr]
+    assert np.array_equal(y[:, adr], x[:, adr]) and np.array_equal(z[:, adr], x[:, adr])
+    _, _, want = _hand_points(xml, x, scene, stride=1)
+    _, _, got = _hand_points(twin_xml, y, scene, stride=1)
+    _, _, again = _hand_points(back_xml, z, scene, stride=1)
+    assert max(worst(a[0], b[0], scene.plane) for a, b in zip(got, want)) < 1e-9
+    assert max(worst(a[0], b[0]) for a, b in zip(again, want)) < 1e-9
+
+
+def test_mirror_image_hand_on_an_arm_with_a_joint_map():
+    """The same hand on the Panda (``gripper_types="JacoThreeFingerGripper"``), whose arm mirrors by
+    its joint map: the hand's normal is then ``R_root^T n`` at ``q_ref`` exactly (the frame the
+    arm's own reflection gives that body), and at random arm and finger configurations the twin's
+    hand is the world reflection of the original's. The arm keeps its joint map."""
+    import mujoco
+    import robosuite
+
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_model_xml, mirror_states
+    from toy_scene import image_bodies, kin, points, worst
+
+    env = robosuite.make("Lift", robots="Panda", gripper_types="JacoThreeFingerGripper", has_renderer=False,
+                         has_offscreen_renderer=False, use_camera_obs=False)
+    try:
+        env.reset()
+        xml, x0 = env.sim.model.get_xml(), env.sim.get_state().flatten()
+    finally:
+        env.close()
+    scene = SceneModel.from_xml(xml)
+    assert scene.arm_mirror == "joint_map" and scene.gripper.mirror_image and not scene.uncovered
+    m0 = mujoco.MjModel.from_xml_string(xml)
+    d = kin(m0, np.concatenate([[0.0], m0.qpos0, np.zeros(m0.nv)]))
+    for j, q in zip(scene.arm_joints, scene.q_ref):
+        d.qpos[j.qpos_adr] = q
+    mujoco.mj_kinematics(m0, d)
+    root = m0.body(HAND).id
+    assert np.allclose(scene.gripper.normal, d.xmat[root].reshape(3, 3).T @ scene.plane.normal, atol=1e-12)
+    assert abs(scene.gripper.normal[0]) > 1e-4   # not a coordinate axis: the exact normal
+    rng = np.random.default_rng(0)
+    x = np.tile(x0, (8, 1))
+    for j, q in zip(scene.arm_joints, scene.q_ref):
+        x[:, 1 + j.qpos_adr] = q + rng.uniform(-0.4, 0.4, len(x))
+    x = _with_fingers(x, scene, 1)
+    y = mirror_states(x, scene)
+    m1 = mujoco.MjModel.from_xml_string(mirror_model_xml(xml, scene))
+    bodies = image_bodies(m0, scene)
+    err = max(worst(points(m1, kin(m1, b), bodies), points(m0, kin(m0, a), bodies), scene.plane) for a, b in zip(x, y))
+    print(f"\nPanda with the Jaco hand: hand points {err:.1e} m from the reflection")
+    assert len(bodies) == 9 and err < 1e-9
+
+
+#: edits of the Jaco's model_file that its hand's mirror image cannot be written for: (what is
+#: replaced, by what, what the error says)
+UNREFLECTABLE_HANDS = {
+    "camera": ('<body name="gripper0_palm" quat="0 -1 0 0">',
+               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0"/>',
+               "<camera> inside it"),
+    "shared_mesh": ("<worldbody>", '<worldbody><geom name="stand" type="mesh" mesh="gripper0_hand_3finger" '
+                    'pos="0.3 0.3 0.8" contype="0" conaffinity="0"/>',
+                    "mesh 'gripper0_hand_3finger' is used by 1 geom(s) outside"),
+}
+
+
+@pytest.mark.parametrize("edit", sorted(UNREFLECTABLE_HANDS))
+def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path, edit):
+    """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (a
+    camera inside it, a mesh it shares with a geom outside it) stops mirror with one line naming
+    the hand and why, and no output."""
+    import shutil
+
+    old, new, says = UNREFLECTABLE_HANDS[edit]
+    src = tmp_path / f"{edit}.hdf5"
+    shutil.copyfile(lift_jaco, src)
+    with h5py.File(src, "r+") as f:
+        for demo in f["data"]:
+            xml = f["data"][demo].attrs["model_file"]
+            assert xml.count(old) == 1
+            f["data"][demo].attrs["model_file"] = xml.replace(old, new)
     r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(src), str(tmp_path / "t.hdf5")],
                        capture_output=True, text=True, timeout=300)
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
-    assert "gripper0_joint_thumb" in lines[0] and "no partner" in lines[0], lines[0]
+    assert f"gripper {HAND!r}" in lines[0] and "no partner for gripper0_joint_thumb" in lines[0], lines[0]
+    assert says in lines[0], lines[0]
     assert not (tmp_path / "t.hdf5").exists()
-    ROWS[task, "Jaco"] = {"robot": "Jaco", "refused": lines[0].split(": ", 1)[-1]}
+
+
+#: why the Jaco's Square_D0 is arm motion only (measured with the scripted solver, 6 attempts)
+JACO_SQUARE_D0 = "arm motion recorded: the scripted solver does not hold the nut with the three fingers (below)"
+
+
+def test_jaco_square_d0_arm_motion_mirrors_exactly(tmp_path):
+    """MimicGen's Square_D0 with the Jaco, arm motion without contact (the scripted solver does
+    not hold the nut with its hand): mirrored with default settings, the twin's arm joints by IK
+    and its hand a mirror image; every low-dim key equals robosuite's observation of the twin's
+    states, and the twin replays its reflected path open loop (no contact: nothing to succeed at)."""
+    require_mimicgen()
+    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.validators.envs import make_env
+    from mirrorgen.validators.record import record_motion
+    from mirrorgen.validators.servo import scene_of
+
+    src, twin = tmp_path / "square_d0_jaco.hdf5", tmp_path / "twin.hdf5"
+    record_motion(src, "Square_D0", 1, steps=30, robot="Jaco")
+    mirror_file(src, twin, progress=False)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        env_args = json.loads(fs["data"].attrs["env_args"])
+        env = make_env(env_args, render_cameras=False)
+        try:
+            g0, g1 = fs["data/demo_0"], ft["data/demo_0"]
+            sensor, where = robot_checks.sensor_error(env, g1, env_args["env_name"])
+            orig, mirrored = robot_checks.replay(env, g0), robot_checks.replay(env, g1)
+        finally:
+            env.close()
+        plane = scene_of(g0.attrs["model_file"]).plane
+        gap = 1000 * robot_checks.reflected_gap(plane, orig[3], mirrored[3], len(orig[3]) - 1)
+        assert g1.attrs["mirrorgen_arm_joints"] == "ik" and float(g1.attrs["mirrorgen_ik_error_mm"]) < 1e-6
+        images = [b["body"] for b in json.loads(ft["data"].attrs["mirrorgen"])["mirror_images"]]
+    print(f"\nSquare_D0 Jaco (arm motion): sensors {sensor:.3f} of the tolerance ({where}), open-loop gap {gap:.2f} mm")
+    assert HAND in images
+    assert sensor <= 1.0, where
+    assert gap < 2.0
+    ROWS["Square_D0", "Jaco"] = {"robot": "Jaco", "motion": JACO_SQUARE_D0, "sensor_rel_err": sensor, "gap_mm": gap}
+
+
+def test_inspect_provenance_and_replay_list_the_hand(twins, tmp_path):
+    """inspect (text and --json), the twin's provenance and validate --replay name the Jaco's hand
+    as a mirror image, with its kind, reason and joints."""
+    src, twin = twins.twin("lift_jaco")
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src), "--json"], capture_output=True,
+                       text=True, timeout=300)
+    images = {b["body"]: b for b in json.loads(r.stdout)["scene"]["mirror_images"]}
+    assert set(images) == {HAND} and images[HAND]["kind"] == "gripper", images
+    assert "gripper0_joint_thumb" in images[HAND]["reason"] and len(images[HAND]["joints"]) == 6, images
+    text = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src)], capture_output=True, text=True,
+                          timeout=300).stdout
+    assert "mirror images" in text and f"{HAND} (gripper, " in text, text
+    assert "the hand is a mirror image, joints unchanged" in text, text
+    assert json.loads(r.stdout)["scene"]["robot"]["gripper_mirror_image"] is True
+    with h5py.File(twin, "r") as f:
+        prov = json.loads(f["data"].attrs["mirrorgen"])
+    assert [b["body"] for b in prov["mirror_images"]] == [HAND] and prov["mirror_images"][0]["kind"] == "gripper"
+    report = tmp_path / "replay.json"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", "--replay", str(twin), "--report", str(report)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"replaced by their mirror images in the twin's model_file: {HAND}" in r.stdout + r.stderr
+    assert json.loads(report.read_text())["environment"]["mirror_images"] == [HAND]
 
 
 GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR5e": "Robotiq 2F-85",
@@ -190,11 +419,10 @@ UNMEASURED = {("Square_D0", "Sawyer"): "not in the suite (3.3 min in the mujoco 
 
 def _row_line(task: str, robot: str, r: dict) -> str:
     name = f"{task} | {robot} ({GRIPPERS[robot]})"
-    if "refused" in r:
-        why = "refused: the hand has no mirror symmetry (its thumb has no partner joint)"
-        if task != "Lift":
-            why += "; arm motion recorded (the solver does not drive its fingers)"
-        return f"| {name} | {why} | - | - | - | - | - | - |"
+    if "motion" in r:
+        return (f"| {name} | IK (residual < 1e-6 mm); {r['motion']} | - | {r['gap_mm']:.1f} mm (arm motion, no "
+                f"contact) | - | - | equal ({r['sensor_rel_err']:.3f} of the tolerance) | "
+                "mujoco 3.3.7 (robosuite 1.4.1) |")
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
     joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"
