@@ -149,22 +149,12 @@ def _walk(env, states, goal=_success) -> dict:
             "success": success}
 
 
-def _load(env, xml: str) -> list[str]:
-    """Load ``xml`` as robomimic's replay does, then put back the fixed bodies the env's reset
-    moved away from where ``xml`` has them; returns their names. robosuite's PickPlace puts
-    its bins at Python-side places (``bin1_pos``/``bin2_pos``) on every reset, an XML reset
-    included, so without this a twin would be replayed among unmirrored bins."""
-    from mirrorgen.scene.mjcf import kinematic_model
+def _load(env, xml: str) -> None:
+    """Load ``xml`` as a replay does (:func:`mirrorgen.validators.record.load_model_xml`: the
+    bodies robosuite's reset moves, PickPlace's bins, put back where ``xml`` has them)."""
     from mirrorgen.validators.record import load_model_xml
 
     load_model_xml(env, xml)
-    want, m = kinematic_model(xml), env.sim.model._model
-    moved = [b for b in range(1, m.nbody) if np.abs(m.body_pos[b] - want.body_pos[b]).max() > 1e-9
-             or np.abs(m.body_quat[b] - want.body_quat[b]).max() > 1e-9]
-    for b in moved:
-        m.body_pos[b], m.body_quat[b] = want.body_pos[b], want.body_quat[b]
-    env.sim.forward()
-    return [m.body(b).name for b in moved]
 
 
 def _recorded(env, grp, goal=_success) -> dict:
@@ -425,4 +415,26 @@ def test_replay_notes_say_whether_the_success_check_is_mirrored(twins, replay_en
         assert consts["pod_size"] is True and consts["pod_holder_size"] is True, consts
         assert notes["success_check"].startswith("fine"), notes
     else:
-        assert consts["bin2_pos"] is False and notes["success_check"].startswith("not mirrored"), notes
+        assert consts["bin2_pos"] is False and "bin2_pos" in notes["success_reflected"], notes
+        assert notes["success_check"].startswith("judged at the reflection"), notes
+
+
+def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path):
+    """``validate --replay`` of PickPlaceCan twins: each replay runs among the twin's mirrored
+    bins (put back where its ``model_file`` has them after robosuite's reset moved them), and
+    success is robosuite's check at the reflection of each twin state (its check reads
+    ``bin2_pos`` from Python), so the twins are kept as their sources are."""
+    from click.testing import CliRunner
+
+    from mirrorgen.cli.main import main
+
+    src, twin = twins.twin("pickplacecan")
+    report = tmp_path / "r.json"
+    r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", str(twin), "--baseline", str(src),
+                                  "--report", str(report), "-o", str(tmp_path / "kept.hdf5")], catch_exceptions=False)
+    assert r.exit_code == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert rep["baseline"]["success_rate"] == 1.0 and rep["success_rate"] == 1.0, rep
+    assert rep["environment"]["success_reflected"] == ["bin2_pos"] or "bin2_pos" in rep["environment"]["success_reflected"]
+    with h5py.File(tmp_path / "kept.hdf5", "r") as f:
+        assert len(f["data"]) == len(rep["demos"])

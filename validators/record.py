@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import mujoco
 import numpy as np
 
 from mirrorgen import __version__ as MIRRORGEN_VERSION
@@ -260,6 +261,59 @@ def load_model_xml(env, model_file: str) -> None:
     if not getattr(env, "hard_reset", True):
         for name, observable in env._setup_observables().items():
             env.modify_observable(observable_name=name, attribute="sensor", modifier=observable._sensor)
+    restore_model_bodies(env, model_file)
+
+
+def restore_model_bodies(env, model_file: str) -> list[str]:
+    """Put back the top-level bodies the env's reset moved away from where ``model_file`` has
+    them, and return their names. robosuite's PickPlace puts its bins at Python-side places
+    (``bin1_pos``/``bin2_pos``) on every reset, an XML reset included, and Door places its frame
+    at random: without this a twin would be replayed among unmirrored bins or another door.
+
+    The places are read from the text (:func:`top_level_body_poses`), not by compiling it:
+    MuJoCo's ``mj_saveLastXML`` (robosuite's ``sim.model.get_xml()``) saves the model compiled
+    last in the process, which must stay the env's own."""
+    m = env.sim.model._model
+    moved = []
+    for name, (pos, quat) in top_level_body_poses(model_file).items():
+        b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        if b < 0 or m.body_parentid[b] != 0:
+            continue
+        if np.abs(m.body_pos[b] - pos).max() > 1e-9 or np.abs(m.body_quat[b] - quat).max() > 1e-9:
+            m.body_pos[b], m.body_quat[b] = pos, quat
+            moved.append(name)
+    if moved:
+        env.sim.forward()
+    return moved
+
+
+def top_level_body_poses(xml: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Named children of ``<worldbody>`` with their ``pos`` and unit ``quat`` (wxyz), as the MJCF
+    text gives them (``mj_saveLastXML`` writes both; bodies oriented otherwise are left out)."""
+    from mirrorgen.scene.xml_edit import TAG, get_attr, has_attr, vector_attr
+
+    out, depth, inside = {}, 0, False
+    for tok in TAG.finditer(xml):
+        closing, name = tok.group(1), tok.group(2)
+        if name is None:
+            continue
+        if name == "worldbody":
+            inside = not closing and not tok.group(4)
+            depth = 0
+            continue
+        if not inside or name != "body":
+            continue
+        if closing:
+            depth -= 1
+            continue
+        tag = tok.group(0)
+        if depth == 0 and get_attr(tag, "name") and not any(has_attr(tag, a) for a in ("euler", "axisangle",
+                                                                                        "xyaxes", "zaxis")):
+            q = vector_attr(tag, "quat", [1.0, 0.0, 0.0, 0.0])
+            out[get_attr(tag, "name")] = (vector_attr(tag, "pos", [0.0, 0.0, 0.0]), q / np.linalg.norm(q))
+        if not tok.group(4):
+            depth += 1
+    return out
 
 
 def playback(env, model_file: str, states: np.ndarray, actions: np.ndarray, *,

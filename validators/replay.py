@@ -141,11 +141,13 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
     notes["python_side_state"] = consts
     moved = [c["name"] for c in consts if c["mirror_invariant"] is not True]
     known = next((v for k, v in KNOWN_NOTES.items() if name.startswith(k)), None)
-    if known and known.startswith("not mirrored"):
+    if moved:  # judged at each twin state's reflection (reflected_success)
+        notes["success_check"] = (f"judged at the reflection of each twin state: the success check reads "
+                                  f"{', '.join(moved)} (Python-side constants off the mirror plane, which the "
+                                  "twin's model_file cannot move)")
+        notes["success_reflected"] = moved
+    elif known and known.startswith("not mirrored"):
         notes["success_check"] = known
-    elif moved:
-        notes["success_check"] = (f"not mirrored: success check uses {', '.join(moved)} "
-                                  "(Python-side constants off the mirror plane)")
     elif consts:
         notes["success_check"] = (f"fine: Python-side {', '.join(c['name'] for c in consts)} "
                                   "lie on the mirror plane")
@@ -215,15 +217,34 @@ def _mujoco_warning(message: str) -> None:
     log.debug("MuJoCo warning: %s", message.strip())
 
 
-def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None):
+def reflected_success(env, scene):
+    """A success check of the mirrored task for an env whose own check reads Python-side
+    constants off the mirror plane (PickPlace's ``bin2_pos``, which the twin's ``model_file``
+    cannot move): robosuite's check at the reflection of the env's current state (the twin's
+    state mirrored back with ``scene``, the twin's own scene), the state put back after."""
+    from mirrorgen.scene.states import mirror_states
+    from mirrorgen.validators.record import reset_to_state
+
+    def check() -> bool:
+        x = env.sim.get_state().flatten()
+        reset_to_state(env, mirror_states(x, scene))
+        try:
+            return bool(env._check_success())
+        finally:
+            reset_to_state(env, x)
+    return check
+
+
+def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None, success=None):
     """Step ``actions`` open loop from the env's current state: the states after each step
-    (first the start), the steps at which the task succeeded, and the largest distance (m) of
-    the grip site from ``ref`` (``next_obs`` eef positions). ``at[0]`` is the step being run.
-    ``servo`` (the twin's grip-site poses, scale, arm dims) re-expresses each action after the
-    first against the pose reached (:mod:`mirrorgen.validators.servo`); ``actions`` then
-    receives the actions stepped."""
+    (first the start), the steps at which the task succeeded (``success()``, default robosuite's
+    check), and the largest distance (m) of the grip site from ``ref`` (``next_obs`` eef
+    positions). ``at[0]`` is the step being run. ``servo`` (the twin's grip-site poses, scale,
+    arm dims) re-expresses each action after the first against the pose reached
+    (:mod:`mirrorgen.validators.servo`); ``actions`` then receives the actions stepped."""
     from mirrorgen.validators.servo import servo_action
 
+    success = success or env._check_success
     warned = _warning_counts(env)
     sid = env.sim.model.site_name2id(GRIP_SITE)
     rec = [env.sim.get_state().flatten()]
@@ -236,7 +257,7 @@ def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo
         _check_stable(env, warned, t)
         env.sim.forward()
         rec.append(env.sim.get_state().flatten())
-        if bool(env._check_success()):
+        if bool(success()):
             succ_steps.append(t)
         if ref is not None:
             dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
@@ -256,10 +277,13 @@ def _judge(row: dict[str, Any], succ_steps: list[int], n: int, success_at: str) 
 
 
 def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", keep: bool = True,
-                cameras: Sequence[str] = (), scene_cache: dict | None = None, servo: bool = False) -> dict[str, Any]:
+                cameras: Sequence[str] = (), scene_cache: dict | None = None, servo: bool = False,
+                reflect: bool = False) -> dict[str, Any]:
     """Replay one demo group. Returns the per-demo report row, plus ``arrays`` (for KEPT)
     when ``keep`` and it succeeded. ``servo``: the goal-consistent replay
-    (:mod:`mirrorgen.validators.servo`); KEPT then holds the actions stepped.
+    (:mod:`mirrorgen.validators.servo`); KEPT then holds the actions stepped. ``reflect``: a
+    twin whose env's success check reads Python-side constants off the mirror plane, judged by
+    :func:`reflected_success`.
 
     A broken replay fails the demo, never the run: ``error`` (also ``reason``) says why
     (``simulation unstable at step t: ...``, ``simulator error at step t: Type: first line``, or
@@ -284,7 +308,8 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
             from mirrorgen.validators.servo import hold_nullspace_posture, twin_nullspace_posture
 
             hold_nullspace_posture(env, twin_nullspace_posture(xml, states[0]))
-        rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None)
+        judge = reflected_success(env, _scene(xml, scene_cache)) if reflect else None
+        rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None, judge)
         _judge(row, succ_steps, len(actions), success_at)
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
         if row["success"] and keep:
@@ -316,16 +341,22 @@ def _servo_args(env, grp: h5py.Group, states: np.ndarray):
     return pos, rot, np.asarray(space.output_max, dtype=np.float64), space.arm_dims
 
 
-def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
+def _scene(xml: str, cache: dict | None):
+    """The :class:`~mirrorgen.scene.model.SceneModel` of ``xml`` (the last one kept in ``cache``)."""
     from mirrorgen.scene.model import SceneModel
-    from mirrorgen.scene.states import mirror_limit_slack
 
     cache = {} if cache is None else cache
     key = hash(xml)
     if key not in cache:
         cache.clear()
         cache[key] = SceneModel.from_xml(xml)
-    s = mirror_limit_slack(states, cache[key])
+    return cache[key]
+
+
+def _slack(xml: str, states: np.ndarray, cache: dict | None) -> float | None:
+    from mirrorgen.scene.states import mirror_limit_slack
+
+    s = mirror_limit_slack(states, _scene(xml, cache))
     v = float(np.min(s)) if s.size else float("inf")
     return None if not np.isfinite(v) else round(v, 6)
 
@@ -398,9 +429,11 @@ def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
     files = state["files"]
     if path not in files:
         files[path] = h5py.File(path, "r")
+    is_twin = read_provenance(files[path]) is not None
     row = replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
                       cameras=state["cameras"] if keep else (), scene_cache=state["scenes"],
-                      servo=bool(state["servo"]) and path == state["servo"])
+                      servo=bool(state["servo"]) and path == state["servo"],
+                      reflect=is_twin and bool(state["notes"].get("success_reflected")))
     if row.pop("_env_suspect", False):
         # an exception inside robosuite/MuJoCo can leave Python-side env state half-updated:
         # the next demo gets a new env (the same as every worker's, so results stay identical)
