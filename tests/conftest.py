@@ -80,7 +80,7 @@ FIXTURE_SPECS = {
     "threepiece_d1_motion": dict(task="ThreePieceAssembly_D1", n_demos=2, seed=0, recorder="motion"),
     "threepiece_d0_motion": dict(task="ThreePieceAssembly_D0", n_demos=1, seed=0, recorder="motion"),
     "coffeeprep_d0_motion": dict(task="CoffeePreparation_D0", n_demos=1, seed=0, recorder="motion"),
-    "mugcleanup_d0_motion": dict(task="MugCleanup_D0", n_demos=1, seed=0, recorder="motion"),
+    "mugcleanup_d0_push": dict(task="MugCleanup_D0", n_demos=1, seed=0, recorder="push"),
     "pickplace_d0_motion": dict(task="PickPlace_D0", n_demos=1, seed=0, recorder="motion"),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
@@ -88,7 +88,7 @@ FIXTURE_SPECS = {
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
                      "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "coffee_d0_push",
                      "coffee_d1_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
-                     "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_motion",
+                     "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_push",
                      "pickplace_d0_motion"}
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_d1", "stackthree_d0", "square_d2",
@@ -96,7 +96,7 @@ _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_
                  "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
                  "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
                  "coffee_d1_push", "toolhang_push", "lift_jaco", "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion",
-                 "threepiece_d0_motion", "mugcleanup_d0_motion")
+                 "threepiece_d0_motion", "mugcleanup_d0_push")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
 
@@ -426,9 +426,10 @@ def coffeeprep_d0_motion(request, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def mugcleanup_d0_motion(request, tmp_path_factory) -> Path:
-    """1 MimicGen MugCleanup_D0 demo of arm motion without contact (the mug and the drawer)."""
-    return _recording(request, tmp_path_factory, "mugcleanup_d0_motion")
+def mugcleanup_d0_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen MugCleanup_D0 push demo: the mug pushed 3 cm (the drawer, a slide below a fixed
+    body, is a mirror image)."""
+    return _recording(request, tmp_path_factory, "mugcleanup_d0_push")
 
 
 @pytest.fixture(scope="session")

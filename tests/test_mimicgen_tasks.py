@@ -46,7 +46,7 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "pickplacecan": "PickPlaceCan", "door": "Door", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
-         "mugcleanup_d0_motion": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
+         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table
 ROBOSUITE = {"pickplacecan", "door", "toolhang_push"}

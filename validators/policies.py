@@ -700,7 +700,8 @@ class DoorHandlePolicy(ScriptedPolicy):
 class PushPolicy(ScriptedPolicy):
     """Any task, no solver: the arm moves for at least :attr:`min_steps_before_contact` steps,
     then pushes every free body of the scene in turn by :attr:`push_distance` along world +x
-    (away from the robot), low on its near side, with the gripper closed; between pushes it
+    (away from the robot; sideways for bodies near its base, :attr:`near_base`), low on its near
+    side, with the gripper closed; between pushes it
     rises above every body. It demonstrates contact and object motion, not the task: its goal
     (:meth:`goal_reached`) is every body pushed. Bodies heavier than :attr:`max_mass` (Coffee's
     machine, 6.6 kg: the OSC controller's push is a few newtons) are left alone (``heavy``).
@@ -752,10 +753,24 @@ class PushPolicy(ScriptedPolicy):
     def goal_reached(self) -> bool:
         return all(np.linalg.norm(self.body_pos(b)[:2] - self.starts[b][:2]) >= 0.02 for b in self.bodies)
 
+    #: bodies nearer the robot's base than this (m, along its forward axis x) are pushed sideways
+    #: (along +-y, away from y = 0): behind them, low over the table, the arm is folded against itself
+    near_base = 0.40
+
+    def _direction(self, body: int) -> np.ndarray:
+        p = self.body_pos(body)
+        base = self.body_pos(self.sim.model.body_name2id(self.robot.robot_model.root_body))
+        if p[0] - base[0] >= self.near_base:
+            return np.array([1.0, 0.0, 0.0])
+        return np.array([0.0, 1.0 if p[1] >= 0 else -1.0, 0.0])
+
     def _plan(self, body: int) -> None:
+        self.direction = self._direction(body)
         lo, hi, back = self.extent(body)
         p = self.body_pos(body)
-        self.push_z = min(lo + 0.02, hi - 0.005)
+        table = getattr(self.env, "table_offset", None)
+        floor = float(table[2]) + 0.02 if table is not None else -np.inf  # the fingertips clear the table
+        self.push_z = min(max(lo + 0.02, floor), hi - 0.005)
         self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff)), self.push_z])
         self.push_from = self.body_pos(body).copy()
 
