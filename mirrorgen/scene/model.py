@@ -17,13 +17,14 @@ asset files, no robosuite import; the core runs without the simulator extra).
   :func:`mirrorgen.scene.states.mirror_model_xml`; fixed bodies that already map onto themselves
   (the table) are left alone;
 * chiral bodies (no symmetry axis: mesh geoms, chiral primitives) among both, and top-level
-  jointless bodies with hinge/slide joints below them (Door), are *mirror images*
+  bodies with hinge/slide joints in their subtree (Door's frame; Coffee's machine, a free object
+  with a hinged lid: an *articulated free object*), are *mirror images*
   (:attr:`MovedBody.mirror_normal`): the twin's ``model_file`` holds their reflection
   (:mod:`mirrorgen.scene.mirror_image`), their joints keep their values;
 * a gripper with no joint mirror map (the Jaco's three-finger hand) is a mirror image too
   (:class:`GripperImage`): its subtree is reflected in ``model_file`` about the normal the tool
   flip uses, its joints keep their values (:func:`mirrorgen.scene.gripper.gripper_mirror_image`);
-* anything else with degrees of freedom (ball joints, joints inside a free object) is
+* anything else with degrees of freedom (ball joints, free joints below the top level) is
   *uncovered*: :func:`mirrorgen.scene.states.mirror_states` refuses such scenes instead of guessing.
 
 Symmetry of a body's geoms is decided by :mod:`mirrorgen.scene.symmetry`.
