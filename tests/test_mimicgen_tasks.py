@@ -103,17 +103,12 @@ OUT_OF_SCENE = 5.0  # m from the world origin
 
 
 def _reflected_goal(scene: SceneModel, goal):
-    """``goal`` evaluated at the reflection of the env's current state (the twin's states
-    mirrored back with the twin's own scene), the state restored after."""
-    from mirrorgen.scene.states import mirror_states
-    from mirrorgen.validators.record import reset_to_state
+    """``goal`` evaluated at the reflection of the env's current state, as ``validate --replay``
+    judges such twins (:func:`mirrorgen.validators.replay.reflected_success`)."""
+    from mirrorgen.validators.replay import reflected_success
 
     def check(env) -> bool:
-        x = env.sim.get_state().flatten()
-        reset_to_state(env, mirror_states(x, scene))
-        ok = bool(goal(env))
-        reset_to_state(env, x)
-        return ok
+        return reflected_success(env, scene, goal)()
     return check
 
 
@@ -149,30 +144,22 @@ def _walk(env, states, goal=_success) -> dict:
             "success": success}
 
 
-def _load(env, xml: str) -> None:
-    """Load ``xml`` as a replay does (:func:`mirrorgen.validators.record.load_model_xml`: the
-    bodies robosuite's reset moves, PickPlace's bins, put back where ``xml`` has them)."""
-    from mirrorgen.validators.record import load_model_xml
-
-    load_model_xml(env, xml)
-
-
 def _recorded(env, grp, goal=_success) -> dict:
     """The source as recorded: its ``states`` read out in its own scene (forward kinematics and
     collision detection; no stepping). The recorder's controller starts as a replay's does, so a
     replay of the source reproduces these states bit for bit: replaying it would only repeat them."""
-    from mirrorgen.validators.record import reset_to_state
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
 
-    _load(env, grp.attrs["model_file"])
+    load_model_xml(env, grp.attrs["model_file"])
     return _walk(env, (reset_to_state(env, s) for s in grp["states"][()]), goal)
 
 
 def _replay(env, grp, goal=_success) -> dict:
     """Open-loop replay of one demo in its own scene from its first state: the state before
     every action and the one after the last."""
-    from mirrorgen.validators.record import reset_to_state
+    from mirrorgen.validators.record import load_model_xml, reset_to_state
 
-    _load(env, grp.attrs["model_file"])
+    load_model_xml(env, grp.attrs["model_file"])
     reset_to_state(env, grp["states"][0])
 
     def steps():
@@ -435,6 +422,6 @@ def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tm
     assert r.exit_code == 0, r.stderr
     rep = json.loads(report.read_text())
     assert rep["baseline"]["success_rate"] == 1.0 and rep["success_rate"] == 1.0, rep
-    assert rep["environment"]["success_reflected"] == ["bin2_pos"] or "bin2_pos" in rep["environment"]["success_reflected"]
+    assert "bin2_pos" in rep["environment"]["success_reflected"], rep["environment"]
     with h5py.File(tmp_path / "kept.hdf5", "r") as f:
         assert len(f["data"]) == len(rep["demos"])

@@ -217,19 +217,22 @@ def _mujoco_warning(message: str) -> None:
     log.debug("MuJoCo warning: %s", message.strip())
 
 
-def reflected_success(env, scene):
+def reflected_success(env, scene, goal=None):
     """A success check of the mirrored task for an env whose own check reads Python-side
     constants off the mirror plane (PickPlace's ``bin2_pos``, which the twin's ``model_file``
-    cannot move): robosuite's check at the reflection of the env's current state (the twin's
-    state mirrored back with ``scene``, the twin's own scene), the state put back after."""
+    cannot move): ``goal(env)`` (default robosuite's check) at the reflection of the env's
+    current state (the twin's state mirrored back with ``scene``, the twin's own scene), the
+    state put back after."""
     from mirrorgen.scene.states import mirror_states
     from mirrorgen.validators.record import reset_to_state
+
+    goal = goal or (lambda e: e._check_success())
 
     def check() -> bool:
         x = env.sim.get_state().flatten()
         reset_to_state(env, mirror_states(x, scene))
         try:
-            return bool(env._check_success())
+            return bool(goal(env))
         finally:
             reset_to_state(env, x)
     return check
@@ -429,11 +432,13 @@ def _task(state: dict[str, Any], item: tuple[str, str, bool]) -> dict[str, Any]:
     files = state["files"]
     if path not in files:
         files[path] = h5py.File(path, "r")
-    is_twin = read_provenance(files[path]) is not None
+    twins = state.setdefault("twins", {})
+    if path not in twins:  # once per file: a twin carries mirrorgen's provenance
+        twins[path] = read_provenance(files[path]) is not None
     row = replay_demo(state["env"], files[path]["data"][name], name, success_at=state["success_at"], keep=keep,
                       cameras=state["cameras"] if keep else (), scene_cache=state["scenes"],
                       servo=bool(state["servo"]) and path == state["servo"],
-                      reflect=is_twin and bool(state["notes"].get("success_reflected")))
+                      reflect=twins[path] and bool(state["notes"].get("success_reflected")))
     if row.pop("_env_suspect", False):
         # an exception inside robosuite/MuJoCo can leave Python-side env state half-updated:
         # the next demo gets a new env (the same as every worker's, so results stay identical)

@@ -109,7 +109,7 @@ def camera_check(scene: SceneModel, d: mujoco.MjData, plane: Plane, camera: str)
     return check
 
 
-def frames_at_reference(scene: SceneModel, plane: Plane, camera: str, xml: str = "") -> SceneFrames:
+def frames_at_reference(scene: SceneModel, plane: Plane, camera: str, xml: str) -> SceneFrames:
     """The scene's :class:`SceneFrames`, read at the robot's reference configuration
     (``xml``: the scene's ``model_file``)."""
     m, d = scene.model, _kinematics_at_reference(scene)

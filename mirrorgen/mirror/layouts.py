@@ -24,9 +24,7 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.scene.derived_layout import MATCH_TOL, SUBSTEP_NOTE, derive_layout, scene_candidates
-from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.object_state import ObjectLayout, load_object_layout
-from mirrorgen.scene.states import mirror_model_xml
 
 OBJECT_KEY = "obs/object"
 #: |mirrored by the rule - recomputed in the twin| allowed (float32 sensors)
@@ -62,10 +60,9 @@ class _Candidates:
     """The scene's candidates for the first demo, as of its states and (computed when a key
     needs them) one physics step before them (:func:`scene_candidates`)."""
 
-    def __init__(self, xml: str, frames, ctx):
+    def __init__(self, frames, ctx):
         self.scene, self.ctx = frames.scene, ctx
-        self.twin_model = frames.twin_model() if frames.xml == xml else kinematic_model(
-            mirror_model_xml(xml, frames.scene, frames.plane))
+        self.twin_model = frames.twin_model()
         self._by_timing: dict[bool, list] = {}
 
     def __call__(self, substep_before: bool = False) -> list:
@@ -197,7 +194,7 @@ def resolve_layouts(builder, f: h5py.File, context) -> dict[str, ObjectLayout]:
     read = DemoReader(grp, builder.file, name, int(grp["actions"].shape[0]))
     xml = dataset.model_xml(grp, file=builder.file, demo=name)
     ctx = context(grp, name, xml, read)
-    cands = _Candidates(xml, ctx.frames, ctx)
+    cands = _Candidates(ctx.frames, ctx)
     for key in keys:
         if key not in grp:
             continue

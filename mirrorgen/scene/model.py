@@ -508,8 +508,9 @@ class _SceneReader:
         """Top-level jointless bodies outside the robot: those the mirror moves, and the names
         of those symmetric in place (left alone)."""
         m = self.model
-        jointed_tops = ({self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt)} - set(self.articulated)) | {
-            self.top_of(int(m.jnt_bodyid[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE}
+        # bodies with a free joint, or a joint that is neither free nor articulated (ball), are not fixed
+        jointed_tops = {top for j in range(m.njnt) if (top := self.top_of(int(m.jnt_bodyid[j]))) not in self.articulated
+                        or m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE}
         fixed, symmetric = [], []
         for b in range(1, m.nbody):
             if self.parent[b] != 0 or b in self.robot_ids or b in jointed_tops:
