@@ -26,8 +26,11 @@ $(STAMP): pyproject.toml scripts/install.sh
 	bash scripts/install.sh
 	@touch $@
 
+# The suite runs in TEST_WORKERS processes (pytest-xdist), whole files to a worker; they share
+# the simulator recordings (tests/conftest.py). TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
 test: install
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 demo: install
 	bash scripts/demo.sh

@@ -10,6 +10,12 @@ worker processes (``MIRRORGEN_TEST_JOBS``, default ``min(2, cpu_count)``; set it
 record in-process, one fixture at a time, when it is first requested). Recording times are
 printed in the terminal summary ("mirrorgen recordings").
 
+Under pytest-xdist (``make test`` runs ``-n 2``), the test processes themselves share the
+recordings instead: each is made once, by the first worker that needs it, into the run's
+common temporary directory, under a file lock (:class:`_SharedRecordings`). A worker that would
+wait for a recording another worker is making records one nobody has started, so neither core
+idles while the other records.
+
 Developers running parts of the suite repeatedly may set ``MIRRORGEN_FIXTURE_CACHE=DIR``:
 recordings are then kept in DIR, keyed by the spec and the recorder's and policies' source,
 and reused. CI never sets it, so every CI run records afresh.
@@ -17,6 +23,7 @@ and reused. CI never sets it, so every CI run records afresh.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import fcntl
 import hashlib
 import importlib.util
 import json
@@ -143,7 +150,11 @@ class _Recorder:
         needed = {n for item in session.items for n in _wanted(item)}
         self.cache = os.environ.get("MIRRORGEN_FIXTURE_CACHE")
         needed = {n for n in needed if self._cached(n) is None and (HAVE_MIMICGEN or n not in MIMICGEN_FIXTURES)}
-        if jobs > 1 and len(needed) > 1:
+        self.shared = None
+        if os.environ.get("PYTEST_XDIST_WORKER"):
+            order = [n for n in _SUBMIT_ORDER if n in needed] + sorted(needed - set(_SUBMIT_ORDER))
+            self.shared = _SharedRecordings(shared_recordings_dir(tmp_path_factory), order)
+        elif jobs > 1 and len(needed) > 1:
             self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
             for name in _SUBMIT_ORDER:
                 if name in needed:
@@ -175,6 +186,9 @@ class _Recorder:
             hit = self._cached(name)
             shutil.copyfile(hit, self._path(name))
             RECORDINGS[name] = json.loads(hit.with_suffix(".json").read_text())
+        if name not in RECORDINGS and self.shared is not None:
+            self.paths[name], RECORDINGS[name] = self.shared.get(name)
+            self._store(name)
         if name not in RECORDINGS:
             if self.pool is not None:
                 if name not in self.futures:
@@ -185,14 +199,19 @@ class _Recorder:
                 RECORDINGS[name] = fn(*args)
             if all(n in RECORDINGS for n in self.futures):
                 self.wall = time.perf_counter() - self.t0
-            target = self._cache_file(name)
-            if target is not None:
-                target.parent.mkdir(parents=True, exist_ok=True)
-                tmp = target.with_name(f".{target.name}.{os.getpid()}")
-                shutil.copyfile(self.paths[name], tmp)
-                target.with_suffix(".json").write_text(json.dumps(RECORDINGS[name], default=str))
-                os.replace(tmp, target)
+            self._store(name)
         return self.paths[name]
+
+    def _store(self, name: str) -> None:
+        """Keep a fresh recording in ``MIRRORGEN_FIXTURE_CACHE`` when that is set."""
+        target = self._cache_file(name)
+        if target is None or self._cached(name) is not None:
+            return
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}")
+        shutil.copyfile(self.paths[name], tmp)
+        target.with_suffix(".json").write_text(json.dumps(RECORDINGS[name], default=str))
+        os.replace(tmp, target)
 
     def close(self) -> None:
         if self.pool is None:
@@ -209,6 +228,69 @@ class _Recorder:
 
 
 _RECORDER: _Recorder | None = None
+
+
+def shared_recordings_dir(tmp_path_factory) -> Path:
+    """Where xdist workers share recordings: the run's common temporary directory (each worker's
+    own is a folder inside it, the controller's is it)."""
+    base = tmp_path_factory.getbasetemp()
+    return (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "recordings"
+
+
+class _SharedRecordings:
+    """Recordings made once per run for all xdist workers: ``DIR/NAME/NAME.hdf5`` beside its
+    summary ``NAME.json`` (written last: a recording is there when its summary is), made under
+    the lock ``NAME.lock`` by whichever worker takes it first."""
+
+    def __init__(self, root: Path, order: list[str]):
+        self.root, self.order = root, order
+        root.mkdir(parents=True, exist_ok=True)
+
+    def _files(self, name: str) -> tuple[Path, Path, Path]:
+        d = self.root / name
+        return d / f"{name}.hdf5", d / f"{name}.json", self.root / f"{name}.lock"
+
+    def done(self, name: str) -> bool:
+        return self._files(name)[1].exists()
+
+    def _record_locked(self, name: str, block: bool) -> bool:
+        """Make ``name`` unless it is made; False when another worker holds its lock (and
+        ``block`` is false)."""
+        h5, summary, lock = self._files(name)
+        with open(lock, "a") as fd:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+            except BlockingIOError:
+                return False
+            if not summary.exists():
+                h5.parent.mkdir(exist_ok=True)
+                tmp = h5.with_name(f".{h5.name}.{os.getpid()}")
+                tmp.unlink(missing_ok=True)
+                fn, *args = _recorder_call(tmp, FIXTURE_SPECS[name])
+                result = fn(*args)
+                os.replace(tmp, h5)
+                part = summary.with_name(f".{summary.name}.{os.getpid()}")
+                part.write_text(json.dumps(result, default=str))
+                os.replace(part, summary)
+        return True
+
+    def get(self, name: str) -> tuple[Path, dict]:
+        """``name``'s file and summary. While another worker records it, record the first
+        recording nobody has started (its own failure is left to the test that needs it)."""
+        while not self.done(name):
+            if self._record_locked(name, block=False):
+                break
+            for other in self.order:
+                if other != name and not self.done(other):
+                    try:
+                        if self._record_locked(other, block=False):
+                            break
+                    except Exception:  # noqa: BLE001  reported by the test that asks for it
+                        continue
+            else:
+                self._record_locked(name, block=True)
+        h5, summary, _ = self._files(name)
+        return h5, json.loads(summary.read_text())
 
 
 def _recorder_call(path: Path, spec: dict) -> tuple:
@@ -517,21 +599,28 @@ def pytest_collection_modifyitems(config, items):
 
 def pytest_sessionfinish(session, exitstatus):
     report = os.environ.get("MIRRORGEN_TASKS_REPORT")
-    if report and RESULTS:
-        old = json.loads(Path(report).read_text()) if Path(report).exists() else {}
-        old.update(RESULTS)
-        Path(report).write_text(json.dumps(old, indent=1, sort_keys=True))
+    if report and RESULTS:  # xdist workers each add theirs
+        with open(f"{report}.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            old = json.loads(Path(report).read_text()) if Path(report).exists() else {}
+            old.update(RESULTS)
+            Path(report).write_text(json.dumps(old, indent=1, sort_keys=True))
     if _RECORDER is not None:
         _RECORDER.close()
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    if not RECORDINGS:
+    recordings = dict(RECORDINGS)
+    if not recordings and not hasattr(config, "workerinput") and getattr(config.option, "numprocesses", None):
+        shared = shared_recordings_dir(config._tmp_path_factory)  # the xdist workers' recordings
+        recordings = {n: json.loads((shared / n / f"{n}.json").read_text()) for n in FIXTURE_SPECS
+                      if (shared / n / f"{n}.json").exists()}
+    if not recordings:
         return
     tr = terminalreporter
     tr.section("mirrorgen recordings")
     total = 0.0
-    for name, s in RECORDINGS.items():
+    for name, s in recordings.items():
         total += s["seconds"]
         tr.write_line(
             f"{name:14s} {s['task']:18s} demos={s['demos']:3d} attempts={s['attempts']:3d} "
