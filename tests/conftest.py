@@ -72,6 +72,7 @@ FIXTURE_SPECS = {
     "square_d1": dict(task="Square_D1", n_demos=2, side="any", seed=0),
     "square_d2": dict(task="Square_D2", n_demos=2, side="any", seed=3),
     "nutassembly_d0": dict(task="NutAssembly_D0", n_demos=2, side="any", seed=1),
+    "nutassemblyround": dict(task="NutAssemblyRound", n_demos=2, side="any", seed=0),
     # issue #13: mirror-image objects (the can is a mesh; the door is hinged and latched)
     "pickplacecan": dict(task="PickPlaceCan", n_demos=2, side="any", seed=0),
     "door": dict(task="Door", n_demos=2, side="any", seed=0),
@@ -98,7 +99,7 @@ MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "
                      "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_push",
                      "pickplace_d0_motion"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "stackthree_d1", "stackthree_d0", "square_d2",
+_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1", "stackthree_d0", "square_d2",
                  "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1",
                  "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
                  "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
@@ -433,6 +434,12 @@ def square_d2(request, tmp_path_factory) -> Path:
 def nutassembly_d0(request, tmp_path_factory) -> Path:
     """2 MimicGen NutAssembly_D0 demos (scripted: the square nut onto peg1, then the round nut onto peg2)."""
     return _recording(request, tmp_path_factory, "nutassembly_d0")
+
+
+@pytest.fixture(scope="session")
+def nutassemblyround(request, tmp_path_factory) -> Path:
+    """2 NutAssemblyRound demos (the round nut onto peg2; robosuite parks the square nut)."""
+    return _recording(request, tmp_path_factory, "nutassemblyround")
 
 
 @pytest.fixture(scope="session")

@@ -43,13 +43,14 @@ pytestmark = pytest.mark.sim
 TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
          "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
          "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1",
-         "pickplacecan": "PickPlaceCan", "door": "Door", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
+         "pickplacecan": "PickPlaceCan", "door": "Door", "nutassemblyround": "NutAssemblyRound", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
          "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
-#: become mirror images; ToolHang's 0/1 flags come from the shipped table
-ROBOSUITE = {"pickplacecan", "door", "toolhang_push"}
+#: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
+#: round nut goes onto peg2 (the square nut parked off the table)
+ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by

@@ -618,6 +618,18 @@ class NutAssemblyPolicy(NutAssemblySquarePolicy):
         return self.phase == "idle" and self.stage == 1
 
 
+class NutAssemblyRoundPolicy(NutAssemblyPolicy):
+    """NutAssemblyRound: the round nut onto peg2, as :class:`NutAssemblyPolicy`'s second stage
+    (robosuite parks the square nut off the table)."""
+
+    task = "NutAssemblyRound"
+
+    def reset(self) -> None:
+        ScriptedPolicy.reset(self)
+        self._select(1)
+        self.stage = 1
+
+
 class PickPlaceCanPolicy(ScriptedPolicy, _PickMixin):
     """PickPlaceCan: grasp the can (a mesh object) from above, carry it over its target spot in
     bin2 (``env.target_bin_placements``), lower it, release and rise (robosuite's success
@@ -663,6 +675,124 @@ class PickPlaceCanPolicy(ScriptedPolicy, _PickMixin):
                 self.goto("idle")
             return self.servo(eef, self.yaw, OPEN)
         return self.servo([*above[:2], self.carry_z], self.yaw, OPEN)  # rise and hold
+
+
+class PickPlacePolicy(ScriptedPolicy, _PickMixin):
+    """PickPlace (all four objects): each in turn is grasped from above across its narrowest
+    horizontal side (from its collision geoms' bounding box: the cereal box's 3 cm, the milk
+    carton's 4 cm), near its top for the tall ones, carried over its spot in bin2
+    (``env.target_bin_placements``), lowered, released, and the gripper rises before the next."""
+
+    task = "PickPlace"
+    carry_z = 1.08       # grip-site height while carrying (bin walls are at about 0.85)
+    rise = 0.08          # m the gripper rises after a release: going back up to carry_z over the
+    #                      far spots of bin2 stretches the arm to its elbow limit
+    home = np.array([-0.05, 0.0, 1.05])  # where the gripper goes between objects (world, m)
+    below_top = 0.035    # m below an object's top the fingers close, for tall objects
+    above_centre = 0.01  # ... and above its centre for short ones
+
+    def reset(self) -> None:
+        super().reset()
+        m = self.sim.model._model
+        self.geoms = {i: self._collision_geom(m, self.env.obj_body_id[o.name]) for i, o in enumerate(self.env.objects)}
+        # tallest first: a tall neighbour is what a finger lands on
+        self.queue = sorted(self.geoms, key=lambda i: -float(np.max(m.geom_aabb[self.geoms[i]][3:])))
+        self._select()
+
+    @staticmethod
+    def _collision_geom(m, body: int) -> int:
+        """The body's collision geom with the largest bounding box (a mesh geom's frame is its
+        inertial frame, which MuJoCo may turn relative to the body)."""
+        geoms = [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == body and m.geom_contype[g]]
+        return max(geoms, key=lambda g: float(np.prod(m.geom_aabb[g][3:])))
+
+    def _select(self) -> None:
+        m = self.sim.model._model
+        i = self.queue[0]
+        self.grasp_object = self.env.objects[i]
+        self.obj_id = self.env.obj_body_id[self.grasp_object.name]
+        self.geom = self.geoms[i]
+        self.target = np.array(self.env.target_bin_placements[i], dtype=float)
+        self.regrasps = 0
+
+    def grasp_pose(self) -> tuple[np.ndarray, float]:
+        """Grasp point (world) and yaw: the fingers (at yaw ψ they close along (-sin ψ, cos ψ))
+        close along the geom's shorter horizontal axis; across a square section, along the
+        axis whose fingertips have more room."""
+        m, d = self.sim.model._model, self.sim.data._data
+        half = m.geom_aabb[self.geom][3:]
+        axes = d.geom_xmat[self.geom].reshape(3, 3)
+        centre = d.geom_xpos[self.geom] + axes @ m.geom_aabb[self.geom][:3]
+        up = int(np.argmax(np.abs(axes[2])))
+        side = [k for k in range(3) if k != up]
+        if abs(half[side[0]] - half[side[1]]) < 1e-3:  # a square section: the side with more room
+            k = max(side, key=lambda j: self._clearance(centre, axes[:, j]))
+        else:
+            k = min(side, key=lambda j: half[j])
+        # of the two yaws that close along it, the one nearer the nominal yaw 0: the wrist's
+        # turns do not add up over the four objects
+        yaw = wrap(math.atan2(-axes[0, k], axes[1, k]), math.pi)
+        z = max(centre[2] + self.above_centre, centre[2] + half[up] - self.below_top)
+        self.height = z - (centre[2] - half[up])  # grasp point above the object's bottom
+        return np.array([centre[0], centre[1], z]), yaw
+
+    def _clearance(self, centre: np.ndarray, closing: np.ndarray, reach: float = 0.05) -> float:
+        """Horizontal room (m) around the open fingertips (``reach`` either side of ``centre``
+        along ``closing``) left by the other objects' bounding circles."""
+        m, d = self.sim.model._model, self.sim.data._data
+        out = np.inf
+        for g in self.geoms.values():
+            if g == self.geom:
+                continue
+            radius = float(np.linalg.norm(m.geom_aabb[g][3:5]))
+            for s in (-1.0, 1.0):
+                out = min(out, float(np.linalg.norm((centre + s * reach * closing - d.geom_xpos[g])[:2])) - radius)
+        return out
+
+    def _act(self):
+        self.check_regrasp(("lift", "carry", "lower"))
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            point, yaw = self.grasp_pose()
+            self._grasp = (point, yaw, self.height)
+            action = self.pick_phases(point, yaw)
+            if action is not None:
+                return action
+        _, yaw, height = self._grasp  # height: grasp point above the object's bottom
+        eef = self.eef_pos()
+        above = np.array([self.target[0], self.target[1], self.carry_z])
+        if self.phase == "lift":
+            if eef[2] > self.carry_z - 0.02 or self.phase_steps > 60:
+                self.goto("carry")
+            return self.servo([*self._lift_xy, self.carry_z], yaw, CLOSE)
+        if self.phase == "carry":
+            if np.linalg.norm((above - eef)[:2]) < 0.01 or self.phase_steps > 120:
+                self.goto("lower")
+            return self.servo(above, yaw, CLOSE)
+        if self.phase == "lower":
+            low = self.target[2] + height + 0.02
+            if eef[2] < low + 0.01 or self.phase_steps > 60:
+                self.goto("release")
+            return self.servo([*above[:2], low], yaw, CLOSE, max_pos=0.5)
+        if self.phase == "release":
+            if self.phase_steps >= 10:
+                self.goto("rise")
+                self._released = eef.copy()
+            return self.servo(eef, yaw, OPEN)
+        up = self._released + [0.0, 0.0, self.rise]
+        if self.phase == "rise":
+            if eef[2] > up[2] - 0.01 or self.phase_steps > 40:
+                self.queue.pop(0)
+                self.goto("retreat" if self.queue else "idle")
+            return self.servo(up, yaw, OPEN)
+        if self.phase == "retreat":  # bend the arm back from bin2's far spots before the next object
+            if np.linalg.norm(self.home - eef) < 0.03 or self.phase_steps > 60:
+                self._select()
+                self.goto("approach")
+            return self.servo(self.home, 0.0, OPEN)
+        return self.servo(up, yaw, OPEN)  # hold
 
 
 class DoorHandlePolicy(ScriptedPolicy):
@@ -808,6 +938,7 @@ class PushPolicy(ScriptedPolicy):
 
 POLICIES = {
     "PickPlaceCan": PickPlaceCanPolicy,
+    "PickPlace": PickPlacePolicy,
     "Door": DoorHandlePolicy,
     "Lift": LiftPolicy,
     "Stack": StackPolicy,
@@ -820,6 +951,7 @@ POLICIES = {
     "Square_D1": NutAssemblySquarePolicy,
     "Square_D2": NutAssemblySquarePolicy,
     "NutAssembly_D0": NutAssemblyPolicy,
+    "NutAssemblyRound": NutAssemblyRoundPolicy,
 }
 
 

@@ -177,15 +177,17 @@ class KeyInfo:
 
 
 def describe_demo(f: h5py.File, name: str) -> list[KeyInfo]:
-    """Every dataset inside one demo group, depth-first, without reading values."""
+    """Every dataset inside one demo group, depth-first, without reading values: one HDF5
+    object visit (as ``Group.visititems``, which builds a high-level object per member)."""
     out: list[KeyInfo] = []
-    grp = f["data"][name]
+    gid = f["data"][name].id
 
-    def visit(rel: str, obj: Any) -> None:
-        if isinstance(obj, h5py.Dataset):
-            out.append(KeyInfo(rel, tuple(obj.shape), str(obj.dtype)))
+    def visit(rel: bytes, info) -> None:
+        if info.type == h5py.h5o.TYPE_DATASET:
+            ds = h5py.h5d.open(gid, rel)
+            out.append(KeyInfo(rel.decode("utf-8", "surrogateescape"), tuple(ds.shape), str(ds.dtype)))
 
-    grp.visititems(visit)
+    h5py.h5o.visit(gid, visit, info=True)
     if not out:
         raise MirrorgenError("demo holds no datasets", file=f.filename, demo=name, key="actions")
     return out
