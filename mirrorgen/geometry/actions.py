@@ -34,6 +34,7 @@ __all__ = [
     "mirror_osc_pose_absolute",
     "mirror_osc_position",
     "mirror_osc_position_absolute",
+    "exchange_robot_actions",
 ]
 
 
@@ -115,3 +116,26 @@ def mirror_osc_position_absolute(actions, plane: Plane) -> np.ndarray:
     out = a.copy()
     out[..., 0:3] = plane.reflect_points(a[..., 0:3])
     return out
+
+
+def exchange_robot_actions(actions, robot_partner, mirror_one) -> np.ndarray:
+    """Two-robot actions ``(T, 2 D)``: robosuite concatenates each robot's action (robot0's
+    ``D`` = arm + gripper dims, then robot1's). The twin's robot ``i`` takes the mirror
+    ``mirror_one`` (a single-arm rule on ``(T, D)``) of source robot ``robot_partner[i]``'s half:
+    ``(1, 0)`` when the plane exchanges the robots, ``(0, 1)`` when it maps each onto itself.
+
+    >>> S = np.diag([1.0, -1.0, 1.0])
+    >>> a = [[0.1, 0.2, 0.3, 0.01, 0.02, 0.4, -1.0, 0.5, 0.6, 0.7, 0.03, 0.04, 0.8, 1.0]]
+    >>> exchange_robot_actions(a, (1, 0), lambda h: mirror_osc_pose_delta(h, S)).tolist()
+    [[0.5, -0.6, 0.7, -0.03, 0.04, -0.8, 1.0, 0.1, -0.2, 0.3, -0.01, 0.02, -0.4, -1.0]]
+    """
+    a = as_array(actions, (), "actions")
+    partner = tuple(int(i) for i in robot_partner)
+    if sorted(partner) != [0, 1]:
+        raise MirrorgenError(f"robot_partner must be (0, 1) or (1, 0), got {robot_partner!r}", key="actions")
+    if a.ndim not in (1, 2) or a.shape[-1] % 2:
+        raise MirrorgenError(f"two-robot actions must have shape (T, 2 D) with one D per robot, got {a.shape}",
+                             key="actions")
+    d = a.shape[-1] // 2
+    halves = [a[..., :d], a[..., d:]]
+    return np.concatenate([np.asarray(mirror_one(halves[j]), dtype=a.dtype) for j in partner], axis=-1)

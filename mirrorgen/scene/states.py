@@ -65,6 +65,9 @@ __all__ = [
     "mirror_model_xml",
     "quat_wxyz_to_matrix",
     "set_qpos_of_state",
+    "as_states",
+    "free_object_normals",
+    "mirror_free_object_rows",
 ]
 
 
@@ -192,7 +195,7 @@ def _given_normal(obj, normals: dict) -> np.ndarray:
     return m
 
 
-def _as_states(states, scene: SceneModel) -> np.ndarray:
+def as_states(states, scene: SceneModel) -> np.ndarray:
     """``(T, 1+nq+nv)`` float64 states of this scene, finite; a one-line error otherwise."""
     x = np.array(states, dtype=np.float64)
     x = x[None] if x.ndim == 1 else x
@@ -252,7 +255,7 @@ def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v, ik_stat
         done_v[va] = True
 
 
-def _mirror_object(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
+def mirror_free_object_rows(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
     """A free object's pose and velocity reflected with its symmetry normals ``m`` (per row)."""
     a, b, n = o.qpos_adr, o.qvel_adr, plane.normal
     quat = qpos[:, a + 3:a + 7]
@@ -265,7 +268,7 @@ def _mirror_object(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
     ov[:, b + 3:b + 6] = -(w - 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m)
 
 
-def _object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normals: dict | None) -> np.ndarray:
+def free_object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, normals: dict | None) -> np.ndarray:
     if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
         a = o.qpos_adr
         raise MirrorgenError(f"free object {o.body!r} has a zero quaternion in qpos[{a + 3}:{a + 7}]",
@@ -295,7 +298,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
     plane = scene.check_plane(plane)
     single = np.ndim(states) == 1
-    x = _as_states(states, scene)
+    x = as_states(states, scene)
     _check_mirrorable(scene)
     if x.shape[0] == 0:
         return x[0] if single else x
@@ -306,8 +309,8 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     done_q, done_v = np.zeros(nq, bool), np.zeros(scene.nv, bool)
     _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v, ik_stats)
     for o in scene.free_objects:
-        m = _object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
-        _mirror_object(o, plane, qpos, qvel, oq, ov, m)
+        m = free_object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
+        mirror_free_object_rows(o, plane, qpos, qvel, oq, ov, m)
         done_q[o.qpos_adr:o.qpos_adr + 7] = True
         done_v[o.qvel_adr:o.qvel_adr + 6] = True
     for b in scene.free_objects + scene.fixed_bodies:  # joints inside a mirror image keep their values
