@@ -15,7 +15,7 @@ import pytest
 from mirrorgen.geometry.actions import exchange_robot_actions, mirror_osc_pose_delta
 from mirrorgen.scene.two_arm import TwoArmScene
 from mirrorgen.validators.envs import env_args_for, make_env
-from mirrorgen.validators.record import reset_to_state
+from mirrorgen.validators.record import load_model_xml, reset_to_state
 
 pytestmark = pytest.mark.sim
 
@@ -30,6 +30,8 @@ def env():
     np.random.seed(0)  # robosuite places the pot with numpy's global generator
     e.reset()
     e.model_xml = e.sim.model.get_xml()  # before anything else compiles (mj_saveLastXML saves the last model)
+    e.state0 = e.sim.get_state().flatten()  # the pot where the reset placed it
+    load_model_xml(e, e.model_xml)  # the env runs on model_file as a file stores it (6-digit numbers), as replays do
     yield e
     e.close()
 
@@ -80,7 +82,7 @@ def source(env):
     """A scripted reach: each gripper i moves to 6 cm above handle i and turns a little about z,
     both open, without touching anything (an asymmetric motion: the arms start differently)."""
     rng = np.random.default_rng(0)
-    state0 = env.sim.get_state().flatten()
+    state0 = env.state0
     _start(env, state0)
     actions = []
     m, d = env.sim.model, env.sim.data
@@ -113,7 +115,8 @@ def test_twin_replay_follows_the_reflection(env, source, scene):
     print(f"\n{kind}: grippers moved {np.round(moved * 1000, 1).tolist()} mm; twin off the reflection: grip sites "
           f"{err[:, :2].max() * 1000:.4f} mm, pot {err[:, 2].max() * 1000:.4f} mm over {STEPS} steps")
     assert moved.min() > 0.05
-    assert err.max() < 1e-3, err.max()
+    # no contact in this motion: the brief's limit is 1 mm; the replay is exact to float rounding
+    assert err.max() < 1e-5, err.max()
 
 
 def _quat_rel_sign(a_xyzw, b_xyzw) -> np.ndarray:
@@ -161,3 +164,41 @@ def test_robot_observations_of_the_twin_are_the_partners_mirrored(env, source, s
             j = scene.robot_partner[i]
             want = P.reflect_vectors(o[f"handle{i}_xpos"] - o[f"robot{j}_eef_pos"])
             assert np.max(np.abs(t[f"gripper{i}_to_handle{i}"] - want)) < 1e-12
+
+
+#: what a robomimic low-dim file of TwoArmLift stores under obs/ (robot keys, and object-state as "object")
+ROBOT_KEYS = ("eef_pos", "eef_quat", "joint_pos", "joint_pos_cos", "joint_pos_sin", "joint_vel", "gripper_qpos",
+              "gripper_qvel")
+
+
+def _stored(raw: dict) -> dict[str, np.ndarray]:
+    out = {f"robot{i}_{k}": raw[f"robot{i}_{k}"] for i in (0, 1) for k in ROBOT_KEYS}
+    out["object"] = raw["object-state"]
+    return out
+
+
+def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_states(env, source, scene):
+    """mirror_two_arm_lowdim against robosuite's own observation of the twin's states: every key,
+    every row, 1e-12, quaternions with robosuite's sign (no sign freedom)."""
+    from mirrorgen.mirror.two_arm import TWO_ARM_LIFT_OBJECT, mirror_two_arm_lowdim
+
+    states, _, _ = source
+    raw0 = _observation(env, states[0])
+    at = 0
+    for name, w in TWO_ARM_LIFT_OBJECT:  # the object-state layout is robosuite's
+        assert np.array_equal(raw0["object-state"][at:at + w], raw0[name])
+        at += w
+    assert at == len(raw0["object-state"])
+    rows = [_stored(_observation(env, s)) for s in states]
+    obs = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    twin_states = scene.mirror_states(states)
+    got = mirror_two_arm_lowdim(obs, twin_states, scene)
+    want_rows = [_stored(_observation(env, s)) for s in twin_states]
+    want = {k: np.array([r[k] for r in want_rows]) for k in want_rows[0]}
+    assert set(got) == set(want)
+    worst = {k: float(np.max(np.abs(got[k] - want[k]))) for k in want}
+    print(f"\n{scene.plane_kind}: {len(want)} keys x {len(states)} rows, worst {max(worst.values()):.1e} "
+          f"({max(worst, key=worst.get)})")
+    assert max(worst.values()) < 1e-12, worst
+    # the twin differs from the source where it should: robot0's keys come from robot1's under the exchange
+    assert np.max(np.abs(got["robot0_eef_pos"] - obs["robot0_eef_pos"])) > 0.01
