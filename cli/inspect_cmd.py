@@ -145,6 +145,9 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
                      for o in scene["objects"]) or "none"
     rows = [("plane", f"normal {_vec(scene['plane']['normal'])}, point {_vec(scene['plane']['point'])} m"),
             ("plane from", scene["plane"]["from"]),
+            *([("arms", "exchanged: the twin's robot0 is the reflection of robot1, and robot1 of robot0"
+                if scene["two_arm"]["exchanges_arms"] else "each mirrored about itself")]
+              if scene.get("two_arm") else []),
             ("camera", cam_text),
             ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, "
                       + (f"signs {robot['joint_signs']}" if robot.get("arm_mirror") != "ik"

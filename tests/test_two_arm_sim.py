@@ -8,6 +8,8 @@ The replay answers what the OSC controller does with a rotated base (the bases a
 single-arm rule ``(S dp, -S dw)`` applies to each robot's half."""
 from __future__ import annotations
 
+import json
+
 import mujoco
 import numpy as np
 import pytest
@@ -73,6 +75,7 @@ def _play(env, state0, actions):
     for a in actions:
         states.append(env.sim.get_state().flatten())
         env.step(a)
+        env.sim.forward()  # positions of the state reached (a step leaves them one substep behind)
         tracked.append(_tracked(env))
     return np.array(states), np.array(tracked)
 
@@ -180,7 +183,7 @@ def _stored(raw: dict) -> dict[str, np.ndarray]:
 def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_states(env, source, scene):
     """mirror_two_arm_lowdim against robosuite's own observation of the twin's states: every key,
     every row, 1e-12, quaternions with robosuite's sign (no sign freedom)."""
-    from mirrorgen.mirror.two_arm import TWO_ARM_LIFT_OBJECT, mirror_two_arm_lowdim
+    from mirrorgen.mirror.two_arm import TWO_ARM_LIFT_OBJECT, mirror_two_arm_lowdim, pot_normal
 
     states, _, _ = source
     raw0 = _observation(env, states[0])
@@ -192,7 +195,7 @@ def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_state
     rows = [_stored(_observation(env, s)) for s in states]
     obs = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     twin_states = scene.mirror_states(states)
-    got = mirror_two_arm_lowdim(obs, twin_states, scene)
+    got = mirror_two_arm_lowdim(obs, twin_states, scene, pot_normal(scene, states))
     want_rows = [_stored(_observation(env, s)) for s in twin_states]
     want = {k: np.array([r[k] for r in want_rows]) for k in want_rows[0]}
     assert set(got) == set(want)
@@ -202,3 +205,161 @@ def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_state
     assert max(worst.values()) < 1e-12, worst
     # the twin differs from the source where it should: robot0's keys come from robot1's under the exchange
     assert np.max(np.abs(got["robot0_eef_pos"] - obs["robot0_eef_pos"])) > 0.01
+
+
+@pytest.fixture(scope="module")
+def lowdim_file(env, source, tmp_path_factory):
+    """The source motion written as robomimic writes a TwoArmLift low-dim file (2 demos: the motion
+    and its first 30 steps)."""
+    from mirrorgen.io.robomimic_writer import RobomimicWriter
+
+    states, actions, _ = source
+    _start(env, states[0])
+    for a in actions:
+        env.step(a)
+    final = env.sim.get_state().flatten()
+    every = np.concatenate([states, final[None]])
+    rows = [_stored(_observation(env, s)) for s in every]
+    path = tmp_path_factory.mktemp("twoarm") / "twoarmlift_lowdim.hdf5"
+    args = env_args_for("TwoArmLift", robots=("Panda", "Panda"), env_configuration="single-arm-opposed")
+    with RobomimicWriter(path, args) as w:
+        for n in (len(actions), 30):
+            obs = {k: np.array([r[k] for r in rows[:n]]) for k in rows[0]}
+            next_obs = {k: np.array([r[k] for r in rows[1:n + 1]]) for k in rows[0]}
+            w.write_demo(None, actions=actions[:n], states=states[:n], obs=obs, next_obs=next_obs,
+                         model_file=env.model_xml)
+        w.write_train_valid_masks(val_ratio=0.5)
+    return path
+
+
+def test_mirror_writes_a_two_arm_lowdim_twin_that_robosuite_confirms(env, lowdim_file, tmp_path):
+    """``mirror`` on a TwoArmLift low-dim file: the arms' shared sagittal plane (no images); every
+    obs/ and next_obs/ key of the twin is robosuite's own observation of the twin's states (1e-12,
+    quaternion signs included, next_obs' last row continuous), and the twin's actions replayed
+    from its first state reproduce its states."""
+    import h5py
+
+    from mirrorgen.commands.twin import mirror_file
+
+    out = tmp_path / "twin.hdf5"
+    summary = mirror_file(lowdim_file, out, progress=False)
+    assert summary["demos"] == 2
+    with h5py.File(out) as f, h5py.File(lowdim_file) as src:
+        prov = json.loads(f["data"].attrs["mirrorgen"])
+        assert prov["two_arm"]["kind"] == "sagittal" and not prov["two_arm"]["exchanges_arms"]
+        for name in ("demo_0", "demo_1"):
+            g, s = f[f"data/{name}"], src[f"data/{name}"]
+            assert set(g.keys()) == set(s.keys()) and set(g["obs"].keys()) == set(s["obs"].keys())
+            states = g["states"][()]
+            worst = 0.0
+            for t, st in enumerate(states):
+                want = _stored(_observation(env, st))
+                for k, v in want.items():
+                    worst = max(worst, float(np.max(np.abs(g[f"obs/{k}"][t] - v))))
+                    if t > 0:
+                        worst = max(worst, float(np.max(np.abs(g[f"next_obs/{k}"][t - 1] - v))))
+            assert worst < 1e-12, worst
+            q = g["next_obs/robot0_eef_quat"][()]
+            assert float(q[-1] @ q[-2]) > 0
+            _, tracked = _play(env, states[0], g["actions"][()])
+            reached = [_tracked_at(env, st) for st in states[1:]]
+            assert np.max(np.abs(tracked[:-1] - np.array(reached))) < 1e-5
+            assert np.array_equal(g["rewards"][()], s["rewards"][()])
+
+
+def _tracked_at(env, state) -> np.ndarray:
+    reset_to_state(env, state)
+    return _tracked(env)
+
+
+def test_inspect_shows_the_plane_and_that_it_maps_each_arm_onto_itself(lowdim_file):
+    from mirrorgen.commands.inspect import inspect_dataset
+
+    info = inspect_dataset(lowdim_file)
+    assert info["would_mirror"], info["problems"]
+    scene = info["scene"]
+    assert scene["two_arm"]["kind"] == "sagittal" and scene["two_arm"]["exchanges_arms"] is False
+    assert np.allclose(np.abs(scene["plane"]["normal"]), [1, 0, 0])
+    assert scene["two_arm"]["joint_partners"]["robot0_joint1"] == ["robot0_joint1", -1]
+    roles = {k["path"]: k["role"] for k in info["keys"]}
+    assert roles["obs/robot1_eef_pos"] == "two_arm" and roles["rewards"] == "unchanged"
+
+
+CAMERAS = ("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand")
+
+
+def _rendered(env, state) -> dict[str, np.ndarray]:
+    """The low-dim keys a file stores and every camera's image (upright, as robomimic stores them)."""
+    reset_to_state(env, state)
+    raw = env._get_observations(force_update=True)
+    out = _stored({k: np.array(v, dtype=np.float64) for k, v in raw.items() if not k.endswith("_image")})
+    out.update({f"{c}_image": np.ascontiguousarray(raw[f"{c}_image"][::-1]).astype(np.uint8) for c in CAMERAS})
+    return out
+
+
+@pytest.fixture(scope="module")
+def image_file(source, tmp_path_factory):
+    """The source motion's first 20 steps recorded with agentview and both eye-in-hand cameras (84 x 84),
+    in an env of its own that renders, on the same model_file."""
+    from mirrorgen.io.robomimic_writer import RobomimicWriter
+
+    states, actions, _ = source
+    n = 20
+    args = env_args_for("TwoArmLift", cameras=CAMERAS, robots=("Panda", "Panda"),
+                        env_configuration="single-arm-opposed")
+    env = make_env(args, render_cameras=True, hard_reset=False)
+    env.reset()
+    xml = env.sim.model.get_xml()
+    load_model_xml(env, xml)
+    _start(env, states[0])
+    every = [states[0]]
+    for a in actions[:n]:
+        env.step(a)
+        env.sim.forward()
+        every.append(env.sim.get_state().flatten())
+    rows = [_rendered(env, s) for s in every]
+    path = tmp_path_factory.mktemp("twoarm_img") / "twoarmlift_images.hdf5"
+    with RobomimicWriter(path, args) as w:
+        obs = {k: np.array([r[k] for r in rows[:n]]) for k in rows[0]}
+        next_obs = {k: np.array([r[k] for r in rows[1:]]) for k in rows[0]}
+        w.write_demo(None, actions=actions[:n], states=np.array(every[:n]), obs=obs, next_obs=next_obs, model_file=xml)
+    yield path, env
+    env.close()
+
+
+def test_a_file_with_images_mirrors_across_the_image_flip_and_exchanges_the_arms(image_file, tmp_path):
+    """agentview's image flip is the plane y = 0, which exchanges the arms: the twin's robot0 is the
+    reflection of robot1 (low-dim keys robosuite's own at the twin's states), every camera is
+    flipped, the eye-in-hand cameras exchanged; the twin's own renders look like the flipped images
+    (the pot's handles keep their colours)."""
+    import h5py
+
+    from mirrorgen.commands.twin import mirror_file
+
+    path, env = image_file
+    out = tmp_path / "twin.hdf5"
+    mirror_file(path, out, progress=False)
+    with h5py.File(out) as f, h5py.File(path) as src:
+        prov = json.loads(f["data"].attrs["mirrorgen"])
+        assert prov["two_arm"]["kind"] == "exchange" and prov["two_arm"]["exchanges_arms"]
+        assert prov["camera_check"]["status"] == "agrees", prov["camera_check"]
+        assert np.allclose(prov["plane"]["normal"], [0, 1, 0])
+        g, s = f["data/demo_0"], src["data/demo_0"]
+        assert np.array_equal(g["obs/robot0_eye_in_hand_image"][()], s["obs/robot1_eye_in_hand_image"][()][:, :, ::-1])
+        assert np.array_equal(g["obs/agentview_image"][()], s["obs/agentview_image"][()][:, :, ::-1])
+        worst, close, far, per_cam = 0.0, [], [], {}
+        for t, st in enumerate(g["states"][()]):
+            want = _rendered(env, st)
+            for k, v in want.items():
+                if k.endswith("_image"):
+                    twin = g[f"obs/{k}"][t].astype(float)
+                    close.append(np.abs(twin - v).mean())                  # the twin's own render
+                    per_cam.setdefault(k, []).append(close[-1])
+                    far.append(np.abs(s[f"obs/{k}"][t].astype(float) - v).mean())  # the unflipped source
+                else:
+                    worst = max(worst, float(np.max(np.abs(g[f"obs/{k}"][t] - v))))
+        print(f"\nexchange with images: low-dim worst {worst:.1e}; twin images vs the twin's own renders: mean |d| "
+              f"{np.mean(close):.2f} (max {np.max(close):.2f}) of 255; unflipped source vs them: {np.mean(far):.2f}; per camera "
+              + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in per_cam.items()))
+        assert worst < 1e-12
+        assert np.max(close) < 0.25 * np.mean(far)

@@ -224,6 +224,35 @@ def _scene_info(frames, options) -> dict[str, Any]:
     }
 
 
+def _two_arm_scene_info(scene, check: dict) -> dict[str, Any]:
+    """:func:`_scene_info` of a two-arm file (:class:`mirrorgen.scene.two_arm.TwoArmScene`): the plane,
+    whether it exchanges the arms, each joint's partner."""
+    import mujoco
+
+    m, arm = scene.model, scene.arms[0]
+    cams = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
+    what = ("the image flip's plane, the bisector of the two robot bases: it exchanges robot0 and robot1"
+            if scene.exchange else "the arms' shared sagittal plane: it maps each arm onto itself")
+    return {
+        "plane": {"normal": np.round(scene.plane.normal, 9).tolist(), "point": np.round(scene.plane.point, 9).tolist(),
+                  "from": what},
+        "two_arm": {**scene.plane_info(), "joint_partners": {p.name: [p.source, p.sign] for p in scene.partners}},
+        "camera": dict(check),
+        "cameras_in_model": [c for c in cams if c],
+        "robot": {"name": arm.robot_name, "arm_joints": list(arm.arm_joint_names),
+                  "joint_signs": arm.joint_signs.tolist(), "q_ref": np.round(arm.q_ref, 9).tolist(),
+                  "asymmetric_limits": list(arm.asymmetric_limits), "gripper": list(arm.gripper.names),
+                  "gripper_partners": list(arm.gripper.partner), "gripper_signs": list(arm.gripper.signs),
+                  "gripper_mirror_image": False, "arm_mirror": "joint_map"},
+        "tool_normals": None,
+        "objects": [{"body": o.body, "chiral": o.chiral, "mirror_image": o.mirror_image,
+                     "symmetry_axes": [np.round(a, 6).tolist() for a in o.symmetry_axes]}
+                    for o in scene.free_objects],
+        "fixed_bodies": [], "mirror_images": [], "uncovered": [],
+        "warnings": list(scene.warnings),
+    }
+
+
 def _plan_around(path, options, drop: tuple, derived: set, f: h5py.File, problems: _Problems, file: str):
     """Mirror's plan; a derived key that cannot be identified is reported, left out, and the
     plan retried, so the rest of the file is still checked."""
@@ -250,7 +279,8 @@ def _scene(planner, first: h5py.Group, name: str, options, problems: _Problems, 
                             "the scene to mirror states and to find the plane)")
         return None
     try:
-        scene_info = _scene_info(planner.frames_for(xml, name), options)
+        scene_info = (_two_arm_scene_info(*planner.two_arm_scene_for(xml, name)) if planner.two_arm
+                      else _scene_info(planner.frames_for(xml, name), options))
     except MirrorgenError as exc:
         problems.error(exc)
         return None
@@ -297,7 +327,7 @@ def _dry_run_demo(planner, grp: h5py.Group, name: str, dry: dict[str, Any], prob
         dry["failed"].append(name)
         problems.error(exc if isinstance(exc, MirrorgenError) else _unexpected(exc, f"{file}: demo {name}"))
         return
-    if "states" not in grp:
+    if "states" not in grp or planner.two_arm:  # two arms: the slack of each arm is not computed yet
         return
     scene = planner.frames_for(dataset.model_xml(grp, file=file, demo=name), name).scene
     try:
@@ -395,6 +425,12 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
         unknown = tuple(k["path"] for k in facts["keys"] if k["role"] is None)
         derived = {k["path"] for k in facts["keys"] if k["role"] == "derived"}
         planner, planned = _plan_around(path, options, tuple(options.drop) + unknown, derived, f, problems, file)
+        if planned and planner.two_arm:  # the keys' roles are the two-arm plan's, not the single-arm table's
+            for k in facts["keys"]:
+                if k["path"] in planner.roles:
+                    k["role"], k["rule_source"] = planner.roles[k["path"]], "two-arm rule"
+                    if k["role"] == "two_arm":
+                        k["rule"] = "mirrored from the partner robot's key (mirrorgen.mirror.two_arm)"
         scene_info = _scene(planner, f["data"][names[0]], names[0], options, problems, file)
         reference = _reference(planner, f, options, problems, file) if planned else None
         dry = (_dry_run(planner, f, names, check_all, progress, problems, file) if planned else

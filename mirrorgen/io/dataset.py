@@ -132,6 +132,8 @@ class ActionSpace:
     delta: bool              # control_delta
     arm_dims: int            # 6 for OSC_POSE, 3 for OSC_POSITION
     output_max: tuple[float, ...] = field(default_factory=tuple)
+    #: robots whose actions are concatenated (2: a two-arm task, :mod:`mirrorgen.mirror.two_arm`)
+    robots: int = 1
 
     @property
     def name(self) -> str:
@@ -152,9 +154,7 @@ def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
     if not isinstance(robots, (list, tuple)) or not all(isinstance(r, str) for r in robots):
         raise MirrorgenError(f"env_args['env_kwargs']['robots'] is {robots!r}, expected a list of robot names",
                              file=file, key="env_args")
-    if len(robots) != 1 or kwargs.get("env_configuration") in ("bimanual", "single-arm-parallel", "single-arm-opposed"):
-        raise MirrorgenError(f"multi-arm datasets are not supported (robots={robots})", file=file, key="env_args",
-                             hint="mirrorgen handles single-arm robosuite tasks")
+    n_robots = _robots_mirrored(args, kwargs, robots, file)
     cfg = kwargs.get("controller_configs") or {}
     ctype = cfg.get("type", "OSC_POSE") if isinstance(cfg, dict) else None
     if ctype not in SUPPORTED_CONTROLLERS:
@@ -166,7 +166,43 @@ def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
     except (TypeError, ValueError):
         raise MirrorgenError(f"controller output_max is {out_max!r}, expected numbers", file=file,
                              key="env_args") from None
-    return ActionSpace(ctype, bool(cfg.get("control_delta", True)), SUPPORTED_CONTROLLERS[ctype], out_max)
+    space = ActionSpace(ctype, bool(cfg.get("control_delta", True)), SUPPORTED_CONTROLLERS[ctype], out_max,
+                        robots=n_robots)
+    if n_robots == 2 and (ctype != "OSC_POSE" or not space.delta):
+        raise MirrorgenError(f"multi-arm datasets with {space.name} actions are not supported: two-arm files are "
+                             "mirrored with OSC_POSE delta actions only", file=file, key="env_args")
+    return space
+
+
+#: two-arm tasks mirrorgen mirrors (phase 1), with the env_configuration they need
+TWO_ARM_TASKS = {"TwoArmLift": "single-arm-opposed"}
+
+
+def _robots_mirrored(args: dict[str, Any], kwargs: dict[str, Any], robots: list, file: str | None) -> int:
+    """1 for a single-arm file, 2 for a two-arm task mirrorgen mirrors; every other multi-arm
+    file refused in one line naming what is missing."""
+    config = kwargs.get("env_configuration")
+    env = args.get("env_name")
+    if len(robots) == 1 and config not in ("bimanual", "single-arm-parallel", "single-arm-opposed"):
+        return 1
+    why = None
+    if config == "bimanual":
+        why = ("a bimanual robot (one robot with two arms, Baxter) needs a mirror map between its own left and "
+               "right arm, which mirrorgen does not have")
+    elif len(robots) != 2:
+        why = f"{len(robots)} robots: only two-robot tasks are mirrored"
+    elif env not in TWO_ARM_TASKS:
+        why = (f"{env}: only {', '.join(TWO_ARM_TASKS)} is mirrored among two-arm tasks (its objects' obs/object "
+               "layout and its success check relative to both grippers are not implemented for others)")
+    elif config != TWO_ARM_TASKS[env]:
+        why = (f"env_configuration {config!r}: {env} is mirrored in {TWO_ARM_TASKS[env]!r} only (side-by-side "
+               "bases need the exchange plane's placement check, not implemented)")
+    elif len(set(robots)) != 1:
+        why = f"robots {robots}: the two robots must be the same model for the joint partners to exist"
+    if why is not None:
+        raise MirrorgenError(f"multi-arm datasets are not supported here (robots={robots}): {why}", file=file,
+                             key="env_args")
+    return 2
 
 
 @dataclass

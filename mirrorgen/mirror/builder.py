@@ -7,6 +7,7 @@ is bounded by the largest demo.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from concurrent.futures import CancelledError, Future
 from dataclasses import dataclass
@@ -28,7 +29,8 @@ from mirrorgen.io.dataset import RECENTRED_KEYS
 from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_paths, json_attr, read_whole
 from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
-from mirrorgen.mirror.rules import centred
+from mirrorgen.mirror.rules import centred, flip_width
+from mirrorgen.mirror.two_arm import TWO_ARM_ROLE, mirror_two_arm_demo, plane_kind_for, two_arm_role, two_arm_scene
 from mirrorgen.scene.centring import camera_from_model, centring_shift
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.mirror.layouts import derivable, resolve_layouts
@@ -168,6 +170,7 @@ class TwinBuilder:
         self._roles_seen: dict[str, str] = {}
         self.layouts: dict[str, Any] = {}
         self.reference = None
+        self._two_arm: dict[str, Any] = {}   # a two-arm file: model_file digest -> (TwoArmScene, camera check)
 
     # -- planning ----------------------------------------------------------------------------
     def plan(self, f: h5py.File, *, reference=None) -> dict[str, Any]:
@@ -176,6 +179,8 @@ class TwinBuilder:
         names = dataset.require_demos(f, self.file)
         self.env_args = dataset.env_args(f, self.file)
         self.space = dataset.action_space(self.env_args, self.file)
+        if self.two_arm:
+            self._check_two_arm_options()
         self._check_top_level(f, names)
         roles: dict[str, str] = {}
         for name in names:
@@ -185,6 +190,20 @@ class TwinBuilder:
         if self.options.recentre:
             self.reference = reference if reference is not None else self.reference_frame(f)
         return {"demos": len(names), "roles": roles}
+
+    @property
+    def two_arm(self) -> bool:
+        """Whether the file is a two-arm task's (:mod:`mirrorgen.mirror.two_arm`)."""
+        return getattr(self, "space", None) is not None and self.space.robots == 2
+
+    def _check_two_arm_options(self) -> None:
+        opts = self.options
+        used = [flag for flag, on in (("--normal/--point", opts.normal is not None or opts.point is not None),
+                                      ("--recentre", opts.recentre), ("--centre", bool(opts.centre)),
+                                      ("--object-layout", bool(opts.object_layout))) if on]
+        if used:
+            raise MirrorgenError(f"{', '.join(used)} not supported for two-arm files yet", file=self.file,
+                                 key="env_args")
 
     def _check_top_level(self, f: h5py.File, names: list[str]) -> None:
         for top in f.keys():
@@ -219,9 +238,25 @@ class TwinBuilder:
     def _role(self, path: str, grp: h5py.Group, demo: str) -> str:
         """The key's role; a low-dim key without one is identified from the scene (``derived``)."""
         role = self.registry.role_of(path)
+        if self.two_arm:
+            return self._two_arm_role(path, role, demo)
         if role is None and derivable(path, grp[path]):
             return "derived"
         return self.registry.require(path, file=self.file, demo=demo)
+
+    def _two_arm_role(self, path: str, role: str | None, demo: str) -> str:
+        """A two-arm key's role: ``--drop`` / ``--rule KEY=unchanged`` as given, else the two-arm rule."""
+        user = dataclasses.replace(self.registry, defaults=()).role_of(path)
+        if user in ("drop", "unchanged"):
+            return user
+        if user is not None:
+            raise MirrorgenError(f"--rule {path}={user}: two-arm files take --drop or --rule KEY=unchanged only",
+                                 file=self.file, demo=demo, key=path)
+        found = two_arm_role(path)
+        if found is None:
+            raise MirrorgenError("no two-arm rule for this key", file=self.file, demo=demo, key=path,
+                                 hint="--drop it, or --rule KEY=unchanged if it does not change under the mirror")
+        return found
 
     def planned(self) -> dict[str, Any]:
         """The checked plan, for workers (:meth:`adopt`)."""
@@ -243,6 +278,8 @@ class TwinBuilder:
         """``--recentre``: one reference frame for the dataset, from the initial site poses of
         all demos *and their twins*. The union is mirror-symmetric, so its mean pose is an
         exact fixed point and the alignment's flip equals the robot's own (``RHO`` is exact)."""
+        if self.two_arm:
+            raise MirrorgenError("--recentre is not supported for two-arm files yet", file=self.file)
         poses, frames = [], None
         for name in self.names:
             grp = f["data"][name]
@@ -260,6 +297,8 @@ class TwinBuilder:
     def _resolve_layouts(self, f: h5py.File) -> None:
         """The layouts of ``obs/object`` and of the ``derived`` keys (:mod:`mirrorgen.mirror.layouts`)."""
         self.layouts = {}
+        if self.two_arm:  # TwoArmLift's obs/object layout is fixed (mirrorgen.mirror.two_arm)
+            return
         try:
             self.layouts = resolve_layouts(self, f, self._context)
         except MirrorgenError as exc:
@@ -280,6 +319,8 @@ class TwinBuilder:
     def provenance(self, f: h5py.File) -> dict[str, Any]:
         """What the twin records about how it was made (``data.attrs["mirrorgen"]``)."""
         name = self.names[0]
+        if self.two_arm:
+            return self._two_arm_provenance(f, name)
         first = self.frames_for(dataset.model_xml(f["data"][name], file=self.file, demo=name), name)
         opts, ref = self.options, self.reference
         return {
@@ -312,6 +353,38 @@ class TwinBuilder:
                 "keys": list(RECENTRED_KEYS)},
         }
 
+    def two_arm_scene_for(self, xml: str, demo: str):
+        """A two-arm file's (TwoArmScene, camera check) for ``xml``, across the image flip's plane
+        when the file has images, else the arms' shared sagittal plane (analysed once per scene)."""
+        key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
+        if key not in self._two_arm:
+            try:
+                self._two_arm[key] = two_arm_scene(xml, plane_kind_for(self.roles), self.options.camera)
+            except MirrorgenError as exc:
+                raise exc.at(file=self.file, demo=demo, key="model_file") from None
+        return self._two_arm[key]
+
+    def _two_arm_provenance(self, f: h5py.File, name: str) -> dict[str, Any]:
+        scene, check = self.two_arm_scene_for(dataset.model_xml(f["data"][name], file=self.file, demo=name), name)
+        opts = self.options
+        return {
+            "mirrorgen_version": __version__,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "source_file": self.src.name,
+            "source_digest": None,
+            "source_mirrorgen": json_attr(f["data"].attrs.get("mirrorgen")),
+            "plane": {"normal": scene.plane.normal.tolist(), "point": scene.plane.point.tolist()},
+            "two_arm": {**scene.plane_info(),
+                        "joint_partners": {p.name: [p.source, p.sign] for p in scene.partners}},
+            "camera_check": check,
+            "arm_mirror": "joint_map",
+            "q_ref": [np.asarray(a.q_ref).tolist() for a in scene.arms],
+            "action_space": self.space.name,
+            "rules": list(opts.rules), "dropped": list(opts.drop),
+            "roles": dict(sorted(self.roles.items())),
+            "chiral_objects": [], "mirror_images": [], "centre": None, "recentre": None,
+        }
+
     # -- one demo ----------------------------------------------------------------------------
     def mirror(self, grp: h5py.Group, name: str, *, with_original: bool = False, tree: DemoTree | None = None,
                preread: dict[str, Future] | None = None) -> MirroredDemo:
@@ -323,7 +396,8 @@ class TwinBuilder:
         out, attrs, ctx, read = self._mirror(grp, name, tree, preread)
         original = None
         if with_original:
-            original = {p: centred(read(p), ctx, p) for p in out if p in grp and p not in RECENTRED_KEYS}
+            original = {p: read(p) if ctx is None else centred(read(p), ctx, p)
+                        for p in out if p in grp and p not in RECENTRED_KEYS}
             if self.reference is not None:
                 original.update(self.recentred(original, ctx.frames))
         return MirroredDemo(name, out, attrs, original, read.cache, read.tree)
@@ -368,6 +442,8 @@ class TwinBuilder:
         tree = tree or DemoTree(grp)
         read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree, preread)
         xml = dataset.model_xml(grp, file=self.file, demo=name)
+        if self.two_arm:
+            return self._mirror_two_arm(grp, name, xml, read, image_steps)
         ctx = self._context(grp, name, xml, read)
         out: dict[str, np.ndarray] = {}
         for path, ds in read.tree.datasets.items():
@@ -392,6 +468,28 @@ class TwinBuilder:
         if self.options.centre:
             attrs["mirrorgen_centre_shift"] = int(ctx.centre_shift)
         return out, attrs, ctx, read
+
+    def _mirror_two_arm(self, grp: h5py.Group, name: str, xml: str, read: DemoReader, image_steps: int | None):
+        """A two-arm demo (:func:`mirrorgen.mirror.two_arm.mirror_two_arm_demo`); the twin's
+        ``model_file`` is the source's (its fixed bodies are symmetric in place)."""
+        scene, _ = self.two_arm_scene_for(xml, name)
+        arrays, dtypes, kept = {}, {}, {}
+        for path, ds in read.tree.datasets.items():
+            role = self.roles.get(path) or self.registry.require(path, file=self.file, demo=name)
+            if role == "drop":
+                continue
+            x = read.head(path, image_steps) if image_steps is not None and path.endswith("_image") else read(path)
+            dtypes[path] = ds.id.dtype
+            (arrays if role == TWO_ARM_ROLE else kept)[path] = x
+        try:
+            out = mirror_two_arm_demo(arrays, scene, flip_width)
+        except MirrorgenError as exc:
+            raise exc.at(file=self.file, demo=name) from None
+        out = {p: np.asarray(v).astype(dtypes[p], copy=False) for p, v in out.items() if p in dtypes}
+        out.update(kept)
+        attrs = dict(grp.attrs)
+        attrs["model_file"] = xml
+        return out, attrs, None, read
 
     def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:
         """Column roll for ``--centre CAMERA`` in this demo (from its first TCP position)."""

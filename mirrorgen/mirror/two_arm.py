@@ -18,7 +18,10 @@ single-arm rule applied to the source's ``robot{j}_*``:
 * ``actions``: each robot's half mirrored by the single-arm OSC rule, the halves exchanged
   (:func:`mirrorgen.geometry.actions.exchange_robot_actions`).
 
-This module is not yet wired into ``mirror`` (:class:`mirrorgen.mirror.builder.TwinBuilder`).
+The plane: the image flip's (``exchange``, checked against the camera) when the file has
+images, else the arms' shared sagittal plane (:func:`plane_kind_for`). ``mirror`` takes this path
+for files :func:`mirrorgen.io.dataset.action_space` reads as two-robot
+(:class:`mirrorgen.mirror.builder.TwinBuilder`).
 """
 from __future__ import annotations
 
@@ -29,10 +32,12 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.actions import exchange_robot_actions, mirror_osc_pose_delta
 from mirrorgen.geometry.joints import mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
-from mirrorgen.scene.states import body_quats_xyzw
+from mirrorgen.mirror.frames import camera_check
+from mirrorgen.scene.states import body_quats_xyzw, free_object_normals, mirror_quat_conjugate_wxyz
 from mirrorgen.scene.two_arm import TwoArmScene
 
-__all__ = ["TWO_ARM_LIFT_OBJECT", "hand_normals", "mirror_two_arm_lowdim", "mirror_two_arm_actions"]
+__all__ = ["TWO_ARM_LIFT_OBJECT", "TWO_ARM_ROLE", "ROBOT_SUFFIXES", "hand_normals", "pot_normal", "mirror_two_arm_lowdim",
+           "mirror_two_arm_actions", "two_arm_role", "plane_kind_for", "mirror_two_arm_demo", "two_arm_scene"]
 
 #: TwoArmLift's ``object-state``: (name, width) in robosuite 1.4.1's order
 TWO_ARM_LIFT_OBJECT = (("pot_pos", 3), ("pot_quat", 4), ("handle0_xpos", 3), ("handle1_xpos", 3),
@@ -67,11 +72,17 @@ def hand_normals(scene: TwoArmScene) -> dict[int, np.ndarray]:
 
 
 def _eef_quat(q_src: np.ndarray, fk_twin: np.ndarray, scene: TwoArmScene, m: np.ndarray, key: str) -> np.ndarray:
-    """The formula's quaternion with the sign of the twin's forward kinematics, checked against it."""
+    """The formula's quaternion with the sign of the twin's forward kinematics, checked against it.
+    ``fk_twin`` may have one row fewer (``next_obs``: the state after the last action is not
+    stored): that row keeps the sign continuous with the row before, as the sensor's is."""
     formula = mirror_pos_quat_xyzw(np.zeros((len(q_src), 3)), q_src, scene.plane, m)[1]
-    sign = np.where(np.sum(formula * fk_twin, axis=-1) < 0.0, -1.0, 1.0)
-    out = formula * sign[:, None]
-    err = float(np.max(np.abs(out - fk_twin))) if len(out) else 0.0
+    n = len(fk_twin)
+    sign = np.where(np.sum(formula[:n] * fk_twin, axis=-1) < 0.0, -1.0, 1.0)
+    out = formula.copy()
+    out[:n] *= sign[:, None]
+    if len(out) > n > 0 and float(out[n] @ out[n - 1]) < 0.0:
+        out[n] = -out[n]
+    err = float(np.max(np.abs(out[:n] - fk_twin))) if n else 0.0
     if err > 1e-6:
         raise MirrorgenError(f"the twin's hand is {err:.2e} off the reflection of its partner's", key=key)
     return out
@@ -123,8 +134,10 @@ def _robot_keys(obs: dict, scene: TwoArmScene, fk: dict, normals: dict) -> dict[
     return out
 
 
-def _object(x: np.ndarray, obs: dict, twin: dict, scene: TwoArmScene, fk: dict) -> np.ndarray:
-    """TwoArmLift's ``object`` vector of the twin."""
+def _object(x: np.ndarray, obs: dict, scene: TwoArmScene, pot_normal: np.ndarray) -> np.ndarray:
+    """TwoArmLift's ``object`` vector of the twin; ``pot_quat`` is what its mirrored state holds
+    (a free joint's quaternion is what its body's ``xquat`` reads, normalised): ``(n, 0) ⊗ q ⊗ (m, 0)``
+    with the pot's symmetry normal ``m``, or the conjugate rule ``(w, -S v)`` when ``m = n``."""
     if x.shape[-1] != sum(w for _, w in TWO_ARM_LIFT_OBJECT):
         raise MirrorgenError(f"object has {x.shape[-1]} columns, TwoArmLift's has "
                              f"{sum(w for _, w in TWO_ARM_LIFT_OBJECT)}", key="object")
@@ -132,7 +145,11 @@ def _object(x: np.ndarray, obs: dict, twin: dict, scene: TwoArmScene, fk: dict) 
     for name, w in TWO_ARM_LIFT_OBJECT:
         cols[name], at = x[:, at:at + w], at + w
     P = scene.plane
-    out = {"pot_pos": P.reflect_points(cols["pot_pos"]), "pot_quat": fk[_POT],
+    if abs(float(pot_normal @ P.normal)) > 1.0 - 1e-9:  # the conjugate rule S R S, as the state mirror
+        pot_quat = np.roll(mirror_quat_conjugate_wxyz(np.roll(cols["pot_quat"], 1, axis=-1), P.normal), -1, axis=-1)
+    else:
+        pot_quat = mirror_pos_quat_xyzw(np.zeros((len(x), 3)), cols["pot_quat"], P, pot_normal)[1]
+    out = {"pot_pos": P.reflect_points(cols["pot_pos"]), "pot_quat": pot_quat,
            "handle0_xpos": P.reflect_points(cols["handle0_xpos"]),
            "handle1_xpos": P.reflect_points(cols["handle1_xpos"])}
     for i in (0, 1):
@@ -142,17 +159,27 @@ def _object(x: np.ndarray, obs: dict, twin: dict, scene: TwoArmScene, fk: dict) 
     return np.concatenate([out[name] for name, _ in TWO_ARM_LIFT_OBJECT], axis=-1)
 
 
-def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray,
-                          scene: TwoArmScene) -> dict[str, np.ndarray]:
+def pot_normal(scene: TwoArmScene, source_states: np.ndarray) -> np.ndarray:
+    """The pot's body-frame symmetry normal for this demo (the one the state mirror uses)."""
+    pot = next((o for o in scene.free_objects if o.body == _POT), None)
+    if pot is None:
+        raise MirrorgenError(f"the scene has no free body {_POT!r} (TwoArmLift's pot)", key="model_file")
+    q = np.asarray(source_states, dtype=np.float64)[:1, 1 + pot.qpos_adr + 3:1 + pot.qpos_adr + 7]
+    return np.asarray(free_object_normals(pot, q, scene.plane.normal, "first", None)[0])
+
+
+def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray, scene: TwoArmScene,
+                          pot_m: np.ndarray) -> dict[str, np.ndarray]:
     """The twin's low-dim observations (keys without ``obs/``: ``robot0_eef_pos``, ...,
     ``object``), each row observed at the matching row of ``twin_states`` (the twin's MuJoCo
-    states: :meth:`TwoArmScene.mirror_states` of the source's)."""
+    states: :meth:`TwoArmScene.mirror_states` of the source's; for ``next_obs``, ``states[1:]``,
+    one row fewer). ``pot_m``: :func:`pot_normal`."""
     twin_states = np.asarray(twin_states, dtype=np.float64)
-    fk = body_quats_xyzw(twin_states, scene, [_hand(0), _hand(1), _POT], model=scene.model)
+    fk = body_quats_xyzw(twin_states, scene, [_hand(0), _hand(1)], model=scene.model)
     out = _robot_keys(obs, scene, fk, hand_normals(scene))
     for key, x in obs.items():
         if key == "object":
-            out[key] = _object(np.asarray(x, dtype=np.float64), obs, out, scene, fk)
+            out[key] = _object(np.asarray(x, dtype=np.float64), obs, scene, pot_m)
         elif key not in out and not key.startswith(("robot0_", "robot1_")):
             raise MirrorgenError(f"no two-arm rule for {key}", key=key)
     return out
@@ -163,3 +190,98 @@ def mirror_two_arm_actions(actions, scene: TwoArmScene) -> np.ndarray:
     plane exchanges the robots."""
     S = scene.plane.linear
     return exchange_robot_actions(actions, scene.robot_partner, lambda h: mirror_osc_pose_delta(h, S))
+
+
+# ---------------------------------------------------------------------------------------
+# One demo of a file (mirror's two-arm path, mirrorgen.mirror.builder)
+# ---------------------------------------------------------------------------------------
+
+#: the role every key of a two-arm demo that this module mirrors gets in the plan
+TWO_ARM_ROLE = "two_arm"
+#: the robot keys robomimic stores for each robot of a two-arm task
+ROBOT_SUFFIXES = ("eef_pos", "eef_quat", "joint_pos", "joint_pos_cos", "joint_pos_sin", "joint_vel",
+                  "gripper_qpos", "gripper_qvel")
+
+
+def two_arm_role(path: str) -> str | None:
+    """``two_arm`` for the keys :func:`mirror_two_arm_demo` mirrors, ``unchanged`` for rewards and
+    dones, None for a key it has no rule for."""
+    if path in ("actions", "states"):
+        return TWO_ARM_ROLE
+    if path in ("rewards", "dones"):
+        return "unchanged"
+    head, _, key = path.partition("/")
+    if head not in ("obs", "next_obs"):
+        return None
+    if key == "object" or key.endswith("_image"):
+        return TWO_ARM_ROLE
+    if key[:7] in ("robot0_", "robot1_") and key[7:] in ROBOT_SUFFIXES:
+        return TWO_ARM_ROLE
+    return None
+
+
+def plane_kind_for(paths) -> str:
+    """The plane a file is mirrored across: the image flip's (``exchange``) when it has images,
+    else the arms' shared sagittal plane."""
+    return "exchange" if any(p.endswith("_image") for p in paths) else "sagittal"
+
+
+def _image(key: str, arrays: dict, prefix: str, scene: TwoArmScene, flip) -> np.ndarray:
+    """Every camera flipped; an eye-in-hand camera's twin is its partner robot's, flipped."""
+    name = key[len(prefix):]
+    if name[:7] in ("robot0_", "robot1_") and name.endswith("_eye_in_hand_image"):
+        j = scene.robot_partner[int(name[5])]
+        name = f"robot{j}_{name[7:]}"
+        if prefix + name not in arrays:
+            raise MirrorgenError(f"{key}'s twin needs {prefix + name}", key=prefix + name)
+    return flip(arrays[prefix + name])
+
+
+def mirror_two_arm_demo(arrays: dict[str, np.ndarray], scene: TwoArmScene, flip) -> dict[str, np.ndarray]:
+    """The twin of one demo's arrays (HDF5 paths in the demo group -> values, every key of role
+    ``two_arm`` or ``unchanged``): states, OSC_POSE delta actions, ``obs/`` and ``next_obs/``
+    low-dim keys and images (``flip``: the image rule's width flip)."""
+    if "states" not in arrays:
+        raise MirrorgenError("two-arm demos need their states (the twin's quaternion signs and the pot)",
+                             key="states")
+    states = np.asarray(arrays["states"], dtype=np.float64)
+    twin_states = scene.mirror_states(states)
+    m = pot_normal(scene, states)
+    out = {"states": twin_states}
+    for prefix, rows in (("obs/", twin_states), ("next_obs/", twin_states[1:])):
+        low = {k[len(prefix):]: np.asarray(v) for k, v in arrays.items()
+               if k.startswith(prefix) and not k.endswith("_image")}
+        if low:
+            try:
+                twin = mirror_two_arm_lowdim(low, rows, scene, m)
+            except MirrorgenError as exc:
+                raise exc.at(key=prefix + (exc.key or "")) from None
+            out.update({prefix + k: v for k, v in twin.items()})
+        for k in arrays:
+            if k.startswith(prefix) and k.endswith("_image"):
+                out[k] = _image(k, arrays, prefix, scene, flip)
+    for k, v in arrays.items():
+        if k == "actions":
+            out[k] = mirror_two_arm_actions(v, scene)
+        elif k not in out:
+            out[k] = np.array(v)
+    return out
+
+
+def two_arm_scene(xml: str, kind: str, camera: str) -> tuple[TwoArmScene, dict]:
+    """The file's :class:`TwoArmScene` across the plane ``kind`` and ``camera``'s check against it
+    (:func:`mirrorgen.mirror.frames.camera_check`). The exchange plane must be the image flip's."""
+    scene = TwoArmScene.from_xml(xml, plane=kind)
+    m, d = scene.model, mujoco.MjData(scene.model)
+    d.qpos[:] = m.qpos0
+    for a in scene.arms:
+        d.qpos[[j.qpos_adr for j in a.arm_joints]] = a.q_ref
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_camlight(m, d)
+    check = camera_check(scene.arms[0], d, scene.plane, camera)
+    if kind == "exchange" and check.get("status") != "agrees":
+        raise MirrorgenError(f"the images' flip is not the plane exchanging the arms: camera {camera!r} "
+                             f"{check.get('status')} ({check.get('angle_deg')} deg, {check.get('distance_mm')} mm)",
+                             key="model_file", hint="--camera names the camera whose flip the twin follows")
+    return scene, check
