@@ -359,7 +359,8 @@ class TwinBuilder:
         key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
         if key not in self._two_arm:
             try:
-                self._two_arm[key] = two_arm_scene(xml, plane_kind_for(self.roles), self.options.camera)
+                kind = plane_kind_for(p for p, r in self.roles.items() if r != "drop")
+                self._two_arm[key] = two_arm_scene(xml, kind, self.options.camera)
             except MirrorgenError as exc:
                 raise exc.at(file=self.file, demo=demo, key="model_file") from None
         return self._two_arm[key]

@@ -175,7 +175,7 @@ def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray, s
     states: :meth:`TwoArmScene.mirror_states` of the source's; for ``next_obs``, ``states[1:]``,
     one row fewer). ``pot_m``: :func:`pot_normal`."""
     twin_states = np.asarray(twin_states, dtype=np.float64)
-    fk = body_quats_xyzw(twin_states, scene, [_hand(0), _hand(1)], model=scene.model)
+    fk = body_quats_xyzw(twin_states, scene.arms[0], [_hand(0), _hand(1)], model=scene.model)
     out = _robot_keys(obs, scene, fk, hand_normals(scene))
     for key, x in obs.items():
         if key == "object":

@@ -67,7 +67,7 @@ __all__ = [
     "set_qpos_of_state",
     "as_states",
     "free_object_normals",
-    "mirror_free_object_rows",
+    "mirror_free_objects",
 ]
 
 
@@ -255,7 +255,7 @@ def _mirror_robot(scene: SceneModel, qpos, qvel, oq, ov, done_q, done_v, ik_stat
         done_v[va] = True
 
 
-def mirror_free_object_rows(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
+def _mirror_object(o, plane: Plane, qpos, qvel, oq, ov, m: np.ndarray) -> None:
     """A free object's pose and velocity reflected with its symmetry normals ``m`` (per row)."""
     a, b, n = o.qpos_adr, o.qvel_adr, plane.normal
     quat = qpos[:, a + 3:a + 7]
@@ -278,6 +278,17 @@ def free_object_normals(o, quat: np.ndarray, n: np.ndarray, axis_choice: str, no
     if normals is not None and o.body in normals:
         return np.broadcast_to(_given_normal(o, normals), (len(quat), 3))
     return _axes_for_rows(o, quat, n, axis_choice)
+
+
+def mirror_free_objects(objects, plane: Plane, qpos, qvel, oq, ov, done_q, done_v, axis_choice: str = "first",
+                        normals: dict | None = None) -> None:
+    """Every free object's qpos/qvel rows mirrored into ``oq``/``ov`` (each with its symmetry
+    normals, :func:`free_object_normals`), and marked in ``done_q``/``done_v``."""
+    for o in objects:
+        m = free_object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
+        _mirror_object(o, plane, qpos, qvel, oq, ov, m)
+        done_q[o.qpos_adr:o.qpos_adr + 7] = True
+        done_v[o.qvel_adr:o.qvel_adr + 6] = True
 
 
 def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
@@ -308,11 +319,7 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
     oq, ov = out[:, 1:1 + nq], out[:, 1 + nq:]
     done_q, done_v = np.zeros(nq, bool), np.zeros(scene.nv, bool)
     _mirror_robot(scene, qpos, qvel, oq, ov, done_q, done_v, ik_stats)
-    for o in scene.free_objects:
-        m = free_object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], plane.normal, axis_choice, normals)
-        mirror_free_object_rows(o, plane, qpos, qvel, oq, ov, m)
-        done_q[o.qpos_adr:o.qpos_adr + 7] = True
-        done_v[o.qvel_adr:o.qvel_adr + 6] = True
+    mirror_free_objects(scene.free_objects, plane, qpos, qvel, oq, ov, done_q, done_v, axis_choice, normals)
     for b in scene.free_objects + scene.fixed_bodies:  # joints inside a mirror image keep their values
         done_q[list(b.joint_qpos_adr)] = True
         done_v[list(b.joint_qvel_adr)] = True

@@ -41,7 +41,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 from mirrorgen.scene.mjcf import GEOM_TYPE_NAMES, mj_name
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.states import as_states, free_object_normals, mirror_free_object_rows
+from mirrorgen.scene.states import as_states, mirror_free_objects
 from mirrorgen.scene.symmetry import Geom, geom_sets_match, same_geom
 
 __all__ = ["ARM_PREFIXES", "PLANE_KINDS", "JointPartner", "TwoArmScene"]
@@ -98,20 +98,9 @@ class TwoArmScene:
         return self.arms[0].free_objects
 
     @property
-    def nq(self) -> int:
-        return int(self.model.nq)
-
-    @property
-    def nv(self) -> int:
-        return int(self.model.nv)
-
-    @property
-    def na(self) -> int:
-        return int(self.model.na)
-
-    @property
     def state_size(self) -> int:
-        return 1 + self.nq + self.nv
+        """Length of robosuite 1.4's flattened state (one model: the arms' analyses share it)."""
+        return self.arms[0].state_size
 
     def plane_info(self) -> dict:
         """The plane and what it does with the arms (provenance, ``inspect``)."""
@@ -154,24 +143,19 @@ class TwoArmScene:
         if axis_choice not in ("first", "each"):
             raise MirrorgenError(f"axis_choice must be 'first' or 'each', got {axis_choice!r}")
         single = np.ndim(states) == 1
-        x = as_states(states, self)
+        x = as_states(states, self.arms[0])
         if x.shape[0] == 0:
             return x[0] if single else x
-        nq = self.nq
+        nq = int(self.model.nq)
         qpos, qvel = x[:, 1:1 + nq], x[:, 1 + nq:]
         out = x.copy()
         oq, ov = out[:, 1:1 + nq], out[:, 1 + nq:]
-        done_q, done_v = np.zeros(nq, bool), np.zeros(self.nv, bool)
+        done_q, done_v = np.zeros(nq, bool), np.zeros(int(self.model.nv), bool)
         for p in self.partners:
             oq[:, p.qpos_adr] = p.q_ref + p.sign * (qpos[:, p.source_qpos_adr] - p.source_q_ref)
             ov[:, p.qvel_adr] = p.sign * qvel[:, p.source_qvel_adr]
             done_q[p.qpos_adr] = done_v[p.qvel_adr] = True
-        for o in self.free_objects:
-            m = free_object_normals(o, qpos[:, o.qpos_adr + 3:o.qpos_adr + 7], self.plane.normal, axis_choice,
-                                    normals)
-            mirror_free_object_rows(o, self.plane, qpos, qvel, oq, ov, m)
-            done_q[o.qpos_adr:o.qpos_adr + 7] = True
-            done_v[o.qvel_adr:o.qvel_adr + 6] = True
+        mirror_free_objects(self.free_objects, self.plane, qpos, qvel, oq, ov, done_q, done_v, axis_choice, normals)
         if not (done_q.all() and done_v.all()):  # _check_arms refuses such scenes
             raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} are not covered by the mirror",
                                  key="states")
