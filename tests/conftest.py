@@ -75,6 +75,7 @@ FIXTURE_SPECS = {
     "nutassemblyround": dict(task="NutAssemblyRound", n_demos=2, side="any", seed=0),
     # issue #13: mirror-image objects (the can is a mesh; the door is hinged and latched)
     "pickplacecan": dict(task="PickPlaceCan", n_demos=2, side="any", seed=0),
+    "pickplace": dict(task="PickPlace", n_demos=2, side="any", seed=0),  # all four objects
     "door": dict(task="Door", n_demos=2, side="any", seed=0),
     # issue #13: tasks without a scripted solver, recorded by PushPolicy (the arm moves >= 45
     # steps, then pushes every free body the arm can move by 3 cm): record_push
@@ -99,7 +100,7 @@ MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "
                      "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_push",
                      "pickplace_d0_motion"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1", "stackthree_d0", "square_d2",
+_SUBMIT_ORDER = ("square_lowdim", "pickplace", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1", "stackthree_d0", "square_d2",
                  "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1",
                  "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
                  "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
@@ -434,6 +435,12 @@ def square_d2(request, tmp_path_factory) -> Path:
 def nutassembly_d0(request, tmp_path_factory) -> Path:
     """2 MimicGen NutAssembly_D0 demos (scripted: the square nut onto peg1, then the round nut onto peg2)."""
     return _recording(request, tmp_path_factory, "nutassembly_d0")
+
+
+@pytest.fixture(scope="session")
+def pickplace(request, tmp_path_factory) -> Path:
+    """2 PickPlace demos: milk, bread, cereal and can each carried into its quadrant of bin2."""
+    return _recording(request, tmp_path_factory, "pickplace")
 
 
 @pytest.fixture(scope="session")

@@ -43,14 +43,16 @@ pytestmark = pytest.mark.sim
 TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
          "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
          "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1",
-         "pickplacecan": "PickPlaceCan", "door": "Door", "nutassemblyround": "NutAssemblyRound", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
+         "pickplacecan": "PickPlaceCan", "door": "Door", "nutassemblyround": "NutAssemblyRound",
+         "pickplace": "PickPlace", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
          "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
-#: round nut goes onto peg2 (the square nut parked off the table)
-ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround"}
+#: round nut goes onto peg2 (the square nut parked off the table); PickPlace carries all four
+#: mesh objects (the can, milk, bread, cereal) into bin2
+ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
@@ -99,7 +101,7 @@ GOALS = {"door": _latch_turned}
 #: PickPlace's bin quadrant of each object (``not_in_bin``: object i belongs to one quadrant of
 #: bin2, which the mirror maps onto another). A twin's success is the check of its reflection,
 #: :func:`_reflected_goal`.
-PYTHON_SIDE_SUCCESS = {"pickplacecan"}
+PYTHON_SIDE_SUCCESS = {"pickplacecan", "pickplace"}
 OUT_OF_SCENE = 5.0  # m from the world origin
 
 
@@ -407,8 +409,9 @@ def test_replay_notes_say_whether_the_success_check_is_mirrored(twins, replay_en
         assert notes["success_check"].startswith("judged at the reflection"), notes
 
 
-def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path):
-    """``validate --replay`` of PickPlaceCan twins: each replay runs among the twin's mirrored
+@pytest.mark.parametrize("name", ["pickplacecan", "pickplace"])
+def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path, name):
+    """``validate --replay`` of PickPlaceCan and PickPlace twins: each replay runs among the twin's mirrored
     bins (put back where its ``model_file`` has them after robosuite's reset moved them), and
     success is robosuite's check at the reflection of each twin state (its check reads
     ``bin2_pos`` from Python), so the twins are kept as their sources are."""
@@ -416,7 +419,7 @@ def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tm
 
     from mirrorgen.cli.main import main
 
-    src, twin = twins.twin("pickplacecan")
+    src, twin = twins.twin(name)
     report = tmp_path / "r.json"
     r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", str(twin), "--baseline", str(src),
                                   "--report", str(report), "-o", str(tmp_path / "kept.hdf5")], catch_exceptions=False)

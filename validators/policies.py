@@ -688,6 +688,8 @@ class PickPlacePolicy(ScriptedPolicy, _PickMixin):
     rise = 0.08          # m the gripper rises after a release: going back up to carry_z over the
     #                      far spots of bin2 stretches the arm to its elbow limit
     home = np.array([-0.05, 0.0, 1.05])  # where the gripper goes between objects (world, m)
+    drop = 0.05          # m above bin2's floor an object is released: lower, the far spots of
+    #                      bin2 are at the arm's reach, with its shoulder and elbow at their limits
     below_top = 0.035    # m below an object's top the fingers close, for tall objects
     above_centre = 0.01  # ... and above its centre for short ones
 
@@ -772,7 +774,7 @@ class PickPlacePolicy(ScriptedPolicy, _PickMixin):
                 self.goto("lower")
             return self.servo(above, yaw, CLOSE)
         if self.phase == "lower":
-            low = self.target[2] + height + 0.02
+            low = self.target[2] + height + self.drop
             if eef[2] < low + 0.01 or self.phase_steps > 60:
                 self.goto("release")
             return self.servo([*above[:2], low], yaw, CLOSE, max_pos=0.5)
