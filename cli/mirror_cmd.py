@@ -69,7 +69,7 @@ def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot
                           executor=executor, ray_address=ray_address,
                           lerobot_path=lerobot_path, lerobot_settings=lerobot_settings)
     check = summary["camera_check"]
-    if check.get("status") == "disagrees":
+    if check.get("status") == "disagrees" and summary["images"]:  # a low-dim file flips no image
         click.echo(f"warning: the {check['camera']} image flip reflects about a plane {check['angle_deg']:.2f} deg / "
                    f"{check['distance_mm']:.1f} mm from the robot's mirror plane; the flipped images are not the "
                    "mirror of the scene (see --centre)", err=True)

@@ -363,3 +363,29 @@ def test_a_file_with_images_mirrors_across_the_image_flip_and_exchanges_the_arms
               + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in per_cam.items()))
         assert worst < 1e-12
         assert np.max(close) < 0.25 * np.mean(far)
+
+
+def test_validate_checks_a_two_arm_twin_and_replay_refuses_it_in_one_line(lowdim_file, tmp_path):
+    """``mirror -q`` of the low-dim file says nothing (its plane is not agentview's flip, but it
+    flips no image); ``validate --source`` re-mirrors the source with the twin's own plane (the
+    scene's, not a ``--normal``) and passes every check; ``validate --replay``, whose deviation
+    and scene checks follow one arm, refuses two-arm twins in one line (exit 1, no traceback)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "twin.hdf5"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(lowdim_file), str(out), "-q"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    run = [sys.executable, "-m", "mirrorgen", "validate"]
+    r = subprocess.run([*run, str(out), "--source", str(lowdim_file), "--json"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    checks = json.loads(r.stdout)["checks"]
+    assert {"provenance", "kinematics", "source_digest", "relations"} <= set(checks)
+    assert all(c["failed"] == 0 and c["passed"] > 0 for c in checks.values()), checks
+    r = subprocess.run([*run, "--replay", str(out), "--report", str(tmp_path / "r.json")], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "two-arm" in lines[0] and str(out) in lines[0], r.stderr

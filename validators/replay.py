@@ -495,6 +495,10 @@ def _read_twin(twin: Path, demos: Sequence[str] | None) -> _TwinFacts:
         prov = read_provenance(f)
         if prov is None:
             log.warning("warning: %s has no mirrorgen provenance: replaying it as a plain dataset", twin)
+        elif "two_arm" in prov:
+            raise MirrorgenError("validate --replay does not replay two-arm twins yet (its deviation and "
+                                 "scene checks follow one arm)", file=str(twin), key="data.attrs['mirrorgen']",
+                                 hint="`mirrorgen validate TWIN --source SOURCE` checks them without the simulator")
         return _TwinFacts(
             names, dataset.env_args(f, str(twin)), prov,
             dataset.model_xml(f["data"][names[0]], required=False) or "",

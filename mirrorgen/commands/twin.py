@@ -167,7 +167,10 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         if outputs.centred is not None:
             _finish(f, outputs.centred, {**provenance, "kind": "centred source"})
     return {"input": str(src), "output": str(dst), "demos": len(builder.names), "steps": steps,
-            "keys": len(builder.roles), "seconds": round(time.perf_counter() - t0, 3),
+            "keys": len(builder.roles),
+            "images": sorted(k for k, r in builder.roles.items()
+                             if r != "drop" and k.endswith(("_image", "_depth"))),
+            "seconds": round(time.perf_counter() - t0, 3),
             "workers": workers, "workers_note": workers_note,
             "camera_check": provenance["camera_check"], "plane": provenance["plane"],
             "zarr": str(zarr_path) if zarr_path else None,

@@ -43,6 +43,8 @@ from mirrorgen.scene.states import set_qpos_of_state
 _DEFAULT_ROLES = RoleRegistry()
 
 PROVENANCE_KEYS = ("plane", "tool_normals", "joint_signs", "q_ref", "roles", "source_digest")
+#: a two-arm twin's: its joint map is ``two_arm.joint_partners`` (:mod:`mirrorgen.mirror.two_arm`)
+TWO_ARM_PROVENANCE_KEYS = ("plane", "two_arm", "q_ref", "roles", "source_digest")
 GRIP_SITE = "gripper0_grip_site"
 HAND_BODY = "robot0_right_hand"
 QUAT_TOL = 1e-3
@@ -240,7 +242,8 @@ def _check_demo(grp: h5py.Group, name: str, findings: Findings, kin: _Kinematics
 
 
 def _options_from_provenance(prov: dict[str, Any]):
-    plane = prov.get("plane") or {}
+    # a two-arm twin's plane is its scene's own (mirrorgen.mirror.two_arm), not a setting
+    plane = (prov.get("plane") or {}) if "two_arm" not in prov else {}
     centre = prov.get("centre") or None
     return MirrorOptions(normal=tuple(plane["normal"]) if "normal" in plane else None,
                          point=tuple(plane["point"]) if "point" in plane else None,
@@ -313,7 +316,7 @@ def validate_file(twin_path: str | Path, source: str | Path | None = None, *,
         if prov is None:
             raise ValidationFailed("not a mirrorgen twin: data.attrs['mirrorgen'] (provenance JSON) is missing "
                                    "or unreadable", file=str(twin_path), hint="twins are written by mirrorgen mirror")
-        missing = [k for k in PROVENANCE_KEYS if k not in prov]
+        missing = [k for k in (TWO_ARM_PROVENANCE_KEYS if "two_arm" in prov else PROVENANCE_KEYS) if k not in prov]
         if missing:
             findings.fail("provenance", f"data.attrs['mirrorgen'] lacks {', '.join(missing)}")
         else:
