@@ -90,6 +90,9 @@ FIXTURE_SPECS = {
     "coffeeprep_d0_motion": dict(task="CoffeePreparation_D0", n_demos=1, seed=0, recorder="motion"),
     "mugcleanup_d0_push": dict(task="MugCleanup_D0", n_demos=1, seed=0, recorder="push"),
     "pickplace_d0_motion": dict(task="PickPlace_D0", n_demos=1, seed=0, recorder="motion"),
+    # two arms: TwoArmLift (two Pandas, single-arm-opposed; scripted: both handles grasped, the pot lifted)
+    "twoarmlift": dict(task="TwoArmLift", n_demos=2, side="any", seed=0,
+                       cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
@@ -101,7 +104,7 @@ MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("square_lowdim", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1", "stackthree_d0", "square_d2",
                  "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "stack_d1",
-                 "stack_d0", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
+                 "stack_d0", "twoarmlift", "stack_images", "stack_lowdim", "lift_ur5e", "lift_kinova3", "lift_iiwa", "lift_lowdim",
                  "door", "coffee_d0_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
                  "coffee_d1_push", "toolhang_push", "lift_jaco", "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion",
                  "threepiece_d0_motion", "mugcleanup_d0_push")
@@ -525,6 +528,13 @@ def mugcleanup_d0_push(request, tmp_path_factory) -> Path:
 def pickplace_d0_motion(request, tmp_path_factory) -> Path:
     """1 MimicGen PickPlace_D0 demo of arm motion without contact (four mesh objects, the bins)."""
     return _recording(request, tmp_path_factory, "pickplace_d0_motion")
+
+
+@pytest.fixture(scope="session")
+def twoarmlift(request, tmp_path_factory) -> Path:
+    """2 robosuite TwoArmLift demos (two Pandas, ``single-arm-opposed``; scripted: robot i grasps
+    handle i, both lift the pot level) with agentview and both eye-in-hand cameras at 84x84."""
+    return _recording(request, tmp_path_factory, "twoarmlift")
 
 
 class _Twins:

@@ -4,7 +4,7 @@ Each task's demos come from a scripted solver (:mod:`mirrorgen.validators.polici
 recorded once per test run (session fixtures in ``conftest.py``) and mirrored once
 (``twins``). Per task:
 
-1. **replay**: the twin, played open loop in its own mirrored scene, has its grip site and every
+1. **replay**: the twin, played open loop in its own mirrored scene, has its grip site(s) and every
    free body follow the reflection of the source's recorded states within 1 mm until the first
    gripper-object contact, and within 5 mm for the 20 steps after it (the recorder starts its
    controller as a replay does, so replaying the source reproduces its states bit for bit: the
@@ -46,11 +46,13 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "pickplacecan": "PickPlaceCan", "door": "Door", "nutassemblyround": "NutAssemblyRound", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
-         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
+         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang",
+         "twoarmlift": "TwoArmLift"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
-#: round nut goes onto peg2 (the square nut parked off the table)
-ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround"}
+#: round nut goes onto peg2 (the square nut parked off the table); TwoArmLift has two arms (each
+#: twin gripper follows the reflection of its partner robot's, :func:`_partner_order`)
+ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "twoarmlift"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
@@ -71,15 +73,17 @@ def _require(name: str) -> None:
         require_mimicgen()
 
 
-def _tracked(env) -> tuple[int, list[tuple[str, int]]]:
-    """The grip site id and the moving scene bodies (name, body id) of the env's current model:
-    free bodies, and the bodies of hinge/slide joints outside the robot (Door's door and latch)."""
+def _tracked(env) -> tuple[list[int], list[tuple[str, int]]]:
+    """The grip site ids (one per robot) and the moving scene bodies (name, body id) of the env's
+    current model: free bodies, and the bodies of hinge/slide joints outside the robots (Door's
+    door and latch)."""
     m = env.sim.model._model
-    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    n = len(env.robots)
+    sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"gripper{i}_grip_site") for i in range(n)]
+    robot = tuple(f"{p}{i}_" for i in range(n) for p in ("robot", "gripper"))
     bodies = [(m.body(int(m.jnt_bodyid[j])).name, int(m.jnt_bodyid[j])) for j in range(m.njnt)
-              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
-              or not m.joint(j).name.startswith(("robot0_", "gripper0_"))]
-    return site, bodies
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE or not m.joint(j).name.startswith(robot)]
+    return sites, bodies
 
 
 def _success(env) -> bool:
@@ -114,35 +118,51 @@ def _reflected_goal(scene: SceneModel, goal):
 
 
 def _gripper_touches_object(env, objects: set[int]) -> bool:
+    """Whether any robot's gripper touches one of ``objects`` (root body ids)."""
     m, d = env.sim.model._model, env.sim.data._data
+    grippers = tuple(f"gripper{i}_" for i in range(len(env.robots)))
     for c in d.contact[:d.ncon]:
         b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
         for g, o in ((b1, b2), (b2, b1)):
-            if m.body(g).name.startswith("gripper0_") and int(m.body_rootid[o]) in objects:
+            if m.body(g).name.startswith(grippers) and int(m.body_rootid[o]) in objects:
                 return True
     return False
 
 
 def _walk(env, states, goal=_success) -> dict:
-    """Grip site and free-body positions per state ``(len(states), 1 + K, 3)``, the first state
-    with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
+    """Grip site(s) and free-body positions per state ``(len(states), robots + K, 3)``, the first
+    state with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
     that puts the sim in each state in turn (``env`` is in the demo's own scene)."""
-    site, bodies = _tracked(env)
+    sites, bodies = _tracked(env)
     m = env.sim.model._model
     ids = {int(m.body_rootid[b]) for _, b in bodies}
     traj, contact, success = [], None, False
     for t, _ in enumerate(states):
         d = env.sim.data._data
-        traj.append(np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]]))
+        traj.append(np.concatenate([d.site_xpos[sites], d.xpos[[b for _, b in bodies]]]))
         if contact is None and _gripper_touches_object(env, ids):
             contact = t
         success = success or bool(goal(env))
     traj = np.array(traj)
     # bodies robosuite cleared out of the task space (PickPlace's single-object modes stack the
     # other objects at (10, 10, 10), where they tumble over each other) are not part of the demo
-    keep = np.r_[True, np.linalg.norm(traj[0, 1:], axis=-1) < OUT_OF_SCENE]
-    return {"traj": traj[:, keep], "names": [n for (n, _), k in zip(bodies, keep[1:]) if k], "contact": contact,
+    r = len(sites)
+    keep = np.r_[[True] * r, np.linalg.norm(traj[0, r:], axis=-1) < OUT_OF_SCENE]
+    return {"traj": traj[:, keep], "names": [n for (n, _), k in zip(bodies, keep[r:]) if k], "contact": contact,
             "success": success}
+
+
+def _two_arm(f: h5py.File) -> dict | None:
+    """A twin's two-arm provenance (plane kind, ``robot_partner``), None for a single-arm twin."""
+    return json.loads(f["data"].attrs["mirrorgen"]).get("two_arm")
+
+
+def _partner_order(walk: dict, robot_partner) -> dict:
+    """A two-arm twin's walk with its grip sites in the source's order: twin robot i is the mirror
+    of source robot ``robot_partner[i]``, so source column j is twin column i with partner j."""
+    n = len(robot_partner)
+    order = [list(robot_partner).index(j) for j in range(n)] + list(range(n, walk["traj"].shape[1]))
+    return {**walk, "traj": walk["traj"][:, order]}
 
 
 def _recorded(env, grp, goal=_success) -> dict:
@@ -174,7 +194,8 @@ def _replay(env, grp, goal=_success) -> dict:
 
 @pytest.fixture(scope="module")
 def replays(twins, replay_env):
-    """Per task: (the sources as recorded, the twins replayed open loop, plane), each once per module."""
+    """Per task: (the sources as recorded, the twins replayed open loop, plane), each once per module;
+    a two-arm twin's grip sites are put in its source's order (:func:`_partner_order`)."""
     out = {}
 
     def get(name):
@@ -182,13 +203,20 @@ def replays(twins, replay_env):
             src, twin = twins.twin(name)
             env = replay_env(src)
             with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
-                scene = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"])
+                two_arm = _two_arm(ft)
+                if two_arm is None:
+                    plane = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"]).plane
+                else:
+                    from mirrorgen.scene.two_arm import TwoArmScene
+                    plane = TwoArmScene.from_xml(fs["data/demo_0"].attrs["model_file"], plane=two_arm["kind"]).plane
                 goal = GOALS.get(name, _success)
                 twin_goal = {d: goal if name not in PYTHON_SIDE_SUCCESS else
                              _reflected_goal(SceneModel.from_xml(ft["data"][d].attrs["model_file"]), goal)
                              for d in fs["data"]}
-                out[name] = ([_recorded(env, fs["data"][d], goal) for d in fs["data"]],
-                             [_replay(env, ft["data"][d], twin_goal[d]) for d in fs["data"]], scene.plane)
+                replayed = [_replay(env, ft["data"][d], twin_goal[d]) for d in fs["data"]]
+                if two_arm is not None:
+                    replayed = [_partner_order(w, two_arm["robot_partner"]) for w in replayed]
+                out[name] = ([_recorded(env, fs["data"][d], goal) for d in fs["data"]], replayed, plane)
         return out[name]
     return get
 

@@ -936,7 +936,83 @@ class PushPolicy(ScriptedPolicy):
         return self.servo(self.eef_pos(), self.yaw, CLOSE)
 
 
+class _ArmServo(ScriptedPolicy):
+    """:class:`ScriptedPolicy`'s readouts and servo for robot ``arm`` of a multi-arm env."""
+
+    def __init__(self, env, arm: int, **kwargs):
+        super().__init__(env, **kwargs)
+        self.arm = int(arm)
+
+    @property
+    def robot(self):
+        return self.env.robots[self.arm]
+
+
+class TwoArmLiftPolicy(ScriptedPolicy):
+    """TwoArmLift (two Pandas, ``single-arm-opposed``): robot i grasps handle i's bar (robosuite's
+    reward pairs gripper0 with handle0), both close together and lift the pot level by raising
+    their grasp points at one shared rate. The action is robot0's 7 values, then robot1's."""
+
+    task = "TwoArmLift"
+    approach_height = 0.06
+    grasp_steps = 12
+    lift_height = 0.17   # m above the grasp (success: pot bottom 10 cm above the table)
+    lift_rate = 0.006    # m per step, the same for both arms (the pot stays level)
+    xy_tol = 0.005
+    z_tol = 0.005
+    yaw_tol = 0.05
+
+    def reset(self) -> None:
+        super().reset()
+        self.arms = [_ArmServo(self.env, i, rng=self.rng, noise=self.noise) for i in (0, 1)]
+        m = self.sim.model
+        self.pot_id = m.body_name2id(self.env.pot.root_body)
+        self.bar_ids = [m.geom_name2id(f"{self.env.pot.important_sites[f'handle{i}']}_c") for i in (0, 1)]
+
+    def grasp_point(self, i: int) -> np.ndarray:
+        return np.array(self.sim.data.geom_xpos[self.bar_ids[i]])
+
+    def grasp_yaw(self, i: int) -> float:
+        """Fingers closing across handle i's bar (the bar runs along the pot's x axis), of the two
+        such yaws the one nearer the hand's."""
+        arm = self.arms[i]
+        now = arm.eef_yaw()
+        return now + wrap(body_yaw(self.body_mat(self.pot_id)) - now, math.pi)
+
+    def _act(self):
+        targets = [self.grasp_point(i) for i in (0, 1)]
+        yaws = [self.grasp_yaw(i) for i in (0, 1)]
+        arms = self.arms
+        if self.phase == "approach":
+            above = [t + [0.0, 0.0, self.approach_height] for t in targets]
+            ready = all(np.linalg.norm(a.eef_pos()[:2] - p[:2]) < 0.01 and a.yaw_error(y) < self.yaw_tol
+                        for a, p, y in zip(arms, above, yaws))
+            if ready or self.phase_steps > 80:
+                self.goto("descend")
+            else:
+                return np.concatenate([a.servo(p, y, OPEN) for a, p, y in zip(arms, above, yaws)])
+        if self.phase == "descend":
+            errs = [t - a.eef_pos() for a, t in zip(arms, targets)]
+            if all(np.linalg.norm(e[:2]) < self.xy_tol and abs(e[2]) < self.z_tol for e in errs) \
+                    or self.phase_steps > 60:
+                self.goto("grasp")
+                self._held = [(t.copy(), y) for t, y in zip(targets, yaws)]
+            else:
+                return np.concatenate([a.servo(t, y, OPEN, max_pos=0.6, xy_first=0.004)
+                                       for a, t, y in zip(arms, targets, yaws)])
+        if self.phase == "grasp":
+            if self.phase_steps >= self.grasp_steps:
+                self.goto("lift")
+            else:
+                return np.concatenate([a.servo(t, y, CLOSE, max_pos=0.3) for a, (t, y) in zip(arms, self._held)])
+        rise = self.lift_height if self.phase == "idle" else min(self.lift_height, self.lift_rate * (self.phase_steps + 1))
+        if self.phase == "lift" and rise >= self.lift_height:
+            self.goto("idle")
+        return np.concatenate([a.servo(t + [0.0, 0.0, rise], y, CLOSE) for a, (t, y) in zip(arms, self._held)])
+
+
 POLICIES = {
+    "TwoArmLift": TwoArmLiftPolicy,
     "PickPlaceCan": PickPlaceCanPolicy,
     "PickPlace": PickPlacePolicy,
     "Door": DoorHandlePolicy,

@@ -57,6 +57,9 @@ def low_dim_keys(env, raw) -> tuple[str, ...]:
     """The low-dim keys stored for ``env``: :data:`LOW_DIM_KEYS`, and for MimicGen's envs every
     other ``robot0_*`` observable too, as robomimic's ``EnvRobosuite.get_observation`` stores
     them (MimicGen's object-centric ``robot0_eef_pos_rel_pod`` and friends, the eef velocities)."""
+    if len(env.robots) > 1:  # robotN_* keys for every arm (TwoArmLift: robot0's, then robot1's)
+        return LOW_DIM_KEYS + tuple(k.replace("robot0_", f"robot{i}_", 1) for i in range(1, len(env.robots))
+                                    for k in LOW_DIM_KEYS if k.startswith("robot0_"))
     if not type(env).__module__.startswith("mimicgen"):
         return LOW_DIM_KEYS
     extra = sorted(k for k in raw if k.startswith("robot0_") and k not in LOW_DIM_KEYS
@@ -69,7 +72,10 @@ SIDES = ("any", "left", "right")
 #: Episode step limits per task (the scripted policies finish well within these).
 MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600,
              "Stack_D0": 300, "Stack_D1": 300, "Square_D0": 400, "Square_D1": 400, "Square_D2": 400,
-             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlaceCan": 400, "Door": 130}
+             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlaceCan": 400, "Door": 130, "TwoArmLift": 250}
+
+#: tasks with more than one arm: how many, and their env kwargs (``robot`` drives every arm)
+MULTI_ARM = {"TwoArmLift": (2, {"env_configuration": "single-arm-opposed"})}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
@@ -421,7 +427,8 @@ def _check_record_args(out_path: Path, task: str, side: str, n_demos: int, overw
 def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int, robot: str = "Panda"):
     """The env demos are recorded in (seeded, one-sided, cameras off), its env_args, its own
     saved MJCF and the placement ranges."""
-    env_args = env_args_for(task, cameras, image_size, robots=(robot,))
+    arms, extra = MULTI_ARM.get(task, (1, {}))
+    env_args = env_args_for(task, cameras, image_size, robots=(robot,) * arms, **extra)
     # model construction draws from np.random too (e.g. Lift's cube size is sampled in
     # [0.020, 0.022] when the MJCF is built), so seed before building the env
     np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))
