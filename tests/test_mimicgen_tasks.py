@@ -435,22 +435,70 @@ def test_replay_notes_say_whether_the_success_check_is_mirrored(twins, replay_en
         assert notes["success_check"].startswith("judged at the reflection"), notes
 
 
-def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path):
-    """``validate --replay`` of PickPlaceCan twins: each replay runs among the twin's mirrored
-    bins (put back where its ``model_file`` has them after robosuite's reset moved them), and
-    success is robosuite's check at the reflection of each twin state (its check reads
-    ``bin2_pos`` from Python), so the twins are kept as their sources are."""
+def _validate_replay(twin, src, tmp_path) -> dict:
+    """``validate --replay TWIN --baseline SRC -o tmp_path/kept.hdf5``: its report, every source and
+    twin a success."""
     from click.testing import CliRunner
 
     from mirrorgen.cli.main import main
 
-    src, twin = twins.twin("pickplacecan")
     report = tmp_path / "r.json"
     r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", str(twin), "--baseline", str(src),
                                   "--report", str(report), "-o", str(tmp_path / "kept.hdf5")], catch_exceptions=False)
     assert r.exit_code == 0, r.stderr
     rep = json.loads(report.read_text())
     assert rep["baseline"]["success_rate"] == 1.0 and rep["success_rate"] == 1.0, rep
+    return rep
+
+
+def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path):
+    """``validate --replay`` of PickPlaceCan twins: each replay runs among the twin's mirrored
+    bins (put back where its ``model_file`` has them after robosuite's reset moved them), and
+    success is robosuite's check at the reflection of each twin state (its check reads
+    ``bin2_pos`` from Python), so the twins are kept as their sources are."""
+    src, twin = twins.twin("pickplacecan")
+    rep = _validate_replay(twin, src, tmp_path)
     assert "bin2_pos" in rep["environment"]["success_reflected"], rep["environment"]
     with h5py.File(tmp_path / "kept.hdf5", "r") as f:
         assert len(f["data"]) == len(rep["demos"])
+
+
+ROBOT1_OFFSET = 0.004  # m, test_validate_replay_of_two_arm_twins_checks_both_grippers
+
+
+def test_validate_replay_of_two_arm_twins_checks_both_grippers(twins, replay_env, tmp_path):
+    """``validate --replay`` of TwoArmLift twins: robosuite's success check (the pot lifted, read
+    from the sim), the eef deviation of both robots' grip sites from their ``next_obs`` (robot1's
+    included), no single-arm analysis of robot0 in the notes (it would call robot1's base a mirror
+    image), the joint-limit slack not computed for two arms (as ``inspect``); ``--servo`` refused."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from mirrorgen.cli.main import main
+
+    src, twin0 = twins.twin("twoarmlift")
+    twin = tmp_path / "twin.hdf5"  # a copy whose demo_1 says robot1's eef went 4 mm higher than it does
+    shutil.copyfile(twin0, twin)
+    with h5py.File(twin, "r+") as f:
+        f["data/demo_1/next_obs/robot1_eef_pos"][:, 2] += ROBOT1_OFFSET
+    rep = _validate_replay(twin, src, tmp_path)
+    assert "mirror_images" not in rep["environment"] and rep["environment"]["success_check"].startswith("fine")
+    env = replay_env(twin)
+    worst = []
+    with h5py.File(twin, "r") as f:
+        for row in rep["demos"]:
+            grp = f["data"][row["name"]]
+            assert row["joint_limit_slack_min"] is None
+            # each robot's grip site in this file's own open-loop replay against its next_obs
+            sites = _replay(env, grp)["traj"][1:, :2]
+            dev = [np.linalg.norm(sites[:, i] - grp[f"next_obs/robot{i}_eef_pos"][()], axis=-1).max() * 1e3
+                   for i in (0, 1)]
+            worst.append(dev)
+            assert abs(row["max_eef_deviation_mm"] - max(dev)) < 2e-3, (row, dev)
+            assert (row["max_eef_deviation_mm"] < 0.5) == (row["name"] == "demo_0"), row  # demo_1: robot1's 4 mm
+    print(f"\ntwoarmlift validate --replay: eef deviation per demo (robot0, robot1) "
+          f"{np.round(worst, 4).tolist()} mm")
+    r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", "--servo", str(twin),
+                                  "--report", str(tmp_path / "s.json")])
+    assert r.exit_code == 2 and "--servo is not supported for two-arm files yet" in r.stderr, r.stderr

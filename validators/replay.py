@@ -44,7 +44,7 @@ from mirrorgen.errors import MirrorgenError, UsageError
 
 log = logging.getLogger("mirrorgen")
 
-GRIP_SITE = "gripper0_grip_site"
+GRIP_SITE = "gripper{}_grip_site"  # robot i's
 SUCCESS_AT = ("any", "end")
 
 #: what is known about environments' Python-side state, by env-name prefix
@@ -241,15 +241,15 @@ def reflected_success(env, scene, goal=None):
 def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None, success=None):
     """Step ``actions`` open loop from the env's current state: the states after each step
     (first the start), the steps at which the task succeeded (``success()``, default robosuite's
-    check), and the largest distance (m) of the grip site from ``ref`` (``next_obs`` eef
-    positions). ``at[0]`` is the step being run. ``servo`` (the twin's grip-site poses, scale,
+    check), and the largest distance (m) of a robot's grip site from ``ref`` (``(T, robots, 3)``,
+    each robot's ``next_obs`` eef positions). ``at[0]`` is the step being run. ``servo`` (the twin's grip-site poses, scale,
     arm dims) re-expresses each action after the first against the pose reached
     (:mod:`mirrorgen.validators.servo`); ``actions`` then receives the actions stepped."""
     from mirrorgen.validators.servo import servo_action
 
     success = success or env._check_success
     warned = _warning_counts(env)
-    sid = env.sim.model.site_name2id(GRIP_SITE)
+    sids = [env.sim.model.site_name2id(GRIP_SITE.format(i)) for i in range(len(env.robots))]
     rec = [env.sim.get_state().flatten()]
     succ_steps, dev = [], 0.0
     for t, a in enumerate(actions):
@@ -263,7 +263,7 @@ def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo
         if bool(success()):
             succ_steps.append(t)
         if ref is not None:
-            dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sid] - ref[t])))
+            dev = max(dev, float(np.linalg.norm(env.sim.data.site_xpos[sids] - ref[t], axis=-1).max()))
     at[0] = len(actions)
     return rec, succ_steps, dev
 
@@ -303,8 +303,10 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         xml = dataset.model_xml(grp, demo=name)
         actions = grp["actions"][()]
         states = grp["states"][()]
-        row["joint_limit_slack_min"] = _slack(xml, states, scene_cache)
-        ref = grp["next_obs/robot0_eef_pos"][()] if "next_obs/robot0_eef_pos" in grp else None
+        arms = len(env.robots)  # two arms: each arm's slack is not computed yet (as inspect)
+        row["joint_limit_slack_min"] = _slack(xml, states, scene_cache) if arms == 1 else None
+        keys = [f"next_obs/robot{i}_eef_pos" for i in range(arms)]
+        ref = np.stack([grp[k][()] for k in keys], axis=1) if all(k in grp for k in keys) else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
         if servo and decode(grp.attrs.get("mirrorgen_arm_joints", "")) == "ik":   # a twin's arm from IK
@@ -397,8 +399,8 @@ def _notes(env, env_args: dict, xml0: str, plane: dict | None) -> dict[str, Any]
     from mirrorgen.scene.model import SceneModel
 
     scene = None
-    try:
-        scene = SceneModel.from_xml(xml0) if xml0 else None
+    try:  # one arm's analysis (two arms: robot0's would call robot1 a mirror image)
+        scene = SceneModel.from_xml(xml0) if xml0 and len(env.robots) == 1 else None
     except MirrorgenError:
         pass
     mirror_plane = None
@@ -654,6 +656,8 @@ def replay_file(twin: str | Path, kept: str | Path | None, *, report_path: str |
     primary = _check_replay_args(twin, kept, report_path, baseline, success_at, resume, overwrite)
     facts = _read_twin(twin, demos)
     names = facts.names
+    if servo and len(facts.env_args.get("env_kwargs", {}).get("robots") or ()) > 1:
+        raise UsageError("--servo is not supported for two-arm files yet", file=str(twin))
     cameras, tasks, validation, init_args = _plan_replay(twin, kept, baseline, facts, render, success_at, servo)
     with contextlib.ExitStack() as outer:
         ckpt, resumed, meta = _resume_or_start(
