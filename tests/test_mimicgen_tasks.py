@@ -4,7 +4,7 @@ Each task's demos come from a scripted solver (:mod:`mirrorgen.validators.polici
 recorded once per test run (session fixtures in ``conftest.py``) and mirrored once
 (``twins``). Per task:
 
-1. **replay**: the twin, played open loop in its own mirrored scene, has its grip site and every
+1. **replay**: the twin, played open loop in its own mirrored scene, has its grip site(s) and every
    free body follow the reflection of the source's recorded states within 1 mm until the first
    gripper-object contact, and within 5 mm for the 20 steps after it (the recorder starts its
    controller as a replay does, so replaying the source reproduces its states bit for bit: the
@@ -47,12 +47,14 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "pickplace": "PickPlace", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
-         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang"}
+         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang",
+         "twoarmlift": "TwoArmLift"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
 #: round nut goes onto peg2 (the square nut parked off the table); PickPlace carries all four
-#: mesh objects (the can, milk, bread, cereal) into bin2
-ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace"}
+#: mesh objects (the can, milk, bread, cereal) into bin2; TwoArmLift has two arms (each twin
+#: gripper follows the reflection of its partner robot's, :func:`_partner_order`)
+ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
@@ -73,15 +75,17 @@ def _require(name: str) -> None:
         require_mimicgen()
 
 
-def _tracked(env) -> tuple[int, list[tuple[str, int]]]:
-    """The grip site id and the moving scene bodies (name, body id) of the env's current model:
-    free bodies, and the bodies of hinge/slide joints outside the robot (Door's door and latch)."""
+def _tracked(env) -> tuple[list[int], list[tuple[str, int]]]:
+    """The grip site ids (one per robot) and the moving scene bodies (name, body id) of the env's
+    current model: free bodies, and the bodies of hinge/slide joints outside the robots (Door's
+    door and latch)."""
     m = env.sim.model._model
-    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    n = len(env.robots)
+    sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"gripper{i}_grip_site") for i in range(n)]
+    robot = tuple(f"{p}{i}_" for i in range(n) for p in ("robot", "gripper"))
     bodies = [(m.body(int(m.jnt_bodyid[j])).name, int(m.jnt_bodyid[j])) for j in range(m.njnt)
-              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
-              or not m.joint(j).name.startswith(("robot0_", "gripper0_"))]
-    return site, bodies
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE or not m.joint(j).name.startswith(robot)]
+    return sites, bodies
 
 
 def _success(env) -> bool:
@@ -116,35 +120,51 @@ def _reflected_goal(scene: SceneModel, goal):
 
 
 def _gripper_touches_object(env, objects: set[int]) -> bool:
+    """Whether any robot's gripper touches one of ``objects`` (root body ids)."""
     m, d = env.sim.model._model, env.sim.data._data
+    grippers = tuple(f"gripper{i}_" for i in range(len(env.robots)))
     for c in d.contact[:d.ncon]:
         b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
         for g, o in ((b1, b2), (b2, b1)):
-            if m.body(g).name.startswith("gripper0_") and int(m.body_rootid[o]) in objects:
+            if m.body(g).name.startswith(grippers) and int(m.body_rootid[o]) in objects:
                 return True
     return False
 
 
 def _walk(env, states, goal=_success) -> dict:
-    """Grip site and free-body positions per state ``(len(states), 1 + K, 3)``, the first state
-    with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
+    """Grip site(s) and free-body positions per state ``(len(states), robots + K, 3)``, the first
+    state with a gripper-object contact and whether any state succeeds; ``states`` is an iterable
     that puts the sim in each state in turn (``env`` is in the demo's own scene)."""
-    site, bodies = _tracked(env)
+    sites, bodies = _tracked(env)
     m = env.sim.model._model
     ids = {int(m.body_rootid[b]) for _, b in bodies}
     traj, contact, success = [], None, False
     for t, _ in enumerate(states):
         d = env.sim.data._data
-        traj.append(np.concatenate([d.site_xpos[site][None], d.xpos[[b for _, b in bodies]]]))
+        traj.append(np.concatenate([d.site_xpos[sites], d.xpos[[b for _, b in bodies]]]))
         if contact is None and _gripper_touches_object(env, ids):
             contact = t
         success = success or bool(goal(env))
     traj = np.array(traj)
     # bodies robosuite cleared out of the task space (PickPlace's single-object modes stack the
     # other objects at (10, 10, 10), where they tumble over each other) are not part of the demo
-    keep = np.r_[True, np.linalg.norm(traj[0, 1:], axis=-1) < OUT_OF_SCENE]
-    return {"traj": traj[:, keep], "names": [n for (n, _), k in zip(bodies, keep[1:]) if k], "contact": contact,
+    r = len(sites)
+    keep = np.r_[[True] * r, np.linalg.norm(traj[0, r:], axis=-1) < OUT_OF_SCENE]
+    return {"traj": traj[:, keep], "names": [n for (n, _), k in zip(bodies, keep[r:]) if k], "contact": contact,
             "success": success}
+
+
+def _two_arm(f: h5py.File) -> dict | None:
+    """A twin's two-arm provenance (plane kind, ``robot_partner``), None for a single-arm twin."""
+    return json.loads(f["data"].attrs["mirrorgen"]).get("two_arm")
+
+
+def _partner_order(walk: dict, robot_partner) -> dict:
+    """A two-arm twin's walk with its grip sites in the source's order: twin robot i is the mirror
+    of source robot ``robot_partner[i]``, so source column j is twin column i with partner j."""
+    n = len(robot_partner)
+    order = [list(robot_partner).index(j) for j in range(n)] + list(range(n, walk["traj"].shape[1]))
+    return {**walk, "traj": walk["traj"][:, order]}
 
 
 def _recorded(env, grp, goal=_success) -> dict:
@@ -176,7 +196,8 @@ def _replay(env, grp, goal=_success) -> dict:
 
 @pytest.fixture(scope="module")
 def replays(twins, replay_env):
-    """Per task: (the sources as recorded, the twins replayed open loop, plane), each once per module."""
+    """Per task: (the sources as recorded, the twins replayed open loop, plane), each once per module;
+    a two-arm twin's grip sites are put in its source's order (:func:`_partner_order`)."""
     out = {}
 
     def get(name):
@@ -184,13 +205,20 @@ def replays(twins, replay_env):
             src, twin = twins.twin(name)
             env = replay_env(src)
             with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
-                scene = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"])
+                two_arm = _two_arm(ft)
+                if two_arm is None:
+                    plane = SceneModel.from_xml(fs["data/demo_0"].attrs["model_file"]).plane
+                else:
+                    from mirrorgen.scene.two_arm import TwoArmScene
+                    plane = TwoArmScene.from_xml(fs["data/demo_0"].attrs["model_file"], plane=two_arm["kind"]).plane
                 goal = GOALS.get(name, _success)
                 twin_goal = {d: goal if name not in PYTHON_SIDE_SUCCESS else
                              _reflected_goal(SceneModel.from_xml(ft["data"][d].attrs["model_file"]), goal)
                              for d in fs["data"]}
-                out[name] = ([_recorded(env, fs["data"][d], goal) for d in fs["data"]],
-                             [_replay(env, ft["data"][d], twin_goal[d]) for d in fs["data"]], scene.plane)
+                replayed = [_replay(env, ft["data"][d], twin_goal[d]) for d in fs["data"]]
+                if two_arm is not None:
+                    replayed = [_partner_order(w, two_arm["robot_partner"]) for w in replayed]
+                out[name] = ([_recorded(env, fs["data"][d], goal) for d in fs["data"]], replayed, plane)
         return out[name]
     return get
 
@@ -409,23 +437,71 @@ def test_replay_notes_say_whether_the_success_check_is_mirrored(twins, replay_en
         assert notes["success_check"].startswith("judged at the reflection"), notes
 
 
-@pytest.mark.parametrize("name", ["pickplacecan", "pickplace"])
-def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path, name):
-    """``validate --replay`` of PickPlaceCan and PickPlace twins: each replay runs among the twin's mirrored
-    bins (put back where its ``model_file`` has them after robosuite's reset moved them), and
-    success is robosuite's check at the reflection of each twin state (its check reads
-    ``bin2_pos`` from Python), so the twins are kept as their sources are."""
+def _validate_replay(twin, src, tmp_path) -> dict:
+    """``validate --replay TWIN --baseline SRC -o tmp_path/kept.hdf5``: its report, every source and
+    twin a success."""
     from click.testing import CliRunner
 
     from mirrorgen.cli.main import main
 
-    src, twin = twins.twin(name)
     report = tmp_path / "r.json"
     r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", str(twin), "--baseline", str(src),
                                   "--report", str(report), "-o", str(tmp_path / "kept.hdf5")], catch_exceptions=False)
     assert r.exit_code == 0, r.stderr
     rep = json.loads(report.read_text())
     assert rep["baseline"]["success_rate"] == 1.0 and rep["success_rate"] == 1.0, rep
+    return rep
+
+
+@pytest.mark.parametrize("name", ["pickplacecan", "pickplace"])
+def test_validate_replay_judges_pickplace_twins_in_their_mirrored_bins(twins, tmp_path, name):
+    """``validate --replay`` of PickPlaceCan and PickPlace twins: each replay runs among the
+    twin's mirrored bins (put back where its ``model_file`` has them after robosuite's reset moved
+    them), and success is robosuite's check at the reflection of each twin state (its check reads
+    ``bin2_pos`` from Python), so the twins are kept as their sources are."""
+    src, twin = twins.twin(name)
+    rep = _validate_replay(twin, src, tmp_path)
     assert "bin2_pos" in rep["environment"]["success_reflected"], rep["environment"]
     with h5py.File(tmp_path / "kept.hdf5", "r") as f:
         assert len(f["data"]) == len(rep["demos"])
+
+
+ROBOT1_OFFSET = 0.004  # m, test_validate_replay_of_two_arm_twins_checks_both_grippers
+
+
+def test_validate_replay_of_two_arm_twins_checks_both_grippers(twins, replay_env, tmp_path):
+    """``validate --replay`` of TwoArmLift twins: robosuite's success check (the pot lifted, read
+    from the sim), the eef deviation of both robots' grip sites from their ``next_obs`` (robot1's
+    included), no single-arm analysis of robot0 in the notes (it would call robot1's base a mirror
+    image), the joint-limit slack not computed for two arms (as ``inspect``); ``--servo`` refused."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from mirrorgen.cli.main import main
+
+    src, twin0 = twins.twin("twoarmlift")
+    twin = tmp_path / "twin.hdf5"  # a copy whose demo_1 says robot1's eef went 4 mm higher than it does
+    shutil.copyfile(twin0, twin)
+    with h5py.File(twin, "r+") as f:
+        f["data/demo_1/next_obs/robot1_eef_pos"][:, 2] += ROBOT1_OFFSET
+    rep = _validate_replay(twin, src, tmp_path)
+    assert "mirror_images" not in rep["environment"] and rep["environment"]["success_check"].startswith("fine")
+    env = replay_env(twin)
+    worst = []
+    with h5py.File(twin, "r") as f:
+        for row in rep["demos"]:
+            grp = f["data"][row["name"]]
+            assert row["joint_limit_slack_min"] is None
+            # each robot's grip site in this file's own open-loop replay against its next_obs
+            sites = _replay(env, grp)["traj"][1:, :2]
+            dev = [np.linalg.norm(sites[:, i] - grp[f"next_obs/robot{i}_eef_pos"][()], axis=-1).max() * 1e3
+                   for i in (0, 1)]
+            worst.append(dev)
+            assert abs(row["max_eef_deviation_mm"] - max(dev)) < 2e-3, (row, dev)
+            assert (row["max_eef_deviation_mm"] < 0.5) == (row["name"] == "demo_0"), row  # demo_1: robot1's 4 mm
+    print(f"\ntwoarmlift validate --replay: eef deviation per demo (robot0, robot1) "
+          f"{np.round(worst, 4).tolist()} mm")
+    r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", "--servo", str(twin),
+                                  "--report", str(tmp_path / "s.json")])
+    assert r.exit_code == 2 and "--servo is not supported for two-arm files yet" in r.stderr, r.stderr
