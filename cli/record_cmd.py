@@ -6,7 +6,11 @@ import click
 from mirrorgen.cli.common import emit_json, handle_errors, setup_logging, verbosity_options
 from mirrorgen.errors import MirrorgenError
 
-TASKS = ("Lift", "Stack", "NutAssemblySquare")
+#: every task with a scripted solver (mirrorgen.validators.policies.POLICIES; a test keeps the two
+#: alike): robosuite's, and MimicGen's (those need the mimicgen package)
+TASKS = ("Lift", "Stack", "NutAssemblySquare", "NutAssemblyRound", "PickPlaceCan", "PickPlace", "Door", "TwoArmLift",
+         "Stack_D0", "Stack_D1", "StackThree_D0", "StackThree_D1", "Square_D0", "Square_D1", "Square_D2",
+         "NutAssembly_D0")
 #: robosuite 1.4.1's single-arm robots, each with its default gripper (docs/tasks.md says which
 #: of them mirror; the Sawyer loads only under mujoco 2.3)
 ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")
@@ -17,8 +21,9 @@ ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")
 @click.option("--task", type=click.Choice(TASKS), default="Stack", show_default=True)
 @click.option("--demos", "n_demos", type=click.IntRange(min=1), default=5, show_default=True,
               help="Number of successful demos to keep.")
-@click.option("--side", type=click.Choice(["left", "right", "any"]), default="left", show_default=True,
-              help="Where objects start: world y > 0 (robot's left), y < 0, or the task default.")
+@click.option("--side", type=click.Choice(["left", "right", "any"]), default=None,
+              help="Where objects start: world y > 0 (robot's left), y < 0, or the task default. "
+                   "Default: left for Lift, Stack and NutAssemblySquare, any for the others.")
 @click.option("--robot", type=click.Choice(ROBOTS), default="Panda", show_default=True,
               help="The arm (with robosuite's default gripper for it).")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -42,6 +47,9 @@ def record_command(output, task, n_demos, side, robot, seed, cameras, image_size
     except ImportError as exc:
         raise MirrorgenError(f"recording needs robosuite ({exc.name or exc})",
                              hint="pip install 'mirrorgen[sim]'") from None
+    from mirrorgen.validators.record import SIDE_Y_RANGES
+
+    side = side or ("left" if task in SIDE_Y_RANGES else "any")
     cams = tuple(c.strip() for c in cameras.split(",") if c.strip())
     summary = record_dataset(output, task, n_demos, side=side, seed=seed, cameras=cams, robot=robot,
                              image_size=image_size, overwrite=overwrite, progress=not quiet)

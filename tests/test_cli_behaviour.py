@@ -215,3 +215,15 @@ def test_replay_and_record_quiet_and_json(stack_lowdim, tmp_path):
     r = process("record", tmp_path / "rec.hdf5", "--task", "Lift", "--demos", "1", "-q", "--json")
     assert r.returncode == 0, r.stderr
     assert r.stderr == "" and json.loads(r.stdout)["demos"] == 1
+    # a task with no one-sided placement records at its own (robosuite's) placement by default
+    r = process("record", tmp_path / "round.hdf5", "--task", "NutAssemblyRound", "--demos", "1", "-q", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["demos"] == 1 and json.loads(r.stdout)["side"] == "any"
+
+
+def test_record_offers_every_scripted_task():
+    """``mirrorgen record --task`` lists exactly the tasks that have a scripted solver."""
+    from mirrorgen.cli.record_cmd import TASKS
+    from mirrorgen.validators.policies import POLICIES
+
+    assert sorted(TASKS) == sorted(POLICIES)
