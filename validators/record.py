@@ -33,6 +33,7 @@ import numpy as np
 
 from mirrorgen import __version__ as MIRRORGEN_VERSION
 from mirrorgen.errors import MirrorgenError, UsageError
+from mirrorgen.io.dataset import TWO_ARM_TASKS
 from mirrorgen.io.robomimic_writer import RobomimicWriter
 from mirrorgen.progress import progress_bar
 from mirrorgen.validators.envs import env_args_for, import_robosuite, make_env
@@ -72,10 +73,8 @@ SIDES = ("any", "left", "right")
 #: Episode step limits per task (the scripted policies finish well within these).
 MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600,
              "Stack_D0": 300, "Stack_D1": 300, "Square_D0": 400, "Square_D1": 400, "Square_D2": 400,
-             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlaceCan": 400, "Door": 130, "TwoArmLift": 250}
-
-#: tasks with more than one arm: how many, and their env kwargs (``robot`` drives every arm)
-MULTI_ARM = {"TwoArmLift": (2, {"env_configuration": "single-arm-opposed"})}
+             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlaceCan": 400, "Door": 130,
+             "TwoArmLift": 250}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
@@ -427,8 +426,9 @@ def _check_record_args(out_path: Path, task: str, side: str, n_demos: int, overw
 def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int, robot: str = "Panda"):
     """The env demos are recorded in (seeded, one-sided, cameras off), its env_args, its own
     saved MJCF and the placement ranges."""
-    arms, extra = MULTI_ARM.get(task, (1, {}))
-    env_args = env_args_for(task, cameras, image_size, robots=(robot,) * arms, **extra)
+    config = TWO_ARM_TASKS.get(task)  # a two-arm task: ``robot`` drives both arms, in the configuration mirrored
+    extra = {"env_configuration": config} if config else {}
+    env_args = env_args_for(task, cameras, image_size, robots=(robot,) * (2 if config else 1), **extra)
     # model construction draws from np.random too (e.g. Lift's cube size is sampled in
     # [0.020, 0.022] when the MJCF is built), so seed before building the env
     np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))

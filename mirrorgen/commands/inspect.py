@@ -236,7 +236,7 @@ def _two_arm_scene_info(scene, check: dict) -> dict[str, Any]:
     return {
         "plane": {"normal": np.round(scene.plane.normal, 9).tolist(), "point": np.round(scene.plane.point, 9).tolist(),
                   "from": what},
-        "two_arm": {**scene.plane_info(), "joint_partners": {p.name: [p.source, p.sign] for p in scene.partners}},
+        "two_arm": scene.plane_info(),
         "camera": dict(check),
         "cameras_in_model": [c for c in cams if c],
         "robot": {"name": arm.robot_name, "arm_joints": list(arm.arm_joint_names),

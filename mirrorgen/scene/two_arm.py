@@ -103,10 +103,11 @@ class TwoArmScene:
         return self.arms[0].state_size
 
     def plane_info(self) -> dict:
-        """The plane and what it does with the arms (provenance, ``inspect``)."""
+        """The plane, what it does with the arms and each joint's partner (provenance, ``inspect``)."""
         return {"kind": self.plane_kind, "normal": np.round(self.plane.normal, 9).tolist(),
                 "point": np.round(self.plane.point, 9).tolist(), "exchanges_arms": self.exchange,
-                "robot_partner": list(self.robot_partner)}
+                "robot_partner": list(self.robot_partner),
+                "joint_partners": {p.name: [p.source, p.sign] for p in self.partners}}
 
     def summary(self) -> str:
         what = "exchanges robot0 and robot1" if self.exchange else "maps each arm onto itself"
