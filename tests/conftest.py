@@ -76,6 +76,7 @@ FIXTURE_SPECS = {
     # issue #13: mirror-image objects (the can is a mesh; the door is hinged and latched)
     "pickplacecan": dict(task="PickPlaceCan", n_demos=2, side="any", seed=0),
     "pickplace": dict(task="PickPlace", n_demos=2, side="any", seed=0),  # all four objects
+    "pickplace_d0": dict(task="PickPlace_D0", n_demos=1, side="any", seed=0),  # the same, yaws in [0, 90 deg]
     "door": dict(task="Door", n_demos=2, side="any", seed=0),
     # issue #13: tasks without a scripted solver, recorded by PushPolicy (the arm moves >= 45
     # steps, then pushes every free body the arm can move by 3 cm): record_push
@@ -85,12 +86,11 @@ FIXTURE_SPECS = {
     "threading_d0_push": dict(task="Threading_D0", n_demos=1, seed=0, recorder="push"),
     "threading_d1_push": dict(task="Threading_D1", n_demos=1, seed=0, recorder="push"),
     "toolhang_push": dict(task="ToolHang", n_demos=1, seed=0, recorder="push"),
-    # tasks neither a solver nor the push policy covers yet: arm motion without contact (60 steps)
-    "threepiece_d1_motion": dict(task="ThreePieceAssembly_D1", n_demos=2, seed=0, recorder="motion"),
-    "threepiece_d0_motion": dict(task="ThreePieceAssembly_D0", n_demos=1, seed=0, recorder="motion"),
-    "coffeeprep_d0_motion": dict(task="CoffeePreparation_D0", n_demos=1, seed=0, recorder="motion"),
+    # ThreePieceAssembly (the base, 8.8 kg, is not pushed) and CoffeePreparation (its drawer is opened first)
+    "threepiece_d1_push": dict(task="ThreePieceAssembly_D1", n_demos=1, seed=0, recorder="push"),
+    "threepiece_d0_push": dict(task="ThreePieceAssembly_D0", n_demos=1, seed=0, recorder="push"),
+    "coffeeprep_d0_push": dict(task="CoffeePreparation_D0", n_demos=1, seed=0, recorder="push"),
     "mugcleanup_d0_push": dict(task="MugCleanup_D0", n_demos=1, seed=0, recorder="push"),
-    "pickplace_d0_motion": dict(task="PickPlace_D0", n_demos=1, seed=0, recorder="motion"),
     # two arms: TwoArmLift (two Pandas, single-arm-opposed; scripted: both handles grasped, the pot lifted)
     "twoarmlift": dict(task="TwoArmLift", n_demos=2, side="any", seed=0,
                        cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
@@ -100,15 +100,15 @@ FIXTURE_SPECS = {
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
                      "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "coffee_d0_push",
                      "coffee_d1_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
-                     "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_push",
-                     "pickplace_d0_motion"}
+                     "threepiece_d1_push", "threepiece_d0_push", "coffeeprep_d0_push", "mugcleanup_d0_push",
+                     "pickplace_d0"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "pickplace", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
+_SUBMIT_ORDER = ("square_lowdim", "pickplace", "pickplace_d0", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
                  "stackthree_d0", "square_d2", "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e",
                  "square_d0_kinova3", "stack_d1", "stack_d0", "twoarmlift", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "coffee_d0_push", "coffee_d2_push",
                  "threading_d0_push", "threading_d1_push", "coffee_d1_push", "toolhang_push", "lift_jaco",
-                 "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion", "threepiece_d0_motion",
+                 "threepiece_d1_push", "threepiece_d0_push", "coffeeprep_d0_push",
                  "mugcleanup_d0_push")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
@@ -448,6 +448,13 @@ def pickplace(request, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def pickplace_d0(request, tmp_path_factory) -> Path:
+    """1 MimicGen PickPlace_D0 demo (robosuite's PickPlace with the objects' yaws in [0, 90 deg];
+    scripted as PickPlace)."""
+    return _recording(request, tmp_path_factory, "pickplace_d0")
+
+
+@pytest.fixture(scope="session")
 def nutassemblyround(request, tmp_path_factory) -> Path:
     """2 NutAssemblyRound demos (the round nut onto peg2; robosuite parks the square nut)."""
     return _recording(request, tmp_path_factory, "nutassemblyround")
@@ -506,23 +513,23 @@ def toolhang_push(request, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def threepiece_d1_motion(request, tmp_path_factory) -> Path:
-    """2 MimicGen ThreePieceAssembly_D1 demos of arm motion without contact (no scripted solver):
-    every observable, MimicGen's object-centric ``robot0_eef_*_rel_*`` keys included."""
-    return _recording(request, tmp_path_factory, "threepiece_d1_motion")
+def threepiece_d1_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen ThreePieceAssembly_D1 push demo: both pieces pushed 3 cm (the base, 8.8 kg, is
+    not); MimicGen's object-centric ``robot0_eef_*_rel_*`` keys are derived ones."""
+    return _recording(request, tmp_path_factory, "threepiece_d1_push")
 
 
 @pytest.fixture(scope="session")
-def threepiece_d0_motion(request, tmp_path_factory) -> Path:
-    """1 MimicGen ThreePieceAssembly_D0 demo of arm motion without contact."""
-    return _recording(request, tmp_path_factory, "threepiece_d0_motion")
+def threepiece_d0_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen ThreePieceAssembly_D0 push demo (the base at the table's centre)."""
+    return _recording(request, tmp_path_factory, "threepiece_d0_push")
 
 
 @pytest.fixture(scope="session")
-def coffeeprep_d0_motion(request, tmp_path_factory) -> Path:
-    """1 MimicGen CoffeePreparation_D0 demo of arm motion without contact (the machine with its
-    lid, the pod, the mug and the drawer)."""
-    return _recording(request, tmp_path_factory, "coffeeprep_d0_motion")
+def coffeeprep_d0_push(request, tmp_path_factory) -> Path:
+    """1 MimicGen CoffeePreparation_D0 push demo: the drawer pulled open by its handle, then the
+    pod (in the drawer) and the mug each pushed 3 cm (the machine, 6.6 kg, is not)."""
+    return _recording(request, tmp_path_factory, "coffeeprep_d0_push")
 
 
 @pytest.fixture(scope="session")
@@ -530,12 +537,6 @@ def mugcleanup_d0_push(request, tmp_path_factory) -> Path:
     """1 MimicGen MugCleanup_D0 push demo: the mug pushed 3 cm (the drawer, a slide below a fixed
     body, is a mirror image)."""
     return _recording(request, tmp_path_factory, "mugcleanup_d0_push")
-
-
-@pytest.fixture(scope="session")
-def pickplace_d0_motion(request, tmp_path_factory) -> Path:
-    """1 MimicGen PickPlace_D0 demo of arm motion without contact (four mesh objects, the bins)."""
-    return _recording(request, tmp_path_factory, "pickplace_d0_motion")
 
 
 @pytest.fixture(scope="session")

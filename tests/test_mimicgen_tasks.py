@@ -42,12 +42,12 @@ pytestmark = pytest.mark.sim
 #: fixture -> MimicGen task
 TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "stack_d0": "Stack_D0",
          "stack_d1": "Stack_D1", "square_d0": "Square_D0", "square_d1": "Square_D1", "square_d2": "Square_D2",
-         "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_motion": "ThreePieceAssembly_D1",
+         "nutassembly_d0": "NutAssembly_D0", "threepiece_d1_push": "ThreePieceAssembly_D1",
          "pickplacecan": "PickPlaceCan", "door": "Door", "nutassemblyround": "NutAssemblyRound",
          "pickplace": "PickPlace", "coffee_d0_push": "Coffee_D0", "coffee_d1_push": "Coffee_D1",
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
-         "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
-         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang",
+         "threepiece_d0_push": "ThreePieceAssembly_D0", "coffeeprep_d0_push": "CoffeePreparation_D0",
+         "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0": "PickPlace_D0", "toolhang_push": "ToolHang",
          "twoarmlift": "TwoArmLift"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
@@ -105,7 +105,7 @@ GOALS = {"door": _latch_turned}
 #: PickPlace's bin quadrant of each object (``not_in_bin``: object i belongs to one quadrant of
 #: bin2, which the mirror maps onto another). A twin's success is the check of its reflection,
 #: :func:`_reflected_goal`.
-PYTHON_SIDE_SUCCESS = {"pickplacecan", "pickplace"}
+PYTHON_SIDE_SUCCESS = {"pickplacecan", "pickplace", "pickplace_d0"}
 OUT_OF_SCENE = 5.0  # m from the world origin
 
 

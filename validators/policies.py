@@ -692,6 +692,7 @@ class PickPlacePolicy(ScriptedPolicy, _PickMixin):
     drop = 0.05          # m above bin2's floor an object is released: lower, the far spots of
     #                      bin2 are at the arm's reach, with its shoulder and elbow at their limits
     below_top = 0.035    # m below an object's top the fingers close, for tall objects
+    wrist_margin = 0.3   # rad from a limit of the last arm joint a grasp yaw must leave it
     above_centre = 0.01  # ... and above its centre for short ones
 
     def reset(self) -> None:
@@ -717,6 +718,7 @@ class PickPlacePolicy(ScriptedPolicy, _PickMixin):
         self.geom = self.geoms[i]
         self.target = np.array(self.env.target_bin_placements[i], dtype=float)
         self.regrasps = 0
+        self._turned = None  # whether this object's grasp yaw is the other of its two (grasp_pose)
 
     def grasp_pose(self) -> tuple[np.ndarray, float]:
         """Grasp point (world) and yaw: the fingers (at yaw ψ they close along (-sin ψ, cos ψ))
@@ -733,11 +735,27 @@ class PickPlacePolicy(ScriptedPolicy, _PickMixin):
         else:
             k = min(side, key=lambda j: half[j])
         # of the two yaws that close along it, the one nearer the nominal yaw 0: the wrist's
-        # turns do not add up over the four objects
+        # turns do not add up over the four objects; unless it turns the last arm joint to
+        # within :attr:`wrist_margin` of a limit (pressed into one, the arm no longer moves as
+        # its mirror image does), chosen once per object
         yaw = wrap(math.atan2(-axes[0, k], axes[1, k]), math.pi)
+        if self._turned is None:
+            self._turned = self._wrist_slack(yaw) < self.wrist_margin < self._wrist_slack(wrap(yaw + math.pi))
+        if self._turned:
+            yaw = wrap(yaw + math.pi)
         z = max(centre[2] + self.above_centre, centre[2] + half[up] - self.below_top)
         self.height = z - (centre[2] - half[up])  # grasp point above the object's bottom
         return np.array([centre[0], centre[1], z]), yaw
+
+    def _wrist_slack(self, yaw: float) -> float:
+        """How far (rad) the last arm joint would be from its nearer limit at gripper yaw
+        ``yaw`` (a turn about world z moves it by the turn times its axis's z component)."""
+        m, d = self.sim.model._model, self.sim.data._data
+        j = self.robot._ref_joint_indexes[-1]
+        axis_z = float(d.xaxis[j][2])
+        q = float(d.qpos[m.jnt_qposadr[j]]) + axis_z * wrap(yaw - self.eef_yaw())
+        lo, hi = m.jnt_range[j]
+        return min(q - lo, hi - q)
 
     def _clearance(self, centre: np.ndarray, closing: np.ndarray, reach: float = 0.05) -> float:
         """Horizontal room (m) around the open fingertips (``reach`` either side of ``centre``
@@ -849,6 +867,7 @@ class PushPolicy(ScriptedPolicy):
     clearance = 0.07       # m above the tallest body while moving between pushes
     direction = np.array([1.0, 0.0, 0.0])
     max_mass = 2.0         # kg
+    wrist_height = 0.09    # m below a body's top a sideways push may go
 
     def reset(self) -> None:
         super().reset()
@@ -861,6 +880,7 @@ class PushPolicy(ScriptedPolicy):
         self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
         self.yaw = self.eef_yaw()
         self.index = 0
+        self._yaw_for = None  # (body index, direction) push_yaw was chosen for
         self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance if self.bodies else 1.0
 
     def extent(self, body: int) -> tuple[float, float, float]:
@@ -897,46 +917,172 @@ class PushPolicy(ScriptedPolicy):
             return np.array([1.0, 0.0, 0.0])
         return np.array([0.0, 1.0 if p[1] >= 0 else -1.0, 0.0])
 
+    def _push_yaw(self) -> float:
+        """The gripper's yaw for a push along :attr:`direction`: the start yaw for pushes along
+        +x. For sideways pushes, a yaw that turns the hand's long side (along the fingers, which
+        at yaw psi open along (-sin psi, cos psi)) across the push, so the hand, 20 cm long and
+        about 6 cm above the fingertips, does not land on a tall part of the body behind its
+        near side; of the two, the one that puts the wrist behind the tool axis (the Panda's
+        link6 sits 9 cm off it), away from the body."""
+        if abs(self.direction[0]) > 0.5:
+            return self.yaw
+        across = math.atan2(self.direction[1], self.direction[0])
+        m = self.sim.model._model
+        wrist = int(m.jnt_bodyid[self.robot._ref_joint_indexes[-2]])
+        offset = (self.body_pos(wrist) - self.eef_pos())[:2]
+        now = self.eef_yaw()
+
+        def ahead(yaw: float) -> float:  # how far the wrist would be towards the body
+            return float((rot_z(yaw - now)[:2, :2] @ offset) @ self.direction[:2])
+        return min((wrap(across), wrap(across + math.pi)), key=ahead)
+
     def _plan(self, body: int) -> None:
         self.direction = self._direction(body)
+        if self._yaw_for != (self.index, tuple(self.direction)):
+            # chosen once per push: re-chosen while the wrist turns, the choice can flip
+            self.push_yaw, self._yaw_for = self._push_yaw(), (self.index, tuple(self.direction))
         lo, hi, back = self.extent(body)
         p = self.body_pos(body)
         table = getattr(self.env, "table_offset", None)
         floor = float(table[2]) + 0.02 if table is not None else -np.inf  # the fingertips clear the table
-        self.push_z = min(max(lo + 0.02, floor), hi - 0.005)
+        low = max(lo + 0.02, floor)
+        if abs(self.direction[0]) <= 0.5:  # sideways, the arm folded: the wrist (about 10 cm above
+            low = max(low, hi - self.wrist_height)  # the fingertips) must clear the body's top
+        self.push_z = min(low, hi - 0.005)
         self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff)), self.push_z])
         self.push_from = self.body_pos(body).copy()
+
+    def _over_then_down(self, point: np.ndarray, yaw: float, down: str, then: str, timeout: int) -> np.ndarray:
+        """Gripper closed, to above ``point`` at :attr:`safe_z` (slowly at first), turned to
+        ``yaw``; after :attr:`min_steps_before_contact` steps (or ``timeout`` in this phase) it
+        goes on to phase ``down``: straight down onto ``point``, then phase ``then``."""
+        if self.phase != down:
+            above = np.array([*point[:2], self.safe_z])
+            turned = abs(wrap(self.eef_yaw() - yaw)) < 0.1
+            if (np.linalg.norm(above - self.eef_pos()) < 0.01 and turned and self.steps >= self.min_steps_before_contact) \
+                    or self.phase_steps > timeout:
+                self.goto(down)
+            return self.servo(above, yaw, CLOSE, max_pos=0.5)
+        if np.linalg.norm(point - self.eef_pos()) < 0.005 or self.phase_steps > 60:
+            self.goto(then)
+        return self.servo(point, yaw, CLOSE, max_pos=0.5, xy_first=0.004)
 
     def _act(self):
         if self.index >= len(self.bodies):
             self.goto("idle")
             return self.servo(self.eef_pos(), self.yaw, CLOSE)
         body = self.bodies[self.index]
-        if self.phase == "approach":  # up and over the near side of the body, slowly at first
-            self._plan(body)
-            above = np.array([*self.approach[:2], self.safe_z])
-            if (np.linalg.norm(above - self.eef_pos()) < 0.01 and self.steps >= self.min_steps_before_contact) \
-                    or self.phase_steps > 120:
-                self.goto("descend")
-            return self.servo(above, self.yaw, CLOSE, max_pos=0.5)
-        if self.phase == "descend":
-            if np.linalg.norm(self.approach - self.eef_pos()) < 0.005 or self.phase_steps > 60:
-                self.goto("push")
-            return self.servo(self.approach, self.yaw, CLOSE, max_pos=0.5, xy_first=0.004)
+        if self.phase in ("approach", "descend"):  # up and over the near side of the body, then down
+            if self.phase == "approach":
+                self._plan(body)
+            return self._over_then_down(self.approach, self.push_yaw, "descend", "push", 120)
         if self.phase == "push":
             moved = np.linalg.norm(self.body_pos(body)[:2] - self.push_from[:2])
             if moved >= self.push_distance or self.phase_steps > 100:
                 self.goto("retreat")
             # 1 cm ahead of the grip site along the push, at the push height: a steady slow push
             ahead = np.array([*(self.eef_pos()[:2] + self.direction[:2] * 0.01), self.push_z])
-            return self.servo(ahead, self.yaw, CLOSE, max_pos=0.3)
+            return self.servo(ahead, self.push_yaw, CLOSE, max_pos=0.3)
         if self.phase == "retreat":  # back off the body, then up above everything
             if self.phase_steps > 30 or self.eef_pos()[2] > self.safe_z - 0.01:
                 self.index += 1
                 self.goto("approach")
             back = self.eef_pos() - self.direction * 0.02
-            return self.servo([back[0], back[1], self.safe_z], self.yaw, CLOSE, max_pos=0.5)
+            return self.servo([back[0], back[1], self.safe_z], self.push_yaw, CLOSE, max_pos=0.5)
         return self.servo(self.eef_pos(), self.yaw, CLOSE)
+
+
+class DrawerPushPolicy(PushPolicy):
+    """:class:`PushPolicy` for a scene where free bodies start in a closed drawer
+    (CoffeePreparation's pod; without one it pushes as PushPolicy does): the drawer is opened first, by hooking the closed fingers behind
+    its handle bar and pulling it :attr:`pull` along its slide, then every free body is pushed;
+    a body resting in the drawer is pushed towards the drawer's back (its side walls and front
+    guide it), the others as :class:`PushPolicy` pushes them.
+
+    The drawer is the body of the scene's one slide joint outside the robot whose geoms include
+    a handle (``*handle*``: its bar is the longest of them); the hook point is halfway between
+    the bar and the drawer front, at the bar's height, between its legs."""
+
+    pull = 0.15        # m the drawer is opened
+    hook_depth = 0.0   # m the grip site goes below the bar's centre
+
+    def reset(self) -> None:
+        super().reset()
+        m, d = self.sim.model._model, self.sim.data._data
+        slides = [j for j in range(m.njnt) if m.jnt_type[j] == 2
+                  and not m.body(int(m.jnt_bodyid[j])).name.startswith(("robot", "gripper"))]
+        handles = {j: [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == int(m.jnt_bodyid[j])
+                       and "handle" in m.geom(g).name] for j in slides}
+        self.drawer_joint = next((j for j in slides if handles[j]), None)
+        self.goto("hook_above" if self.drawer_joint is not None else "approach")
+        if self.drawer_joint is None:
+            return
+        j = self.drawer_joint
+        body = int(m.jnt_bodyid[j])
+        self.opening = -d.xmat[body].reshape(3, 3) @ m.jnt_axis[j]  # world direction the drawer opens
+        if m.jnt_range[j][1] - 0.0 > 0.0 - m.jnt_range[j][0]:  # room on the positive side
+            self.opening = -self.opening
+        self.drawer_qadr = int(m.jnt_qposadr[j])
+        self.drawer_q0 = float(d.qpos[self.drawer_qadr])
+        bar = max(handles[j], key=lambda g: float(np.max(m.geom_size[g][:2])))
+        front = max(max(c @ self.opening for c in self._geom_lo_hi(g)) for g in range(m.ngeom)
+                    if int(m.geom_bodyid[g]) == body and g not in handles[j] and m.geom_contype[g])
+        bar_lo, bar_hi = self._geom_lo_hi(bar)
+        bar_near = min(float(bar_lo @ self.opening), float(bar_hi @ self.opening))  # its side facing the drawer
+        centre = (bar_lo + bar_hi) / 2
+        along = centre - self.opening * float(centre @ self.opening)  # the bar's centre, across the opening
+        self.hook = along + self.opening * (front + bar_near) / 2
+        self.hook[2] = centre[2] - self.hook_depth
+        across = np.cross([0.0, 0.0, 1.0], self.opening)  # fingers close along the bar
+        self.hook_yaw = min((wrap(math.atan2(-across[0], across[1])), wrap(math.atan2(across[0], -across[1]))),
+                            key=lambda y: abs(wrap(y - self.yaw)))
+        def footprint(g: int) -> float:
+            lo, hi = self._geom_lo_hi(g)
+            return float(np.prod((hi - lo)[:2]))
+        self.drawer_bottom = max((g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == body and m.geom_contype[g]
+                                  and g not in handles[j]), key=footprint)
+        if not any(self._in_drawer(b) for b in self.bodies):  # nothing to take out: push as PushPolicy does
+            self.drawer_joint = None
+            self.goto("approach")
+
+    def _in_drawer(self, body: int) -> bool:
+        """Whether ``body`` rests inside the drawer's footprint (its largest horizontal geom)."""
+        lo, hi = self._geom_lo_hi(self.drawer_bottom)
+        p = self.body_pos(body)
+        return bool(np.all(p[:2] > lo[:2]) and np.all(p[:2] < hi[:2]))
+
+    def _geom_lo_hi(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        """The world bounding box (lowest and highest corners) of geom ``g``."""
+        m, d = self.sim.model._model, self.sim.data._data
+        R = d.geom_xmat[g].reshape(3, 3)
+        c, h = R @ m.geom_aabb[g, :3] + d.geom_xpos[g], np.abs(R) @ m.geom_aabb[g, 3:]
+        return c - h, c + h
+
+    def opened(self) -> float:
+        """How far (m) the drawer is open."""
+        return abs(float(self.sim.data.qpos[self.drawer_qadr]) - self.drawer_q0)
+
+    def _direction(self, body: int) -> np.ndarray:
+        if self.drawer_joint is not None and self._in_drawer(body):
+            return -self.opening
+        return super()._direction(body)
+
+    def _act(self):
+        if self.phase in ("hook_above", "hook_down"):
+            return self._over_then_down(self.hook, self.hook_yaw, "hook_down", "pull", 150)
+        if self.phase == "pull":
+            if self.opened() >= self.pull or self.phase_steps > 200:
+                self.goto("unhook")
+            ahead = self.eef_pos() + self.opening * 0.01
+            return self.servo([ahead[0], ahead[1], self.hook[2]], self.hook_yaw, CLOSE, max_pos=0.3)
+        if self.phase == "unhook":  # back off the bar, then up above everything
+            if self.phase_steps > 30 or self.eef_pos()[2] > self.safe_z - 0.01:
+                # the bodies in the drawer came out with it; each must still be pushed 2 cm
+                self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
+                self.goto("approach")
+            back = self.eef_pos() - self.opening * 0.02
+            return self.servo([back[0], back[1], self.safe_z], self.hook_yaw, CLOSE, max_pos=0.5)
+        return super()._act()
 
 
 class _ArmServo(ScriptedPolicy):
@@ -1018,6 +1164,7 @@ POLICIES = {
     "TwoArmLift": TwoArmLiftPolicy,
     "PickPlaceCan": PickPlaceCanPolicy,
     "PickPlace": PickPlacePolicy,
+    "PickPlace_D0": PickPlacePolicy,  # PickPlace with the objects' yaws in [0, 90 deg]
     "Door": DoorHandlePolicy,
     "Lift": LiftPolicy,
     "Stack": StackPolicy,

@@ -73,7 +73,7 @@ SIDES = ("any", "left", "right")
 #: Episode step limits per task (the scripted policies finish well within these).
 MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600,
              "Stack_D0": 300, "Stack_D1": 300, "Square_D0": 400, "Square_D1": 400, "Square_D2": 400,
-             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlaceCan": 400, "Door": 130,
+             "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlace_D0": 1200, "PickPlaceCan": 400, "Door": 130,
              "TwoArmLift": 250}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
@@ -542,9 +542,10 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
                 robot: str = "Panda", max_attempts: int | None = None) -> dict:
     """Demos of contact for tasks without a scripted solver: the arm moves for at least 45
     steps, then pushes every free body of the scene by 3 cm
-    (:class:`mirrorgen.validators.policies.PushPolicy`). A demo is kept when every body moved
+    (:class:`mirrorgen.validators.policies.PushPolicy`; a drawer that holds one is opened first,
+    :class:`~mirrorgen.validators.policies.DrawerPushPolicy`). A demo is kept when every body moved
     at least 2 cm; observations are extracted from the states as :func:`record_dataset` does."""
-    from mirrorgen.validators.policies import PushPolicy
+    from mirrorgen.validators.policies import DrawerPushPolicy
 
     t_start = time.perf_counter()
     out_path, n_demos = Path(out_path), int(n_demos)
@@ -563,9 +564,10 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
-                policy = PushPolicy(env)
+                policy = DrawerPushPolicy(env)
                 policy.reset()
-                states, actions, ok = _rollout(env, policy, 170 * len(policy.bodies) + 60, 5)
+                drawer = 250 if policy.drawer_joint is not None else 0  # steps to open it
+                states, actions, ok = _rollout(env, policy, 170 * len(policy.bodies) + 60 + drawer, 5)
                 if not ok:
                     continue
                 obs, next_obs, rewards, dones = extract_observations(env, states, ())
