@@ -161,6 +161,10 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
             ("objects", objs)]
     if scene["fixed_bodies"]:
         rows.append(("fixed bodies", ", ".join(scene["fixed_bodies"]) + " (reflected in model_file)"))
+    if scene.get("two_arm"):
+        cams = scene["two_arm"].get("camera_partners") or {}
+        rows.append(("camera partners", ", ".join(f"{c} <- {p or 'none (its images are refused)'}"
+                                                   for c, p in cams.items()) or "none"))
     for i, b in enumerate(scene.get("mirror_images", [])):
         rows.append(("mirror images" if i == 0 else "", f"{b['body']} ({b['kind']}, {b['reason']}): replaced by "
                                                          "its mirror image in the twin's model_file"))

@@ -48,14 +48,17 @@ TOL32 = 2e-6        # components robosuite computes through transform_utils in f
 ENVS = [
     "Door", "Lift", "NutAssembly", "NutAssemblyRound", "NutAssemblySquare", "PickPlace",
     "PickPlaceBread", "PickPlaceCan", "PickPlaceCereal", "PickPlaceMilk", "Stack", "ToolHang", "Wipe",
+    "TwoArmTransport",
 ]
+#: two-arm envs: two Pandas in this configuration (robot i's grip site is ``robot{i}_eef_pos``)
+TWO_ARM = {"TwoArmTransport": "single-arm-opposed"}
 
 #: Envs deliberately not tabulated, and why (recorded in the JSON).
 EXCLUDED = {
     "PickPlaceSingle": "single_object_mode=1: the observed object is re-drawn at every reset, so the "
                        "layout (which body each slice refers to) changes per episode",
     "NutAssemblySingle": "single_object_mode=1: the observed nut is re-drawn at every reset",
-    "TwoArm*": "two-arm envs are out of scope",
+    "TwoArm*": "other two-arm envs are not tabulated (TwoArmLift's layout is derived from the data)",
 }
 
 #: MimicGen envs (NVlabs/mimicgen, mimicgen/envs/robosuite/*.py) whose object observables are
@@ -279,6 +282,26 @@ def _rule(env, qualname: str, obs_name: str) -> dict | None:
                 "handle_to_eef_pos": _disp("handle_pos", EEF_POS, [handle, EEF_FRAME]),
                 "hinge_qpos": {"kind": "hinge_angle", "joint": env.door.joints[0]},
                 "handle_qpos": {"kind": "hinge_angle", "joint": env.door.joints[1]}}.get(fn)
+    if cls == "TwoArmTransport":
+        t = env.transport
+        payload, trash = _body(t.payload.root_body), _body(t.trash.root_body)
+        handle = {"type": "geom", "name": t.lid.handle_geoms[0]}
+        grip = [{"type": "site", "name": r.gripper.important_sites["grip_site"]} for r in env.robots]
+        flags = {"payload_in_target_bin": "TransportGroup.payload_in_target_bin (contact of the payload "
+                                          "with the target bin's base) as 0.0 / 1.0",
+                 "trash_in_trash_bin": "TransportGroup.trash_in_trash_bin (contact of the trash with the trash "
+                                       "bin's base) as 0.0 / 1.0"}
+        rules = {"payload_pos": _wp(payload), "payload_quat": _wq(payload) | {"precision": "float32"},
+                 "trash_pos": _wp(trash), "trash_quat": _wq(trash) | {"precision": "float32"},
+                 "lid_handle_pos": _wp(handle), "lid_handle_quat": _wq(handle) | {"precision": "float32"},
+                 "target_bin_pos": _wp({"type": "geom", "name": t.target_bin.base_geoms[0]}),
+                 "trash_bin_pos": _wp({"type": "geom", "name": t.trash_bin.base_geoms[0]}),
+                 "gripper0_to_payload": _disp("payload_pos", "robot0_eef_pos", [payload, grip[0]]),
+                 "gripper0_to_lid_handle": _disp("lid_handle_pos", "robot0_eef_pos", [handle, grip[0]]),
+                 "gripper1_to_payload": _disp("payload_pos", "robot1_eef_pos", [payload, grip[1]]),
+                 "gripper1_to_trash": _disp("trash_pos", "robot1_eef_pos", [trash, grip[1]])}
+        rules.update({k: {"kind": "scalar_unchanged", "meaning": v} for k, v in flags.items()})
+        return rules.get(fn)
     if cls == "Wipe":
         centroid = {"type": "derived", "name": "mean of the unwiped markers' body_xpos"}
         return {"proportion_wiped": {"kind": "scalar_unchanged", "meaning": "fraction of markers wiped"},
@@ -294,8 +317,9 @@ def _rule(env, qualname: str, obs_name: str) -> dict | None:
 # --------------------------------------------------------------------------------------------
 
 def make_env(name: str):
+    two = {"robots": ["Panda", "Panda"], "env_configuration": TWO_ARM[name]} if name in TWO_ARM else {"robots": "Panda"}
     env = robosuite.make(
-        name, robots="Panda", controller_configs=load_controller_config(default_controller="OSC_POSE"),
+        name, **two, controller_configs=load_controller_config(default_controller="OSC_POSE"),
         has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False, use_object_obs=True,
         ignore_done=True, control_freq=20, hard_reset=False,
     )
@@ -361,6 +385,9 @@ def build_layout(env, env_name: str) -> dict:
     if start != width:
         raise LayoutCheckError(f"{env_name}: components cover {start} of object-state's {width} columns")
     robot = env.robots[0]
+    if len(env.robots) > 1:  # each robot's grip site is a site frame of the displacements (of_points)
+        return {"robosuite_class": type(env).__name__, "width": width, "components": comps,
+                "inactive_object_observables": sorted(inactive), "robots": len(env.robots)}
     return {
         "robosuite_class": type(env).__name__,
         "width": width,
@@ -377,12 +404,13 @@ def perturb(env, rng):
     """Random arm joints, free-object poses and hinge angles; kinematics only (sim.forward)."""
     sim = env.sim
     m = sim.model
-    robot = env.robots[0]
-    qi = np.asarray(robot._ref_joint_pos_indexes, dtype=int)
-    sim.data.qpos[qi] = robot.init_qpos + rng.uniform(-0.6, 0.6, len(qi))
-    gi = np.asarray(robot._ref_gripper_joint_pos_indexes, dtype=int)
-    sim.data.qpos[gi] = rng.uniform(-0.02, 0.02, len(gi))
-    robot_joints = set(robot.robot_joints) | set(robot.gripper.joints)
+    robot_joints = set()
+    for robot in env.robots:
+        qi = np.asarray(robot._ref_joint_pos_indexes, dtype=int)
+        sim.data.qpos[qi] = robot.init_qpos + rng.uniform(-0.6, 0.6, len(qi))
+        gi = np.asarray(robot._ref_gripper_joint_pos_indexes, dtype=int)
+        sim.data.qpos[gi] = rng.uniform(-0.02, 0.02, len(gi))
+        robot_joints |= set(robot.robot_joints) | set(robot.gripper.joints)
     for j in range(m.njnt):
         name = m.joint_id2name(j)
         if name in robot_joints:
@@ -493,6 +521,8 @@ def scalar_truth(env, name):
         return float(env._check_frame_assembled())
     if name == "tool_on_frame":
         return float(env._check_tool_on_frame())
+    if name in ("payload_in_target_bin", "trash_in_trash_bin"):
+        return float(getattr(env.transport, name))
     raise LayoutCheckError(f"no independent computation for scalar {name}")
 
 

@@ -94,6 +94,10 @@ FIXTURE_SPECS = {
     # two arms: TwoArmLift (two Pandas, single-arm-opposed; scripted: both handles grasped, the pot lifted)
     "twoarmlift": dict(task="TwoArmLift", n_demos=2, side="any", seed=0,
                        cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
+    # TwoArmTransport (no solver): both arms rise 15 cm above the bins and move, no contact (the images:
+    # the plane exchanges the arms)
+    "twoarmtransport_motion": dict(task="TwoArmTransport", n_demos=2, seed=0, recorder="motion", rise=0.15, sweep=0.5,
+                                   cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
@@ -105,7 +109,7 @@ MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("square_lowdim", "pickplace", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
                  "stackthree_d0", "square_d2", "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e",
-                 "square_d0_kinova3", "stack_d1", "stack_d0", "twoarmlift", "stack_images", "stack_lowdim", "lift_ur5e",
+                 "square_d0_kinova3", "stack_d1", "stack_d0", "twoarmlift", "twoarmtransport_motion", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "coffee_d0_push", "coffee_d2_push",
                  "threading_d0_push", "threading_d1_push", "coffee_d1_push", "toolhang_push", "lift_jaco",
                  "pickplace_d0_motion", "threepiece_d1_motion", "coffeeprep_d0_motion", "threepiece_d0_motion",
@@ -543,6 +547,13 @@ def twoarmlift(request, tmp_path_factory) -> Path:
     """2 robosuite TwoArmLift demos (two Pandas, ``single-arm-opposed``; scripted: robot i grasps
     handle i, both lift the pot level) with agentview and both eye-in-hand cameras at 84x84."""
     return _recording(request, tmp_path_factory, "twoarmlift")
+
+
+@pytest.fixture(scope="session")
+def twoarmtransport_motion(request, tmp_path_factory) -> Path:
+    """2 robosuite TwoArmTransport demos of both arms moving without contact (two Pandas,
+    ``single-arm-opposed``) with agentview and both eye-in-hand cameras at 84x84."""
+    return _recording(request, tmp_path_factory, "twoarmtransport_motion")
 
 
 class _Twins:

@@ -48,13 +48,14 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
          "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang",
-         "twoarmlift": "TwoArmLift"}
+         "twoarmlift": "TwoArmLift", "twoarmtransport_motion": "TwoArmTransport"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
 #: round nut goes onto peg2 (the square nut parked off the table); PickPlace carries all four
 #: mesh objects (the can, milk, bread, cereal) into bin2; TwoArmLift has two arms (each twin
 #: gripper follows the reflection of its partner robot's, :func:`_partner_order`)
-ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift"}
+ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift",
+             "twoarmtransport_motion"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by

@@ -180,10 +180,17 @@ def _stored(raw: dict) -> dict[str, np.ndarray]:
     return out
 
 
+#: TwoArmLift's ``object-state``: (observable, width) in robosuite 1.4.1's order
+TWO_ARM_LIFT_OBJECT = (("pot_pos", 3), ("pot_quat", 4), ("handle0_xpos", 3), ("handle1_xpos", 3),
+                       ("gripper0_to_handle0", 3), ("gripper1_to_handle1", 3))
+
+
 def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_states(env, source, scene):
     """mirror_two_arm_lowdim against robosuite's own observation of the twin's states: every key,
-    every row, 1e-12, quaternions with robosuite's sign (no sign freedom)."""
-    from mirrorgen.mirror.two_arm import TWO_ARM_LIFT_OBJECT, mirror_two_arm_lowdim, pot_normal
+    every row, 1e-12, quaternions with robosuite's sign (no sign freedom); ``object``'s layout
+    derived from the states (:func:`mirrorgen.scene.derived_layout.two_arm_candidates`)."""
+    from mirrorgen.mirror.two_arm import mirror_two_arm_lowdim, object_normals
+    from mirrorgen.scene.derived_layout import derive_layout, two_arm_candidates
 
     states, _, _ = source
     raw0 = _observation(env, states[0])
@@ -195,7 +202,14 @@ def test_every_low_dim_key_of_the_twin_is_what_robosuite_computes_from_its_state
     rows = [_stored(_observation(env, s)) for s in states]
     obs = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     twin_states = scene.mirror_states(states)
-    got = mirror_two_arm_lowdim(obs, twin_states, scene, pot_normal(scene, states))
+    robots = sorted(set(scene.arms[0].robot_body_ids) | set(scene.arms[1].robot_body_ids))
+    cands = two_arm_candidates(scene.model, robots, [a.grip_site for a in scene.arms], states, twin_states)
+    layout = derive_layout("obs/object", obs["object"], cands, "TwoArmLift")
+    assert [c.kind for c in layout.components] == ["world_position", "world_quat", "world_position",
+                                                   "world_position", "world_displacement", "world_displacement"]
+    assert [c.of for c in layout.components[4:]] == [("pot_handle0_pos", "robot0_eef_pos"),
+                                                    ("pot_handle1_pos", "robot1_eef_pos")]
+    got = mirror_two_arm_lowdim(obs, twin_states, scene, layout, object_normals(scene, states))
     want_rows = [_stored(_observation(env, s)) for s in twin_states]
     want = {k: np.array([r[k] for r in want_rows]) for k in want_rows[0]}
     assert set(got) == set(want)

@@ -863,15 +863,26 @@ class PushPolicy(ScriptedPolicy):
         self.index = 0
         self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance if self.bodies else 1.0
 
+    def distance(self, body: int) -> float:
+        """How far (m) ``body`` is pushed."""
+        return self.push_distance
+
+    def push_point(self, body: int) -> np.ndarray:
+        """The point whose line along the push the gripper pushes on (the body's origin)."""
+        return self.body_pos(body)
+
+    def pushed_geoms(self, body: int) -> list[int]:
+        """The geoms of ``body`` the gripper pushes (all of its subtree's)."""
+        m = self.sim.model._model
+        return [g for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == body]
+
     def extent(self, body: int) -> tuple[float, float, float]:
-        """The body subtree's lowest and highest points (world z) and its reach behind its
-        origin against the push direction (m)."""
+        """The lowest and highest points (world z) of the geoms pushed (:meth:`pushed_geoms`) and
+        their reach behind the body's origin against the push direction (m)."""
         m, d = self.sim.model._model, self.sim.data._data
         lo, hi, back = np.inf, -np.inf, 0.0
         origin = d.xpos[body]
-        for g in range(m.ngeom):
-            if int(m.body_rootid[m.geom_bodyid[g]]) != body:
-                continue
+        for g in self.pushed_geoms(body):
             R = d.geom_xmat[g].reshape(3, 3)
             if hasattr(m, "geom_aabb"):
                 c, h = R @ m.geom_aabb[g, :3] + d.geom_xpos[g], m.geom_aabb[g, 3:]
@@ -900,7 +911,7 @@ class PushPolicy(ScriptedPolicy):
     def _plan(self, body: int) -> None:
         self.direction = self._direction(body)
         lo, hi, back = self.extent(body)
-        p = self.body_pos(body)
+        p = self.push_point(body)
         table = getattr(self.env, "table_offset", None)
         floor = float(table[2]) + 0.02 if table is not None else -np.inf  # the fingertips clear the table
         self.push_z = min(max(lo + 0.02, floor), hi - 0.005)
@@ -925,7 +936,7 @@ class PushPolicy(ScriptedPolicy):
             return self.servo(self.approach, self.yaw, CLOSE, max_pos=0.5, xy_first=0.004)
         if self.phase == "push":
             moved = np.linalg.norm(self.body_pos(body)[:2] - self.push_from[:2])
-            if moved >= self.push_distance or self.phase_steps > 100:
+            if moved >= self.distance(body) or self.phase_steps > max(100, 1000 * self.distance(body)):
                 self.goto("retreat")
             # 1 cm ahead of the grip site along the push, at the push height: a steady slow push
             ahead = np.array([*(self.eef_pos()[:2] + self.direction[:2] * 0.01), self.push_z])
@@ -949,6 +960,74 @@ class _ArmServo(ScriptedPolicy):
     @property
     def robot(self):
         return self.env.robots[self.arm]
+
+
+class _ArmPush(_ArmServo, PushPolicy):
+    """:class:`PushPolicy` for robot ``arm`` of a two-arm env, on its own ``plan``: (body id, push
+    direction (world), distance (m), the geom pushed or None for the whole body, the push point's
+    world offset from the body's origin), in order."""
+
+    def __init__(self, env, arm: int, plan, **kwargs):
+        super().__init__(env, arm, **kwargs)
+        self.plan = list(plan)
+
+    def reset(self) -> None:
+        PushPolicy.reset(self)
+        self.bodies = [b for b, *_ in self.plan]
+        self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
+        self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance
+
+    def _entry(self, body: int):
+        return next((e for e in self.plan if e[0] == body), (body, self.direction, self.push_distance, None,
+                                                              (0.0, 0.0, 0.0)))
+
+    def _direction(self, body: int) -> np.ndarray:
+        return np.asarray(self._entry(body)[1], dtype=float)
+
+    def distance(self, body: int) -> float:
+        return float(self._entry(body)[2])
+
+    def pushed_geoms(self, body: int) -> list[int]:
+        geom = self._entry(body)[3]
+        return [self.sim.model.geom_name2id(geom)] if geom else PushPolicy.pushed_geoms(self, body)
+
+    def push_point(self, body: int) -> np.ndarray:
+        return self.body_pos(body) + np.asarray(self._entry(body)[4], dtype=float)
+
+
+class TwoArmTransportPushPolicy(ScriptedPolicy):
+    """TwoArmTransport (two Pandas, ``single-arm-opposed``; no solver): each arm pushes the free bodies
+    on its side (:class:`_ArmPush`), both at once. robot0 (at y = -0.81) first pulls the start bin's
+    lid :attr:`lid_pull` towards itself by its handle, which uncovers the far side of the bin, then
+    pushes the payload (the hammer, lying along y with its head on the far side) 3 cm along +x by its
+    handle next to the head, inside the bin; robot1 (y = +0.81) pushes the trash 3 cm towards itself
+    inside the target bin. The bins (26 kg) are not pushed. The goal: every
+    pushed body moved 2 cm. The action is robot0's 7 values, then robot1's."""
+
+    task = "push"
+    lid_pull = 0.14   # m: the lid's far edge uncovers the payload's far side
+    payload_at = (0.0, 0.07, 0.0)   # m from the payload's origin (the handle's middle): next to the head
+
+    def reset(self) -> None:
+        super().reset()
+        t, m = self.env.transport, self.sim.model
+        ids = {k: m.body_name2id(o.root_body) for k, o in t.objects.items()}
+        toward = [np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0])]  # towards robot0 / robot1
+        zero, d = (0.0, 0.0, 0.0), PushPolicy.push_distance
+        plans = [[(ids["lid"], toward[0], self.lid_pull, t.lid.handle_geoms[0], zero),
+                  (ids["payload"], np.array([1.0, 0.0, 0.0]), d, f"{t.payload.name}_handle", self.payload_at)],
+                 [(ids["trash"], toward[1], d, None, zero)]]
+        self.arms = [_ArmPush(self.env, i, plan, rng=self.rng, noise=self.noise) for i, plan in enumerate(plans)]
+        for a in self.arms:
+            a.reset()
+        self.bodies = [b for a in self.arms for b in a.bodies]
+        self.heavy = [ids[k] for k in ("start_bin", "target_bin", "trash_bin")]
+
+    def goal_reached(self) -> bool:
+        return all(a.goal_reached() for a in self.arms)
+
+    def _act(self):
+        return np.concatenate([a.act() for a in self.arms])
 
 
 class TwoArmLiftPolicy(ScriptedPolicy):

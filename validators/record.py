@@ -525,32 +525,48 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
     }
 
 
-def _motion_actions(steps: int, rng: np.random.Generator) -> np.ndarray:
-    """Smooth OSC_POSE deltas: the eef rises 5 cm, then sweeps on a Lissajous path (no contact)."""
+def _motion_actions(steps: int, rng: np.random.Generator, robots: int = 1, rise: float = 0.05,
+                    sweep: float = 1.0) -> np.ndarray:
+    """Smooth OSC_POSE deltas of each robot (7 per robot, concatenated as robosuite takes them): the
+    eef rises ``rise`` m (5 mm a step), then sweeps on a Lissajous path of its own phases, its
+    horizontal amplitude scaled by ``sweep`` (no contact)."""
     t = np.arange(steps, dtype=np.float64)
-    ph = rng.uniform(0, 2 * np.pi, size=6)
-    a = np.zeros((steps, 7))
-    a[:, 0] = 0.25 * np.sin(t / 9.0 + ph[0])
-    a[:, 1] = 0.25 * np.sin(t / 7.0 + ph[1])
-    a[:, 2] = np.where(t < 10, 0.1, 0.05 * np.sin(t / 5.0 + ph[2]))
-    a[:, 3:6] = 0.15 * np.sin(t[:, None] / np.array([6.0, 8.0, 5.0]) + ph[3:6])
-    a[:, 6] = -1.0
-    return a
+    up = int(round(rise / 0.005))
+    out = []
+    for _ in range(robots):
+        ph = rng.uniform(0, 2 * np.pi, size=6)
+        a = np.zeros((steps, 7))
+        a[:, 0] = 0.25 * sweep * np.sin(t / 9.0 + ph[0])
+        a[:, 1] = 0.25 * sweep * np.sin(t / 7.0 + ph[1])
+        a[:, 2] = np.where(t < up, 0.1, 0.05 * np.sin(t / 5.0 + ph[2]))
+        a[:, 3:6] = 0.15 * np.sin(t[:, None] / np.array([6.0, 8.0, 5.0]) + ph[3:6])
+        a[:, 6] = -1.0
+        out.append(a)
+    return np.concatenate(out, axis=1)
+
+
+def push_policy(env):
+    """The push policy of ``env``: :class:`~mirrorgen.validators.policies.TwoArmTransportPushPolicy` for
+    TwoArmTransport (each arm pushes the bodies on its side), else
+    :class:`~mirrorgen.validators.policies.PushPolicy`."""
+    from mirrorgen.validators.policies import PushPolicy, TwoArmTransportPushPolicy
+
+    return TwoArmTransportPushPolicy(env) if type(env).__name__ == "TwoArmTransport" else PushPolicy(env)
 
 
 def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: bool = False,
-                robot: str = "Panda", max_attempts: int | None = None) -> dict:
+                robot: str = "Panda", max_attempts: int | None = None, cameras: Sequence[str] = (),
+                image_size: int = 84) -> dict:
     """Demos of contact for tasks without a scripted solver: the arm moves for at least 45
-    steps, then pushes every free body of the scene by 3 cm
-    (:class:`mirrorgen.validators.policies.PushPolicy`). A demo is kept when every body moved
-    at least 2 cm; observations are extracted from the states as :func:`record_dataset` does."""
-    from mirrorgen.validators.policies import PushPolicy
-
+    steps, then pushes every free body of the scene by 3 cm (:func:`push_policy`; two arms: each
+    pushes the bodies on its side). A demo is kept when every body moved at least 2 cm;
+    observations (``cameras`` rendered) are extracted from the states as :func:`record_dataset` does."""
     t_start = time.perf_counter()
     out_path, n_demos = Path(out_path), int(n_demos)
     max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 4
+    cameras = [c for c in cameras if c]
     import_robosuite()
-    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84, robot)
+    env, env_args, model_xml, _ = _recording_env(task, "any", seed, cameras, image_size, robot)
     attempts = steps = 0
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
@@ -563,12 +579,12 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
-                policy = PushPolicy(env)
+                policy = push_policy(env)
                 policy.reset()
                 states, actions, ok = _rollout(env, policy, 170 * len(policy.bodies) + 60, 5)
                 if not ok:
                     continue
-                obs, next_obs, rewards, dones = extract_observations(env, states, ())
+                obs, next_obs, rewards, dones = extract_rendered(env, states, cameras)
                 writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
                                   rewards=rewards, dones=dones, model_file=xml)
                 steps += len(actions)
@@ -580,15 +596,17 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
 
 
 def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: int = 0,
-                  overwrite: bool = False, robot: str = "Panda") -> dict:
+                  overwrite: bool = False, robot: str = "Panda", cameras: Sequence[str] = (),
+                  image_size: int = 84, rise: float = 0.05, sweep: float = 1.0) -> dict:
     """Demos of arm motion without contact, for tasks without a scripted solver (or arms it does
     not drive): they exercise every observation (robot and objects) and a twin's replay before
-    any contact. Observations are extracted from the states as :func:`record_dataset` does;
-    rewards are the env's."""
+    any contact; every arm of a two-arm task moves (``rise``, ``sweep``: :func:`_motion_actions`). Observations (``cameras`` rendered) are
+    extracted from the states as :func:`record_dataset` does; rewards are the env's."""
     t_start = time.perf_counter()
     out_path = Path(out_path)
+    cameras = [c for c in cameras if c]
     import_robosuite()
-    env, env_args, model_xml, _ = _recording_env(task, "any", seed, [], 84, robot)
+    env, env_args, model_xml, _ = _recording_env(task, "any", seed, cameras, image_size, robot)
     rng = np.random.default_rng(seed)
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
@@ -597,14 +615,14 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
-                actions = _motion_actions(int(steps), rng)
+                actions = _motion_actions(int(steps), rng, len(env.robots), rise, sweep)
                 states = [env.sim.get_state().flatten()]
                 for a in actions:
                     env.step(a)
                     env.sim.forward()
                     states.append(env.sim.get_state().flatten())
                 states = np.array(states)
-                obs, next_obs, rewards, dones = extract_observations(env, states, ())
+                obs, next_obs, rewards, dones = extract_rendered(env, states, cameras)
                 writer.write_demo(None, actions=actions, states=states[:-1], obs=obs, next_obs=next_obs,
                                   rewards=rewards, dones=dones, model_file=xml)
             writer.write_train_valid_masks(val_ratio=0.5, seed=seed)

@@ -175,7 +175,7 @@ def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
 
 
 #: two-arm tasks mirrorgen mirrors (phase 1), with the env_configuration they need
-TWO_ARM_TASKS = {"TwoArmLift": "single-arm-opposed"}
+TWO_ARM_TASKS = {"TwoArmLift": "single-arm-opposed", "TwoArmTransport": "single-arm-opposed"}
 
 
 def _robots_mirrored(args: dict[str, Any], kwargs: dict[str, Any], robots: list, file: str | None) -> int:
@@ -192,8 +192,8 @@ def _robots_mirrored(args: dict[str, Any], kwargs: dict[str, Any], robots: list,
     elif len(robots) != 2:
         why = f"{len(robots)} robots: only two-robot tasks are mirrored"
     elif env not in TWO_ARM_TASKS:
-        why = (f"{env}: only {', '.join(TWO_ARM_TASKS)} is mirrored among two-arm tasks (its objects' obs/object "
-               "layout and its success check relative to both grippers are not implemented for others)")
+        why = (f"{env}: only {' and '.join(TWO_ARM_TASKS)} are mirrored among two-arm tasks (the success checks "
+               "of the others, relative to both grippers, are not checked against the mirror)")
     elif config != TWO_ARM_TASKS[env]:
         why = (f"env_configuration {config!r}: {env} is mirrored in {TWO_ARM_TASKS[env]!r} only (side-by-side "
                "bases need the exchange plane's placement check, not implemented)")

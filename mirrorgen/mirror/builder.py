@@ -33,7 +33,7 @@ from mirrorgen.mirror.rules import centred, flip_width
 from mirrorgen.mirror.two_arm import TWO_ARM_ROLE, mirror_two_arm_demo, plane_kind_for, two_arm_role, two_arm_scene
 from mirrorgen.scene.centring import camera_from_model, centring_shift
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.mirror.layouts import derivable, resolve_layouts
+from mirrorgen.mirror.layouts import derivable, resolve_layouts, resolve_two_arm_layout
 from mirrorgen.scene.derived_layout import fixed_body_normals
 from mirrorgen.scene.states import mirror_model_xml, object_symmetry_normals
 
@@ -297,10 +297,9 @@ class TwinBuilder:
     def _resolve_layouts(self, f: h5py.File) -> None:
         """The layouts of ``obs/object`` and of the ``derived`` keys (:mod:`mirrorgen.mirror.layouts`)."""
         self.layouts = {}
-        if self.two_arm:  # TwoArmLift's obs/object layout is fixed (mirrorgen.mirror.two_arm)
-            return
         try:
-            self.layouts = resolve_layouts(self, f, self._context)
+            self.layouts = (resolve_two_arm_layout(self, f, self.two_arm_scene_for) if self.two_arm
+                            else resolve_layouts(self, f, self._context))
         except MirrorgenError as exc:
             raise exc.at(file=self.file) from None
 
@@ -482,7 +481,7 @@ class TwinBuilder:
             dtypes[path] = ds.id.dtype
             (arrays if role == TWO_ARM_ROLE else kept)[path] = x
         try:
-            out = mirror_two_arm_demo(arrays, scene, flip_width)
+            out = mirror_two_arm_demo(arrays, scene, flip_width, self.layouts.get("obs/object"))
         except MirrorgenError as exc:
             raise exc.at(file=self.file, demo=name) from None
         out = {p: np.asarray(v).astype(dtypes[p], copy=False) for p, v in out.items() if p in dtypes}

@@ -21,7 +21,7 @@ from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, plane
 from mirrorgen.io.dataset import ActionSpace
 from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.states import body_quats_xyzw, mirror_model_xml, mirror_states, set_qpos_of_state
+from mirrorgen.scene.states import body_quats_xyzw, frame_rotations, mirror_model_xml, mirror_states
 
 HAND_BODY = "robot0_right_hand"
 
@@ -181,25 +181,13 @@ class DemoContext:
         if self.states is None:
             return None
         x = self.mirrored_states()
-        model = self.frames.twin_model()
-        d = mujoco.MjData(model)
-        kinds = {"body": (mujoco.mjtObj.mjOBJ_BODY, "xmat"), "geom": (mujoco.mjtObj.mjOBJ_GEOM, "geom_xmat"),
-                 "site": (mujoco.mjtObj.mjOBJ_SITE, "site_xmat")}
-        ids = []
-        for typ, name in frames:
-            i = mujoco.mj_name2id(model, kinds[typ][0], name)
-            if i < 0:
-                raise self.error(key, f"the twin's model_file has no {typ} {name!r}")
-            ids.append((kinds[typ][1], i))
-        out = np.full((len(frames), len(rows), 3, 3), np.nan)
-        shift = 1 if key.startswith("next_obs/") else 0
-        for n, t in enumerate(np.asarray(rows) + shift):
-            if t >= len(x):
-                continue
-            set_qpos_of_state(model, d, x[t], substep_before=substep_before)
-            mujoco.mj_kinematics(model, d)
-            for k, (field_name, i) in enumerate(ids):
-                out[k, n] = getattr(d, field_name)[i].reshape(3, 3)
+        at = np.asarray(rows) + (1 if key.startswith("next_obs/") else 0)
+        picked = np.full((len(at), x.shape[1]), np.nan)
+        picked[at < len(x)] = x[at[at < len(x)]]
+        try:
+            out = frame_rotations(self.frames.twin_model(), picked, frames, substep_before=substep_before)
+        except MirrorgenError as exc:
+            raise self.error(key, f"the twin's {exc.message}") from None
         return out
 
     def simulated_quats_xyzw(self, key: str, body: str) -> np.ndarray | None:

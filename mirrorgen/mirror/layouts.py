@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.scene.derived_layout import MATCH_TOL, SUBSTEP_NOTE, derive_layout, scene_candidates
+from mirrorgen.scene.derived_layout import MATCH_TOL, SUBSTEP_NOTE, derive_layout, scene_candidates, two_arm_candidates
 from mirrorgen.scene.object_state import ObjectLayout, load_object_layout
 
 OBJECT_KEY = "obs/object"
@@ -72,6 +72,23 @@ class _Candidates:
         return self._by_timing[substep_before]
 
 
+class _TwoArmCandidates:
+    """:class:`_Candidates` of a two-arm scene (:func:`two_arm_candidates`: both robots left out,
+    displacements from each robot's grip site) for the first demo's ``states``."""
+
+    def __init__(self, scene, states: np.ndarray):
+        self.scene, self.states = scene, np.asarray(states, dtype=np.float64)
+        self.twin_states = scene.mirror_states(self.states)
+        self.robots = sorted(set(scene.arms[0].robot_body_ids) | set(scene.arms[1].robot_body_ids))
+        self.grip_sites = [a.grip_site for a in scene.arms]
+        self._by_timing: dict[bool, list] = {}
+
+    def __call__(self, substep_before: bool = False) -> list:
+        if substep_before not in self._by_timing:
+            self._by_timing[substep_before] = two_arm_candidates(
+                self.scene.model, self.robots, self.grip_sites, self.states, self.twin_states,
+                substep_before=substep_before)
+        return self._by_timing[substep_before]
 
 
 def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple[ObjectLayout, list]:
@@ -224,3 +241,42 @@ def _without_states(keys: list[str], layouts: dict[str, Any], env_name: str, fil
         except MirrorgenError as exc:
             raise exc.at(file=file, key=key) from None
     return layouts
+
+
+def resolve_two_arm_layout(builder, f: h5py.File, scene_for) -> dict[str, ObjectLayout]:
+    """A two-arm file's ``obs/object`` layout, derived from its first demo as single-arm layouts are
+    (:func:`two_arm_candidates`; the shipped table's 0/1 flags and ties, and the table as the check),
+    each component's rule checked against the twin's own quantity (a displacement from robot i's grip
+    site against the twin's robot i: :func:`mirrorgen.mirror.two_arm.mirror_two_arm_object`).
+    ``scene_for(xml, demo)``: the builder's :class:`~mirrorgen.scene.two_arm.TwoArmScene` of a scene."""
+    from mirrorgen.io import dataset
+    from mirrorgen.mirror.builder import DemoReader
+    from mirrorgen.mirror.two_arm import mirror_two_arm_object, object_normals
+
+    if builder.roles.get(OBJECT_KEY, "drop") == "drop":
+        return {}
+    name = builder.names[0]
+    grp = f["data"][name]
+    if "states" not in grp:
+        raise MirrorgenError("two-arm demos need their states (obs/object is identified from them)",
+                             file=builder.file, demo=name, key="states")
+    read = DemoReader(grp, builder.file, name, int(grp["actions"].shape[0]))
+    scene, _ = scene_for(dataset.model_xml(grp, file=builder.file, demo=name), name)
+    env_name = builder.env_args.get("env_name", "")
+    x = read(OBJECT_KEY).astype(np.float64)
+    try:
+        cands = _TwoArmCandidates(scene, read("states"))
+        layout, matched = _derive(OBJECT_KEY, x, cands, env_name)
+        eef = {f"robot{i}_eef_pos": read(f"obs/robot{i}_eef_pos") for i in (0, 1) if f"obs/robot{i}_eef_pos" in grp}
+        normals = object_normals(scene, cands.states)
+
+        def mirrored(lay: ObjectLayout) -> np.ndarray:
+            return mirror_two_arm_object(x, eef, lay, scene, normals, cands.twin_states)
+        _check_twin(OBJECT_KEY, layout, mirrored(layout), matched)
+        shipped = shipped_layout(env_name)
+        if shipped is not None:
+            _check_table(OBJECT_KEY, layout, shipped, mirrored(layout), mirrored(shipped))
+            layout = dataclasses.replace(layout, source=f"{layout.source}; agrees with {shipped.source}")
+    except MirrorgenError as exc:
+        raise exc.at(file=builder.file, demo=name, key=OBJECT_KEY) from None
+    return {OBJECT_KEY: layout}

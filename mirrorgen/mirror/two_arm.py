@@ -1,5 +1,5 @@
-"""The twin of a two-arm demo's low-dim data (phase 1: robosuite TwoArmLift, two Pandas,
-``single-arm-opposed``), from its MuJoCo states and :class:`mirrorgen.scene.two_arm.TwoArmScene`.
+"""The twin of a two-arm demo's low-dim data (robosuite's TwoArmLift and TwoArmTransport, two
+Pandas, ``single-arm-opposed``), from its MuJoCo states and :class:`mirrorgen.scene.two_arm.TwoArmScene`.
 
 The twin's robot ``i`` is the reflection of the source's robot ``j = scene.robot_partner[i]``
 (``j = 1 - i`` when the plane exchanges the arms), so each ``robot{i}_*`` key of the twin is the
@@ -10,11 +10,13 @@ single-arm rule applied to the source's ``robot{j}_*``:
   MuJoCo's forward kinematics gives for the twin's own state (a sensor reads ``xquat``);
 * ``joint_pos`` / ``_cos`` / ``_sin`` / ``_vel``: the joint partners' map ``q_ref + s (q - q_ref)``;
 * ``gripper_qpos`` / ``_qvel``: ``sign_k q[partner_k]`` (the Panda's fingers swap);
-* ``object`` (TwoArmLift's ``object-state``): ``pot_pos`` reflected, ``pot_quat`` as the twin's
-  state holds it, ``handle{k}_xpos`` reflected (the pot's symmetry keeps each handle's colour),
-  ``gripper{i}_to_handle{i}`` the twin's own difference ``P h_i - P e_j = S (h_i - e_j)``: under
-  the exchange it is *not* a reflected slice of the source's (``gripper{j}_to_handle{j}`` is to the
-  other handle);
+* ``object``: by the layout derived from the data (:func:`mirrorgen.mirror.layouts.resolve_two_arm_layout`),
+  each component by the single-arm rule of its kind (positions reflected, quaternions with the
+  object's own symmetry and the sign the twin's state gives, 0/1 flags unchanged), except the
+  displacements from a grip site: ``gripper{i}_to_X`` is the twin's own difference
+  ``P X - P e_j = S (X - e_j)``, which under the exchange is *not* a reflected slice of the
+  source's (TwoArmLift's ``gripper{j}_to_handle{j}`` is to the other handle, and Transport's
+  source has no ``gripper1_to_lid_handle`` for the twin's ``gripper0_to_lid_handle``);
 * ``actions``: each robot's half mirrored by the single-arm OSC rule, the halves exchanged
   (:func:`mirrorgen.geometry.actions.exchange_robot_actions`).
 
@@ -32,17 +34,16 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.actions import exchange_robot_actions, mirror_osc_pose_delta
 from mirrorgen.geometry.joints import mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
+from mirrorgen.geometry.rotations import matrix_to_quat_xyzw_mat2quat
 from mirrorgen.mirror.frames import camera_check
-from mirrorgen.scene.states import body_quats_xyzw, free_object_normals, mirror_quat_conjugate_wxyz
+from mirrorgen.mirror.rules import HALF_TURN_W
+from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
+from mirrorgen.scene.states import body_quats_xyzw, frame_rotations, free_object_normals
 from mirrorgen.scene.two_arm import TwoArmScene
 
-__all__ = ["TWO_ARM_LIFT_OBJECT", "TWO_ARM_ROLE", "ROBOT_SUFFIXES", "hand_normals", "pot_normal", "mirror_two_arm_lowdim",
-           "mirror_two_arm_actions", "two_arm_role", "plane_kind_for", "mirror_two_arm_demo", "two_arm_scene"]
-
-#: TwoArmLift's ``object-state``: (name, width) in robosuite 1.4.1's order
-TWO_ARM_LIFT_OBJECT = (("pot_pos", 3), ("pot_quat", 4), ("handle0_xpos", 3), ("handle1_xpos", 3),
-                       ("gripper0_to_handle0", 3), ("gripper1_to_handle1", 3))
-_POT = "pot_root"
+__all__ = ["TWO_ARM_ROLE", "ROBOT_SUFFIXES", "hand_normals", "object_normals", "mirror_two_arm_object",
+           "mirror_two_arm_lowdim", "mirror_two_arm_actions", "two_arm_role", "plane_kind_for", "mirror_two_arm_demo",
+           "two_arm_scene"]
 
 
 def _hand(i: int) -> str:
@@ -134,52 +135,82 @@ def _robot_keys(obs: dict, scene: TwoArmScene, fk: dict, normals: dict) -> dict[
     return out
 
 
-def _object(x: np.ndarray, obs: dict, scene: TwoArmScene, pot_normal: np.ndarray) -> np.ndarray:
-    """TwoArmLift's ``object`` vector of the twin; ``pot_quat`` is what its mirrored state holds
-    (a free joint's quaternion is what its body's ``xquat`` reads, normalised): ``(n, 0) ⊗ q ⊗ (m, 0)``
-    with the pot's symmetry normal ``m``, or the conjugate rule ``(w, -S v)`` when ``m = n``."""
-    if x.shape[-1] != sum(w for _, w in TWO_ARM_LIFT_OBJECT):
-        raise MirrorgenError(f"object has {x.shape[-1]} columns, TwoArmLift's has "
-                             f"{sum(w for _, w in TWO_ARM_LIFT_OBJECT)}", key="object")
-    cols, at = {}, 0
-    for name, w in TWO_ARM_LIFT_OBJECT:
-        cols[name], at = x[:, at:at + w], at + w
-    P = scene.plane
-    if abs(float(pot_normal @ P.normal)) > 1.0 - 1e-9:  # the conjugate rule S R S, as the state mirror
-        pot_quat = np.roll(mirror_quat_conjugate_wxyz(np.roll(cols["pot_quat"], 1, axis=-1), P.normal), -1, axis=-1)
-    else:
-        pot_quat = mirror_pos_quat_xyzw(np.zeros((len(x), 3)), cols["pot_quat"], P, pot_normal)[1]
-    out = {"pot_pos": P.reflect_points(cols["pot_pos"]), "pot_quat": pot_quat,
-           "handle0_xpos": P.reflect_points(cols["handle0_xpos"]),
-           "handle1_xpos": P.reflect_points(cols["handle1_xpos"])}
-    for i in (0, 1):
-        j = scene.robot_partner[i]
-        e_j = np.asarray(obs[f"robot{j}_eef_pos"], dtype=np.float64)
-        out[f"gripper{i}_to_handle{i}"] = P.reflect_vectors(cols[f"handle{i}_xpos"] - e_j)
-    return np.concatenate([out[name] for name, _ in TWO_ARM_LIFT_OBJECT], axis=-1)
+def object_normals(scene: TwoArmScene, source_states: np.ndarray) -> dict[str, np.ndarray]:
+    """Each free object's body-frame symmetry normal for this demo, the one
+    :meth:`TwoArmScene.mirror_states` uses (picked at the first state)."""
+    x0 = np.asarray(source_states, dtype=np.float64)[:1]
+    return {o.body: np.asarray(free_object_normals(o, x0[:, 1 + o.qpos_adr + 3:1 + o.qpos_adr + 7],
+                                                   scene.plane.normal, "first", None)[0])
+            for o in scene.free_objects}
 
 
-def pot_normal(scene: TwoArmScene, source_states: np.ndarray) -> np.ndarray:
-    """The pot's body-frame symmetry normal for this demo (the one the state mirror uses)."""
-    pot = next((o for o in scene.free_objects if o.body == _POT), None)
-    if pot is None:
-        raise MirrorgenError(f"the scene has no free body {_POT!r} (TwoArmLift's pot)", key="model_file")
-    q = np.asarray(source_states, dtype=np.float64)[:1, 1 + pot.qpos_adr + 3:1 + pot.qpos_adr + 7]
-    return np.asarray(free_object_normals(pot, q, scene.plane.normal, "first", None)[0])
+def _rows_of(fk: np.ndarray, n: int) -> np.ndarray:
+    """``fk`` (one row per twin state) with NaN rows up to ``n`` (``next_obs``: the state after the
+    last action is not stored; :func:`mirror_object_obs` continues the sign of the row before)."""
+    return np.concatenate([fk, np.full((n - len(fk),) + fk.shape[1:], np.nan)]) if len(fk) < n else fk
+
+
+def _grip_displacement(c, x: np.ndarray, obs: dict, scene: TwoArmScene) -> np.ndarray | None:
+    """A displacement from robot i's grip site (``of`` names ``robot{i}_eef_pos``): the twin's own,
+    ``P a - P e_j`` with ``j`` the partner of i, ``= S (d + e_i - e_j)`` for ``d = a - e_i`` (the
+    sign flipped for ``e_i - a``); None for other components."""
+    robots = [k for k, term in enumerate(c.of) if term[:5] == "robot" and term.endswith("_eef_pos")]
+    if c.kind != "world_displacement" or len(robots) != 1:
+        return None
+    at, i = robots[0], int(c.of[robots[0]][5])
+    j = scene.robot_partner[i]
+    missing = [k for k in (f"robot{i}_eef_pos", f"robot{j}_eef_pos") if k not in obs]
+    if missing:
+        raise MirrorgenError(f"{c.name} is a displacement from robot{i}'s grip site: its twin needs "
+                             f"{' and '.join(missing)}", key="object")
+    shift = np.asarray(obs[f"robot{i}_eef_pos"], np.float64) - np.asarray(obs[f"robot{j}_eef_pos"], np.float64)
+    return scene.plane.reflect_vectors(x[:, c.slice] + (shift if at == 1 else -shift))
+
+
+def _half_turns(out: np.ndarray, layout, scene: TwoArmScene, twin_states: np.ndarray) -> np.ndarray:
+    """Half turns of float32 quaternions (``|w| <=`` :data:`HALF_TURN_W`) read from the twin's own
+    states with robosuite's ``mat2quat`` (its float32 rounding decides their sign)."""
+    for c in layout.components:
+        if c.kind != "world_quat" or c.precision != "float32" or not c.frame:
+            continue
+        rows = [t for t in np.flatnonzero(np.abs(out[:, c.stop - 1]) <= HALF_TURN_W) if t < len(twin_states)]
+        if rows:
+            out[rows, c.slice] = matrix_to_quat_xyzw_mat2quat(frame_rotations(scene.model, twin_states[rows],
+                                                                              [c.frame])[0])
+    return out
+
+
+def mirror_two_arm_object(x: np.ndarray, obs: dict, layout, scene: TwoArmScene, normals: dict,
+                          twin_states: np.ndarray) -> np.ndarray:
+    """``obs/object`` rows ``(T, D)`` of the twin by ``layout`` (:func:`mirrorgen.mirror.layouts.resolve_two_arm_layout`):
+    each component by the single-arm rule of its kind (:func:`mirrorgen.scene.object_state.mirror_object_obs`;
+    ``normals``: :func:`object_normals`), ``xquat`` signs as the twin's states give them, and each
+    displacement from a grip site the twin's own (:func:`_grip_displacement`): under the exchange,
+    ``gripper0_to_lid_handle`` is no reflected slice of the source's. ``obs``: the demo's robot keys."""
+    x = np.asarray(x, dtype=np.float64)
+    bodies = sensor_quat_bodies(layout)
+    fk = body_quats_xyzw(twin_states, scene.arms[0], sorted(set(bodies.values())), model=scene.model) if bodies else {}
+    refs = {name: _rows_of(fk[body], len(x)) for name, body in bodies.items()}
+    out = mirror_object_obs(x, layout, scene.plane, object_normals=normals, sensor_quats_xyzw=refs)
+    for c in layout.components:
+        own = _grip_displacement(c, x, obs, scene)
+        if own is not None:
+            out[:, c.slice] = own
+    return _half_turns(out, layout, scene, np.asarray(twin_states, dtype=np.float64))
 
 
 def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray, scene: TwoArmScene,
-                          pot_m: np.ndarray) -> dict[str, np.ndarray]:
+                          layout, normals: dict) -> dict[str, np.ndarray]:
     """The twin's low-dim observations (keys without ``obs/``: ``robot0_eef_pos``, ...,
     ``object``), each row observed at the matching row of ``twin_states`` (the twin's MuJoCo
     states: :meth:`TwoArmScene.mirror_states` of the source's; for ``next_obs``, ``states[1:]``,
-    one row fewer). ``pot_m``: :func:`pot_normal`."""
+    one row fewer). ``layout``: ``obs/object``'s; ``normals``: :func:`object_normals`."""
     twin_states = np.asarray(twin_states, dtype=np.float64)
     fk = body_quats_xyzw(twin_states, scene.arms[0], [_hand(0), _hand(1)], model=scene.model)
     out = _robot_keys(obs, scene, fk, hand_normals(scene))
     for key, x in obs.items():
         if key == "object":
-            out[key] = _object(np.asarray(x, dtype=np.float64), obs, scene, pot_m)
+            out[key] = mirror_two_arm_object(x, obs, layout, scene, normals, twin_states)
         elif key not in out and not key.startswith(("robot0_", "robot1_")):
             raise MirrorgenError(f"no two-arm rule for {key}", key=key)
     return out
@@ -227,33 +258,40 @@ def plane_kind_for(paths) -> str:
 
 
 def _image(key: str, arrays: dict, prefix: str, scene: TwoArmScene, flip) -> np.ndarray:
-    """Every camera flipped; an eye-in-hand camera's twin is its partner robot's, flipped."""
-    name = key[len(prefix):]
-    if name[:7] in ("robot0_", "robot1_") and name.endswith("_eye_in_hand_image"):
-        j = scene.robot_partner[int(name[5])]
-        name = f"robot{j}_{name[7:]}"
-        if prefix + name not in arrays:
-            raise MirrorgenError(f"{key}'s twin needs {prefix + name}", key=prefix + name)
-    return flip(arrays[prefix + name])
+    """The twin's image of a camera: its partner camera's (:attr:`TwoArmScene.camera_partners`:
+    itself for agentview, the other robot's eye-in-hand camera under the exchange), flipped; a
+    camera without one is refused (its flipped image is the view of no camera of the twin's scene)."""
+    name = key[len(prefix):-len("_image")]
+    partners = dict(scene.camera_partners)
+    if partners.get(name) is None:
+        why = "is not in model_file" if name not in partners else "has no mirror partner across the plane"
+        raise MirrorgenError(f"camera {name!r} {why}: no camera of the twin's scene sees its flipped image",
+                             key=key, hint=f"--drop {key} (and its next_obs/ twin)")
+    source = f"{prefix}{partners[name]}_image"
+    if source not in arrays:
+        raise MirrorgenError(f"{key}'s twin needs {source}", key=source)
+    return flip(arrays[source])
 
 
-def mirror_two_arm_demo(arrays: dict[str, np.ndarray], scene: TwoArmScene, flip) -> dict[str, np.ndarray]:
+def mirror_two_arm_demo(arrays: dict[str, np.ndarray], scene: TwoArmScene, flip, layout=None) -> dict[str, np.ndarray]:
     """The twin of one demo's arrays (HDF5 paths in the demo group -> values, every key of role
     ``two_arm`` or ``unchanged``): states, OSC_POSE delta actions, ``obs/`` and ``next_obs/``
-    low-dim keys and images (``flip``: the image rule's width flip)."""
+    low-dim keys and images (``flip``: the image rule's width flip); ``layout``: ``obs/object``'s."""
     if "states" not in arrays:
-        raise MirrorgenError("two-arm demos need their states (the twin's quaternion signs and the pot)",
+        raise MirrorgenError("two-arm demos need their states (the twin's quaternion signs and objects)",
                              key="states")
     states = np.asarray(arrays["states"], dtype=np.float64)
     twin_states = scene.mirror_states(states)
-    m = pot_normal(scene, states)
+    normals = object_normals(scene, states)
     out = {"states": twin_states}
     for prefix, rows in (("obs/", twin_states), ("next_obs/", twin_states[1:])):
         low = {k[len(prefix):]: np.asarray(v) for k, v in arrays.items()
                if k.startswith(prefix) and not k.endswith("_image")}
         if low:
+            if "object" in low and layout is None:
+                raise MirrorgenError("no layout for obs/object", key=prefix + "object")
             try:
-                twin = mirror_two_arm_lowdim(low, rows, scene, m)
+                twin = mirror_two_arm_lowdim(low, rows, scene, layout, normals)
             except MirrorgenError as exc:
                 raise exc.at(key=prefix + (exc.key or "")) from None
             out.update({prefix + k: v for k, v in twin.items()})

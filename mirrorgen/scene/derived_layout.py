@@ -46,7 +46,8 @@ from mirrorgen.scene.object_state import EEF_SITE, ObjectLayout, layout_from_dic
 from mirrorgen.scene.states import quat_wxyz_to_matrix, set_qpos_of_state
 from mirrorgen.scene.symmetry import choose_axis
 
-__all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "Candidate", "scene_candidates", "match_columns", "derive_layout",
+__all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "Candidate", "scene_candidates", "two_arm_candidates", "match_columns",
+           "derive_layout",
            "fixed_body_normals", "HAND_BODY"]
 
 #: |data - candidate| allowed for a match: float32 rounding of robosuite's transform_utils
@@ -334,6 +335,53 @@ def scene_candidates(scene: SceneModel, twin_model, states: np.ndarray, twin_sta
     _place_frames(frames, k0)
     return (_pose_candidates(frames, k0, k1) + _relative_candidates(frames, k0, k1, scene.grip_site)
             + _point_candidates(frames, k0, k1) + _joint_candidates(scene, joints, k0, k1))
+
+
+@dataclass(frozen=True)
+class _RobotsOut:
+    """What :func:`_frames` and :func:`_kinematics` read of a scene, for a scene of several robots:
+    every robot's bodies left out; ``grip_site`` is robot0's (the ``eef_*`` fields, unused here)."""
+
+    model: Any
+    robot_body_ids: tuple[int, ...]
+    grip_site: str
+
+
+def two_arm_candidates(model, robot_body_ids, grip_sites: Sequence[str], states: np.ndarray,
+                       twin_states: np.ndarray, *, substep_before: bool = False) -> list[Candidate]:
+    """The candidates of a scene with several robots (robosuite's TwoArm tasks; ``robot_body_ids``:
+    the bodies of all of them, ``grip_sites[i]``: robot ``i``'s grip site, ``robot{i}_eef_pos``).
+    Per frame outside the robots: its world position and quaternion (MuJoCo's ``xquat``, and
+    ``mat2quat``'s ``w >= 0``), and its displacement from each robot's grip site both ways (robosuite's
+    ``gripper{i}_to_*``), ``of`` naming the observations it is the difference of, so the rule knows
+    robot ``i``. A twin value is the same quantity of the twin (robot ``i``'s grip site in the twin's
+    states), which under an exchange plane is not the reflection of the source's quantity of robot ``i``.
+    Both states are of the one ``model`` (a two-arm twin's ``model_file`` is its source's)."""
+    scene = _RobotsOut(model, tuple(robot_body_ids), grip_sites[0])
+    frames = _frames(scene)
+    n = len(frames)
+    grips = [_Frame("site", g, _ids(model, g, _S), "", np.zeros(3), np.array([0, 0, 0, 1.0])) for g in grip_sites]
+    joints = _scene_joints(scene)
+    k0, k1 = (_kinematics(model, x, frames + grips, scene, joints, substep_before) for x in (states, twin_states))
+    own = [_Kinematics(k.pos[:, :n], k.rot[:, :n], k.xquat[:, :n], k.eef_pos, k.hand_rot, k.site_rot, k.joints)
+           for k in (k0, k1)]
+    _place_frames(frames, own[0])
+    out = []
+    for c in _pose_candidates(frames, *own):
+        if c.fields["kind"] in ("world_position", "world_quat"):
+            out.append(c)
+    for i, g in enumerate(grip_sites):
+        grip = {"body": None, "frame": {"type": "site", "name": g}}
+        for k, f in enumerate(frames):
+            d0, d1 = k0.pos[:, k] - k0.pos[:, n + i], k1.pos[:, k] - k1.pos[:, n + i]
+            pts, of = [_point_fields(f), grip], [f"{f.name}_pos", f"robot{i}_eef_pos"]
+            out.append(Candidate(f"world_displacement {f.type} {f.name} - grip site {g}", d0, d1,
+                                 {"kind": "world_displacement", "name": f"gripper{i}_to_{f.name}", "body": None,
+                                  "of": of, "of_points": pts}))
+            out.append(Candidate(f"world_displacement grip site {g} - {f.type} {f.name}", -d0, -d1,
+                                 {"kind": "world_displacement", "name": f"{f.name}_to_gripper{i}", "body": None,
+                                  "of": of[::-1], "of_points": pts[::-1]}))
+    return out + _joint_candidates(scene, joints, *own)
 
 
 # ---------------------------------------------------------------------------------------

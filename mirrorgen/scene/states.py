@@ -62,6 +62,7 @@ __all__ = [
     "mirror_quat_conjugate_wxyz",
     "conjugate_axis",
     "body_quats_xyzw",
+    "frame_rotations",
     "mirror_model_xml",
     "quat_wxyz_to_matrix",
     "set_qpos_of_state",
@@ -327,6 +328,35 @@ def mirror_states(states, scene: SceneModel, plane: Plane | None = None, *,
         raise MirrorgenError(f"qpos entries {np.flatnonzero(~done_q).tolist()} / qvel entries "
                              f"{np.flatnonzero(~done_v).tolist()} are not covered by the mirror", key="states")
     return out[0] if single else out
+
+
+#: frame type -> (MuJoCo object type, the ``MjData`` field of its world rotation)
+_FRAME_XMAT = {"body": (mujoco.mjtObj.mjOBJ_BODY, "xmat"), "geom": (mujoco.mjtObj.mjOBJ_GEOM, "geom_xmat"),
+               "site": (mujoco.mjtObj.mjOBJ_SITE, "site_xmat")}
+
+
+def frame_rotations(model: mujoco.MjModel, states, frames, *, substep_before: bool = False) -> np.ndarray:
+    """World rotations ``(len(frames), T, 3, 3)`` of named frames (``("body" | "geom" | "site",
+    name)``) at each flattened state of ``model`` (each moved back one physics step with
+    ``substep_before``); NaN rows for states that are NaN. Unknown names raise."""
+    x = np.asarray(states, dtype=np.float64)
+    x = x[None] if x.ndim == 1 else x
+    ids = []
+    for typ, name in frames:
+        i = mujoco.mj_name2id(model, _FRAME_XMAT[typ][0], name)
+        if i < 0:
+            raise MirrorgenError(f"model_file has no {typ} {name!r}", key="model_file")
+        ids.append((_FRAME_XMAT[typ][1], i))
+    d = mujoco.MjData(model)
+    out = np.full((len(frames), len(x), 3, 3), np.nan)
+    for t, row in enumerate(x):
+        if np.isnan(row).any():
+            continue
+        set_qpos_of_state(model, d, row, substep_before=substep_before)
+        mujoco.mj_kinematics(model, d)
+        for k, (field_name, i) in enumerate(ids):
+            out[k, t] = getattr(d, field_name)[i].reshape(3, 3)
+    return out
 
 
 def body_quats_xyzw(states, scene: SceneModel, bodies, *, model: mujoco.MjModel | None = None) -> dict[str, np.ndarray]:

@@ -87,6 +87,8 @@ class TwoArmScene:
     partners: tuple[JointPartner, ...]
     robot_partner: tuple[int, int]
     warnings: tuple[str, ...]
+    #: (camera, its partner or None): the twin's image of a camera is its partner's image, flipped
+    camera_partners: tuple[tuple[str, str | None], ...] = ()
 
     @property
     def exchange(self) -> bool:
@@ -107,7 +109,8 @@ class TwoArmScene:
         return {"kind": self.plane_kind, "normal": np.round(self.plane.normal, 9).tolist(),
                 "point": np.round(self.plane.point, 9).tolist(), "exchanges_arms": self.exchange,
                 "robot_partner": list(self.robot_partner),
-                "joint_partners": {p.name: [p.source, p.sign] for p in self.partners}}
+                "joint_partners": {p.name: [p.source, p.sign] for p in self.partners},
+                "camera_partners": dict(self.camera_partners)}
 
     def summary(self) -> str:
         what = "exchanges robot0 and robot1" if self.exchange else "maps each arm onto itself"
@@ -135,7 +138,8 @@ class TwoArmScene:
         robot_partner = _robot_partner(partners)
         warnings = _fixed_geoms_check(model, data, arms, the_plane)
         return cls(model=model, arms=arms, plane_kind=plane, plane=the_plane, partners=partners,
-                   robot_partner=robot_partner, warnings=tuple(warnings))
+                   robot_partner=robot_partner, warnings=tuple(warnings),
+                   camera_partners=_camera_partners(model, data, the_plane))
 
     # -- states ---------------------------------------------------------------------------
     def mirror_states(self, states, *, axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
@@ -278,6 +282,27 @@ def _robot_partner(partners: tuple[JointPartner, ...]) -> tuple[int, int]:
         raise MirrorgenError(f"the plane maps joints of one robot onto both robots ({sorted(pairs)})",
                              key="model_file")
     return out
+
+
+def _camera_partners(model, data, plane: Plane, pos_atol: float = 1e-3,
+                     rot_atol: float = 1e-3) -> tuple[tuple[str, str | None], ...]:
+    """Each named camera's partner at the reference configuration: the camera ``k`` whose pose is
+    the reflection of its own with the image's x axis flipped (``p = P p_k``, ``R = S R_k diag(-1, 1,
+    1)``), so its image is ``k``'s flipped (agentview is its own partner, robot0's eye-in-hand camera
+    robot1's under the exchange); None where no camera is (robosuite's Transport shoulder cameras)."""
+    mujoco.mj_camlight(model, data)
+    flip = np.diag([-1.0, 1.0, 1.0])
+    pos = plane.reflect_points(np.asarray(data.cam_xpos, dtype=np.float64).reshape(-1, 3))
+    rot = [plane.linear @ data.cam_xmat[k].reshape(3, 3) @ flip for k in range(model.ncam)]
+    out = []
+    for c in range(model.ncam):
+        name = mj_name(model, mujoco.mjtObj.mjOBJ_CAMERA, c)
+        if not name:
+            continue
+        hits = [k for k in range(model.ncam) if np.linalg.norm(pos[k] - data.cam_xpos[c]) <= pos_atol
+                and np.max(np.abs(rot[k] - data.cam_xmat[c].reshape(3, 3))) <= rot_atol]
+        out.append((name, mj_name(model, mujoco.mjtObj.mjOBJ_CAMERA, hits[0]) if hits else None))
+    return tuple(out)
 
 
 def _world_geoms(model, data, keep) -> list[Geom]:
