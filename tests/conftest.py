@@ -98,6 +98,11 @@ FIXTURE_SPECS = {
     # the plane exchanges the arms)
     "twoarmtransport_motion": dict(task="TwoArmTransport", n_demos=2, seed=0, recorder="motion", rise=0.15, sweep=0.5,
                                    cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
+    # TwoArmTransport pushed (TwoArmTransportPushPolicy: robot0 pulls the lid off by its handle and pushes
+    # the payload in its bin, robot1 the trash in its bin); agentview only (the plane exchanging the
+    # arms; each 84x84 render costs 0.37 s on one core, and the demo has about 360 steps)
+    "twoarmtransport_push": dict(task="TwoArmTransport", n_demos=1, seed=0, recorder="push", cameras=("agentview",),
+                                 image_size=84),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
@@ -107,7 +112,7 @@ MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "
                      "threepiece_d1_motion", "threepiece_d0_motion", "coffeeprep_d0_motion", "mugcleanup_d0_push",
                      "pickplace_d0_motion"}
 # longest first, so two workers finish at about the same time
-_SUBMIT_ORDER = ("square_lowdim", "pickplace", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
+_SUBMIT_ORDER = ("twoarmtransport_push", "square_lowdim", "pickplace", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
                  "stackthree_d0", "square_d2", "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e",
                  "square_d0_kinova3", "stack_d1", "stack_d0", "twoarmlift", "twoarmtransport_motion", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "coffee_d0_push", "coffee_d2_push",
@@ -554,6 +559,13 @@ def twoarmtransport_motion(request, tmp_path_factory) -> Path:
     """2 robosuite TwoArmTransport demos of both arms moving without contact (two Pandas,
     ``single-arm-opposed``) with agentview and both eye-in-hand cameras at 84x84."""
     return _recording(request, tmp_path_factory, "twoarmtransport_motion")
+
+
+@pytest.fixture(scope="session")
+def twoarmtransport_push(request, tmp_path_factory) -> Path:
+    """1 robosuite TwoArmTransport push demo (two Pandas, ``single-arm-opposed``; the lid pulled off by
+    its handle, the payload and the trash pushed in their bins) with agentview at 84x84."""
+    return _recording(request, tmp_path_factory, "twoarmtransport_push")
 
 
 class _Twins:

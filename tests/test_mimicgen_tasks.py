@@ -48,14 +48,15 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_motion": "ThreePieceAssembly_D0", "coffeeprep_d0_motion": "CoffeePreparation_D0",
          "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0_motion": "PickPlace_D0", "toolhang_push": "ToolHang",
-         "twoarmlift": "TwoArmLift", "twoarmtransport_motion": "TwoArmTransport"}
+         "twoarmlift": "TwoArmLift", "twoarmtransport_push": "TwoArmTransport"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
 #: round nut goes onto peg2 (the square nut parked off the table); PickPlace carries all four
-#: mesh objects (the can, milk, bread, cereal) into bin2; TwoArmLift has two arms (each twin
+#: mesh objects (the can, milk, bread, cereal) into bin2; TwoArmLift and TwoArmTransport (pushed:
+#: the lid pulled off, the payload and the trash pushed in their bins) have two arms (each twin
 #: gripper follows the reflection of its partner robot's, :func:`_partner_order`)
 ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift",
-             "twoarmtransport_motion"}
+             "twoarmtransport_push"}
 #: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
 MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
@@ -254,8 +255,10 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
 
 
 def _moved(walk: dict) -> dict[str, float]:
-    """How far (m, horizontally) each tracked body got from where it started."""
-    d = np.linalg.norm(walk["traj"][:, 1:, :2] - walk["traj"][:1, 1:, :2], axis=-1).max(axis=0)
+    """How far (m, horizontally) each tracked body got from where it started (the grip sites, one per
+    robot, come first)."""
+    r = walk["traj"].shape[1] - len(walk["names"])
+    d = np.linalg.norm(walk["traj"][:, r:, :2] - walk["traj"][:1, r:, :2], axis=-1).max(axis=0)
     return dict(zip(walk["names"], d.tolist()))
 
 

@@ -1,8 +1,9 @@
 """robosuite's TwoArmTransport (robomimic's "Transport": two Pandas, ``single-arm-opposed``) mirrored
-with default settings, on the ``twoarmtransport_motion`` recording (both arms moving, agentview and
-both eye-in-hand cameras at 84x84, so the plane is agentview's flip, y = 0, which exchanges the
-arms). The replay and sensor checks run in ``tests/test_mimicgen_tasks.py``; here: what is special
-about the task's files.
+with default settings, on the ``twoarmtransport_motion`` recording (both arms moving without contact,
+agentview and both eye-in-hand cameras at 84x84, so the plane is agentview's flip, y = 0, which
+exchanges the arms). The task checks (replay, sensors, pushes) run in ``tests/test_mimicgen_tasks.py``
+on the push fixture (``twoarmtransport_push``: agentview only, to keep its recording short); here: what
+is special about the task's files, the eye-in-hand cameras included.
 
 * ``obs/object`` (41 columns) is derived from the data (two-arm candidates: positions, quaternions,
   displacements from each robot's grip site) and agrees with the shipped table (its 0/1 contact flags

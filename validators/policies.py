@@ -19,6 +19,7 @@ Policies are deterministic functions of the sim state (optional action noise dra
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -871,6 +872,10 @@ class PushPolicy(ScriptedPolicy):
         """The point whose line along the push the gripper pushes on (the body's origin)."""
         return self.body_pos(body)
 
+    def standoff_of(self, body: int) -> float:
+        """m between the pushed geoms' near side and the grip site before the push."""
+        return self.standoff
+
     def pushed_geoms(self, body: int) -> list[int]:
         """The geoms of ``body`` the gripper pushes (all of its subtree's)."""
         m = self.sim.model._model
@@ -915,7 +920,7 @@ class PushPolicy(ScriptedPolicy):
         table = getattr(self.env, "table_offset", None)
         floor = float(table[2]) + 0.02 if table is not None else -np.inf  # the fingertips clear the table
         self.push_z = min(max(lo + 0.02, floor), hi - 0.005)
-        self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff)), self.push_z])
+        self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff_of(body))), self.push_z])
         self.push_from = self.body_pos(body).copy()
 
     def _act(self):
@@ -962,37 +967,52 @@ class _ArmServo(ScriptedPolicy):
         return self.env.robots[self.arm]
 
 
+@dataclass(frozen=True)
+class Push:
+    """One push of :class:`_ArmPush`: ``body`` (id) along ``direction`` (world) by ``distance`` (m),
+    on ``geom`` alone (None: the whole body), from the line through the body's origin moved by
+    ``offset`` (world, m), starting ``standoff`` m from the pushed geoms."""
+
+    body: int
+    direction: tuple[float, float, float]
+    distance: float = PushPolicy.push_distance
+    geom: str | None = None
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    standoff: float = PushPolicy.standoff
+
+
 class _ArmPush(_ArmServo, PushPolicy):
-    """:class:`PushPolicy` for robot ``arm`` of a two-arm env, on its own ``plan``: (body id, push
-    direction (world), distance (m), the geom pushed or None for the whole body, the push point's
-    world offset from the body's origin), in order."""
+    """:class:`PushPolicy` for robot ``arm`` of a two-arm env, on its own ``plan`` of :class:`Push`
+    es, in order."""
 
     def __init__(self, env, arm: int, plan, **kwargs):
         super().__init__(env, arm, **kwargs)
-        self.plan = list(plan)
+        self.plan = {p.body: p for p in plan}
 
     def reset(self) -> None:
         PushPolicy.reset(self)
-        self.bodies = [b for b, *_ in self.plan]
+        self.bodies = list(self.plan)
         self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
         self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance
 
-    def _entry(self, body: int):
-        return next((e for e in self.plan if e[0] == body), (body, self.direction, self.push_distance, None,
-                                                              (0.0, 0.0, 0.0)))
+    def _push(self, body: int) -> Push:
+        return self.plan.get(body) or Push(body, tuple(self.direction))
 
     def _direction(self, body: int) -> np.ndarray:
-        return np.asarray(self._entry(body)[1], dtype=float)
+        return np.asarray(self._push(body).direction, dtype=float)
 
     def distance(self, body: int) -> float:
-        return float(self._entry(body)[2])
+        return self._push(body).distance
+
+    def standoff_of(self, body: int) -> float:
+        return self._push(body).standoff
 
     def pushed_geoms(self, body: int) -> list[int]:
-        geom = self._entry(body)[3]
+        geom = self._push(body).geom
         return [self.sim.model.geom_name2id(geom)] if geom else PushPolicy.pushed_geoms(self, body)
 
     def push_point(self, body: int) -> np.ndarray:
-        return self.body_pos(body) + np.asarray(self._entry(body)[4], dtype=float)
+        return self.body_pos(body) + np.asarray(self._push(body).offset, dtype=float)
 
 
 class TwoArmTransportPushPolicy(ScriptedPolicy):
@@ -1000,23 +1020,26 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
     on its side (:class:`_ArmPush`), both at once. robot0 (at y = -0.81) first pulls the start bin's
     lid :attr:`lid_pull` towards itself by its handle, which uncovers the far side of the bin, then
     pushes the payload (the hammer, lying along y with its head on the far side) 3 cm along +x by its
-    handle next to the head, inside the bin; robot1 (y = +0.81) pushes the trash 3 cm towards itself
+    handle next to the head, inside the bin, the hand's long axis along x; robot1 (y = +0.81) pushes the trash 3 cm towards itself
     inside the target bin. The bins (26 kg) are not pushed. The goal: every
-    pushed body moved 2 cm. The action is robot0's 7 values, then robot1's."""
+    pushed body moved 2 cm, both arms done. The action is robot0's 7 values, then robot1's."""
 
     task = "push"
     lid_pull = 0.14   # m: the lid's far edge uncovers the payload's far side
     payload_at = (0.0, 0.07, 0.0)   # m from the payload's origin (the handle's middle): next to the head
+    #: m: the hand is 21 cm long along the fingers' axis (world x here), the bin 28 cm inside: its
+    #: centre stays 11 cm from the bin's -x wall
+    payload_standoff = 0.01
 
     def reset(self) -> None:
         super().reset()
         t, m = self.env.transport, self.sim.model
         ids = {k: m.body_name2id(o.root_body) for k, o in t.objects.items()}
-        toward = [np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0])]  # towards robot0 / robot1
-        zero, d = (0.0, 0.0, 0.0), PushPolicy.push_distance
-        plans = [[(ids["lid"], toward[0], self.lid_pull, t.lid.handle_geoms[0], zero),
-                  (ids["payload"], np.array([1.0, 0.0, 0.0]), d, f"{t.payload.name}_handle", self.payload_at)],
-                 [(ids["trash"], toward[1], d, None, zero)]]
+        toward = [(0.0, -1.0, 0.0), (0.0, 1.0, 0.0)]  # towards robot0 / robot1
+        plans = [[Push(ids["lid"], toward[0], self.lid_pull, geom=t.lid.handle_geoms[0]),
+                  Push(ids["payload"], (1.0, 0.0, 0.0), geom=f"{t.payload.name}_handle", offset=self.payload_at,
+                       standoff=self.payload_standoff)],
+                 [Push(ids["trash"], toward[1])]]
         self.arms = [_ArmPush(self.env, i, plan, rng=self.rng, noise=self.noise) for i, plan in enumerate(plans)]
         for a in self.arms:
             a.reset()
@@ -1024,7 +1047,9 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
         self.heavy = [ids[k] for k in ("start_bin", "target_bin", "trash_bin")]
 
     def goal_reached(self) -> bool:
-        return all(a.goal_reached() for a in self.arms)
+        """Every pushed body moved 2 cm and both arms through their plans (each push to its end: a
+        replay that lags the source by a few steps still pushes as far)."""
+        return all(a.goal_reached() and a.index >= len(a.bodies) for a in self.arms)
 
     def _act(self):
         return np.concatenate([a.act() for a in self.arms])
