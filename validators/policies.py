@@ -1019,7 +1019,7 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
     """TwoArmTransport (two Pandas, ``single-arm-opposed``; no solver): each arm pushes the free bodies
     on its side (:class:`_ArmPush`), both at once. robot0 (at y = -0.81) first pulls the start bin's
     lid :attr:`lid_pull` towards itself by its handle, which uncovers the far side of the bin, then
-    pushes the payload (the hammer, lying along y with its head on the far side) 3 cm along +x by its
+    pushes the payload (the hammer, lying along y with its head on the far side) 3 cm along -x by its
     handle next to the head, inside the bin, the hand's long axis along x; robot1 (y = +0.81) pushes the trash 3 cm towards itself
     inside the target bin. The bins (26 kg) are not pushed. The goal: every
     pushed body moved 2 cm, both arms done. The action is robot0's 7 values, then robot1's."""
@@ -1027,8 +1027,8 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
     task = "push"
     lid_pull = 0.14   # m: the lid's far edge uncovers the payload's far side
     payload_at = (0.0, 0.07, 0.0)   # m from the payload's origin (the handle's middle): next to the head
-    #: m: the hand is 21 cm long along the fingers' axis (world x here), the bin 28 cm inside: its
-    #: centre stays 11 cm from the bin's -x wall
+    #: m: the hand is 21 cm long along the fingers' axis (world x here), the bin 28 cm inside: from the
+    #: handle's +x side (the payload lies 4 mm off the bin's middle) the hand ends 1 cm from the wall
     payload_standoff = 0.01
 
     def reset(self) -> None:
@@ -1037,7 +1037,7 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
         ids = {k: m.body_name2id(o.root_body) for k, o in t.objects.items()}
         toward = [(0.0, -1.0, 0.0), (0.0, 1.0, 0.0)]  # towards robot0 / robot1
         plans = [[Push(ids["lid"], toward[0], self.lid_pull, geom=t.lid.handle_geoms[0]),
-                  Push(ids["payload"], (1.0, 0.0, 0.0), geom=f"{t.payload.name}_handle", offset=self.payload_at,
+                  Push(ids["payload"], (-1.0, 0.0, 0.0), geom=f"{t.payload.name}_handle", offset=self.payload_at,
                        standoff=self.payload_standoff)],
                  [Push(ids["trash"], toward[1])]]
         self.arms = [_ArmPush(self.env, i, plan, rng=self.rng, noise=self.noise) for i, plan in enumerate(plans)]
