@@ -19,6 +19,7 @@ Policies are deterministic functions of the sim state (optional action noise dra
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -868,6 +869,8 @@ class PushPolicy(ScriptedPolicy):
     direction = np.array([1.0, 0.0, 0.0])
     max_mass = 2.0         # kg
     wrist_height = 0.09    # m below a body's top a sideways push may go
+    #: sideways pushes turn the hand across the push (:meth:`_push_yaw`) and clear the wrist
+    turn_sideways = True
 
     def reset(self) -> None:
         super().reset()
@@ -883,15 +886,30 @@ class PushPolicy(ScriptedPolicy):
         self._yaw_for = None  # (body index, direction) push_yaw was chosen for
         self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance if self.bodies else 1.0
 
+    def distance(self, body: int) -> float:
+        """How far (m) ``body`` is pushed."""
+        return self.push_distance
+
+    def push_point(self, body: int) -> np.ndarray:
+        """The point whose line along the push the gripper pushes on (the body's origin)."""
+        return self.body_pos(body)
+
+    def standoff_of(self, body: int) -> float:
+        """m between the pushed geoms' near side and the grip site before the push."""
+        return self.standoff
+
+    def pushed_geoms(self, body: int) -> list[int]:
+        """The geoms of ``body`` the gripper pushes (all of its subtree's)."""
+        m = self.sim.model._model
+        return [g for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == body]
+
     def extent(self, body: int) -> tuple[float, float, float]:
-        """The body subtree's lowest and highest points (world z) and its reach behind its
-        origin against the push direction (m)."""
+        """The lowest and highest points (world z) of the geoms pushed (:meth:`pushed_geoms`) and
+        their reach behind the body's origin against the push direction (m)."""
         m, d = self.sim.model._model, self.sim.data._data
         lo, hi, back = np.inf, -np.inf, 0.0
         origin = d.xpos[body]
-        for g in range(m.ngeom):
-            if int(m.body_rootid[m.geom_bodyid[g]]) != body:
-                continue
+        for g in self.pushed_geoms(body):
             R = d.geom_xmat[g].reshape(3, 3)
             if hasattr(m, "geom_aabb"):
                 c, h = R @ m.geom_aabb[g, :3] + d.geom_xpos[g], m.geom_aabb[g, 3:]
@@ -906,6 +924,10 @@ class PushPolicy(ScriptedPolicy):
     def goal_reached(self) -> bool:
         return all(np.linalg.norm(self.body_pos(b)[:2] - self.starts[b][:2]) >= 0.02 for b in self.bodies)
 
+    def max_steps(self) -> int:
+        """Steps a recording gives this policy to reach its goal (call after :meth:`reset`)."""
+        return 170 * len(self.bodies) + 60
+
     #: bodies nearer the robot's base than this (m, along its forward axis x) are pushed sideways
     #: (along +-y, away from y = 0): behind them, low over the table, the arm is folded against itself
     near_base = 0.40
@@ -917,6 +939,12 @@ class PushPolicy(ScriptedPolicy):
             return np.array([1.0, 0.0, 0.0])
         return np.array([0.0, 1.0 if p[1] >= 0 else -1.0, 0.0])
 
+    def sideways(self) -> bool:
+        """Whether the push (:attr:`direction`) is across the robot's forward axis (its base's x)."""
+        base = self.sim.model.body_name2id(self.robot.robot_model.root_body)
+        forward = self.body_mat(base)[:, 0]
+        return abs(float(self.direction @ forward)) <= 0.5
+
     def _push_yaw(self) -> float:
         """The gripper's yaw for a push along :attr:`direction`: the start yaw for pushes along
         +x. For sideways pushes, a yaw that turns the hand's long side (along the fingers, which
@@ -924,7 +952,7 @@ class PushPolicy(ScriptedPolicy):
         about 6 cm above the fingertips, does not land on a tall part of the body behind its
         near side; of the two, the one that puts the wrist behind the tool axis (the Panda's
         link6 sits 9 cm off it), away from the body."""
-        if abs(self.direction[0]) > 0.5:
+        if not (self.turn_sideways and self.sideways()):
             return self.yaw
         across = math.atan2(self.direction[1], self.direction[0])
         m = self.sim.model._model
@@ -942,14 +970,14 @@ class PushPolicy(ScriptedPolicy):
             # chosen once per push: re-chosen while the wrist turns, the choice can flip
             self.push_yaw, self._yaw_for = self._push_yaw(), (self.index, tuple(self.direction))
         lo, hi, back = self.extent(body)
-        p = self.body_pos(body)
+        p = self.push_point(body)
         table = getattr(self.env, "table_offset", None)
         floor = float(table[2]) + 0.02 if table is not None else -np.inf  # the fingertips clear the table
         low = max(lo + 0.02, floor)
-        if abs(self.direction[0]) <= 0.5:  # sideways, the arm folded: the wrist (about 10 cm above
+        if self.turn_sideways and self.sideways():  # the arm folded: the wrist (about 10 cm above
             low = max(low, hi - self.wrist_height)  # the fingertips) must clear the body's top
         self.push_z = min(low, hi - 0.005)
-        self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff)), self.push_z])
+        self.approach = np.array([*(p[:2] - self.direction[:2] * (back + self.standoff_of(body))), self.push_z])
         self.push_from = self.body_pos(body).copy()
 
     def _over_then_down(self, point: np.ndarray, yaw: float, down: str, then: str, timeout: int) -> np.ndarray:
@@ -978,7 +1006,7 @@ class PushPolicy(ScriptedPolicy):
             return self._over_then_down(self.approach, self.push_yaw, "descend", "push", 120)
         if self.phase == "push":
             moved = np.linalg.norm(self.body_pos(body)[:2] - self.push_from[:2])
-            if moved >= self.push_distance or self.phase_steps > 100:
+            if moved >= self.distance(body) or self.phase_steps > max(100, 1000 * self.distance(body)):
                 self.goto("retreat")
             # 1 cm ahead of the grip site along the push, at the push height: a steady slow push
             ahead = np.array([*(self.eef_pos()[:2] + self.direction[:2] * 0.01), self.push_z])
@@ -1058,6 +1086,9 @@ class DrawerPushPolicy(PushPolicy):
         c, h = R @ m.geom_aabb[g, :3] + d.geom_xpos[g], np.abs(R) @ m.geom_aabb[g, 3:]
         return c - h, c + h
 
+    def max_steps(self) -> int:
+        return super().max_steps() + (250 if self.drawer_joint is not None else 0)  # 250 to open the drawer
+
     def opened(self) -> float:
         """How far (m) the drawer is open."""
         return abs(float(self.sim.data.qpos[self.drawer_qadr]) - self.drawer_q0)
@@ -1095,6 +1126,99 @@ class _ArmServo(ScriptedPolicy):
     @property
     def robot(self):
         return self.env.robots[self.arm]
+
+
+@dataclass(frozen=True)
+class Push:
+    """One push of :class:`_ArmPush`: ``body`` (id) along ``direction`` (world) by ``distance`` (m),
+    on ``geom`` alone (None: the whole body), from the line through the body's origin moved by
+    ``offset`` (world, m), starting ``standoff`` m from the pushed geoms."""
+
+    body: int
+    direction: tuple[float, float, float]
+    distance: float = PushPolicy.push_distance
+    geom: str | None = None
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    standoff: float = PushPolicy.standoff
+
+
+class _ArmPush(_ArmServo, PushPolicy):
+    """:class:`PushPolicy` for robot ``arm`` of a two-arm env, on its own ``plan`` of :class:`Push`
+    es, in order, the hand kept at its start yaw (each push's geometry is planned with it)."""
+
+    turn_sideways = False
+
+    def __init__(self, env, arm: int, plan, **kwargs):
+        super().__init__(env, arm, **kwargs)
+        self.plan = {p.body: p for p in plan}
+
+    def reset(self) -> None:
+        PushPolicy.reset(self)
+        self.bodies = list(self.plan)
+        self.starts = {b: self.body_pos(b).copy() for b in self.bodies}
+        self.safe_z = max(self.extent(b)[1] for b in self.bodies) + self.clearance
+
+    def _push(self, body: int) -> Push:
+        return self.plan.get(body) or Push(body, tuple(self.direction))
+
+    def _direction(self, body: int) -> np.ndarray:
+        return np.asarray(self._push(body).direction, dtype=float)
+
+    def distance(self, body: int) -> float:
+        return self._push(body).distance
+
+    def standoff_of(self, body: int) -> float:
+        return self._push(body).standoff
+
+    def pushed_geoms(self, body: int) -> list[int]:
+        geom = self._push(body).geom
+        return [self.sim.model.geom_name2id(geom)] if geom else PushPolicy.pushed_geoms(self, body)
+
+    def push_point(self, body: int) -> np.ndarray:
+        return self.body_pos(body) + np.asarray(self._push(body).offset, dtype=float)
+
+
+class TwoArmTransportPushPolicy(ScriptedPolicy):
+    """TwoArmTransport (two Pandas, ``single-arm-opposed``; no solver): each arm pushes the free bodies
+    on its side (:class:`_ArmPush`), both at once. robot0 (at y = -0.81) first pulls the start bin's
+    lid :attr:`lid_pull` towards itself by its handle, which uncovers the far side of the bin, then
+    pushes the payload (the hammer, lying along y with its head on the far side) 3 cm along -x by its
+    handle next to the head, inside the bin, the hand's long axis along x; robot1 (y = +0.81) pushes the trash 3 cm towards itself
+    inside the target bin. The bins (26 kg) are not pushed. The goal: every
+    pushed body moved 2 cm, both arms done. The action is robot0's 7 values, then robot1's."""
+
+    task = "push"
+    lid_pull = 0.14   # m: the lid's far edge uncovers the payload's far side
+    payload_at = (0.0, 0.07, 0.0)   # m from the payload's origin (the handle's middle): next to the head
+    #: m: the hand is 21 cm long along the fingers' axis (world x here), the bin 28 cm inside: from the
+    #: handle's +x side (the payload lies 4 mm off the bin's middle) the hand ends 1 cm from the wall
+    payload_standoff = 0.01
+
+    def reset(self) -> None:
+        super().reset()
+        t, m = self.env.transport, self.sim.model
+        ids = {k: m.body_name2id(o.root_body) for k, o in t.objects.items()}
+        toward = [(0.0, -1.0, 0.0), (0.0, 1.0, 0.0)]  # towards robot0 / robot1
+        plans = [[Push(ids["lid"], toward[0], self.lid_pull, geom=t.lid.handle_geoms[0]),
+                  Push(ids["payload"], (-1.0, 0.0, 0.0), geom=f"{t.payload.name}_handle", offset=self.payload_at,
+                       standoff=self.payload_standoff)],
+                 [Push(ids["trash"], toward[1])]]
+        self.arms = [_ArmPush(self.env, i, plan, rng=self.rng, noise=self.noise) for i, plan in enumerate(plans)]
+        for a in self.arms:
+            a.reset()
+        self.bodies = [b for a in self.arms for b in a.bodies]
+        self.heavy = [ids[k] for k in ("start_bin", "target_bin", "trash_bin")]
+
+    def goal_reached(self) -> bool:
+        """Every pushed body moved 2 cm and both arms through their plans (each push to its end: a
+        replay that lags the source by a few steps still pushes as far)."""
+        return all(a.goal_reached() and a.index >= len(a.bodies) for a in self.arms)
+
+    def max_steps(self) -> int:
+        return 170 * len(self.bodies) + 60
+
+    def _act(self):
+        return np.concatenate([a.act() for a in self.arms])
 
 
 class TwoArmLiftPolicy(ScriptedPolicy):
