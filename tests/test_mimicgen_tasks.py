@@ -15,9 +15,9 @@ recorded once per test run (session fixtures in ``conftest.py``) and mirrored on
 
 Each task has 2-3 short demos (the CI budget): the checks are exact per demo, not statistics.
 
-Tasks without a scripted solver (``MOTION``) are recorded as arm motion without contact
-(:func:`mirrorgen.validators.record.record_motion`): checks 1 (the whole demo is before contact)
-and 2; MimicGen's object-centric keys (``robot0_eef_pos_rel_base`` ...) are derived ones.
+Tasks without a scripted solver (``PUSH``) are recorded by the push policy: checks 1 and 2, and
+every free body the arm can move pushed >= 2 cm; MimicGen's object-centric keys
+(``robot0_eef_pos_rel_base`` ...) are derived ones.
 
 The numbers are kept in :data:`RESULTS`; with ``MIRRORGEN_TASKS_REPORT=FILE.json`` the session
 writes them there, and ``scripts/gen_tasks_table.py FILE.json`` regenerates the supported-tasks
@@ -57,8 +57,6 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
 #: gripper follows the reflection of its partner robot's, :func:`_partner_order`)
 ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift",
              "twoarmtransport_push"}
-#: fixtures without a scripted solver: arm motion, no contact (checks 1 before contact, and 2)
-MOTION = {name for name in TASKS if name.endswith("_motion")}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
 #: >= 2 cm after >= 40 steps of arm motion (:class:`mirrorgen.validators.policies.PushPolicy`):
 #: checks 1 and 2, and every such body moved >= 2 cm in the twin's replay too
@@ -242,15 +240,12 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
         pre = max(pre, float(err[:c].max(initial=0.0)))
         post = max(post, float(err[c:c + POST_CONTACT_STEPS + 1].max(initial=0.0)))
     _record(name, replay_pre_contact_mm=pre * 1e3,
-            replay_post_contact_mm=None if name in MOTION else post * 1e3)
+            replay_post_contact_mm=post * 1e3)
     print(f"\n{name}: twin vs reflected source, before contact {pre * 1e3:.3f} mm, "
           f"{POST_CONTACT_STEPS} steps after {post * 1e3:.3f} mm")
-    if name in MOTION:
-        assert all(s["contact"] is None for s in sources), "an arm-motion demo touches an object"
-    else:
-        assert all(s["contact"] is not None for s in sources), "a demo never touches an object"
-        assert all(s["contact"] >= MIN_STEPS_BEFORE_CONTACT.get(name, 1) for s in sources), \
-            [s["contact"] for s in sources]
+    assert all(s["contact"] is not None for s in sources), "a demo never touches an object"
+    assert all(s["contact"] >= MIN_STEPS_BEFORE_CONTACT.get(name, 1) for s in sources), \
+        [s["contact"] for s in sources]
     assert pre <= PRE_CONTACT_TOL and post <= POST_CONTACT_TOL
 
 
@@ -291,7 +286,7 @@ def test_push_demos_move_every_free_body(replays, twins, replay_env, name):
 
 
 
-@pytest.mark.parametrize("name", [t for t in TASKS if t not in MOTION | PUSH])
+@pytest.mark.parametrize("name", [t for t in TASKS if t not in PUSH])
 def test_twins_succeed_like_their_sources(replays, name):
     _require(name)
     sources, twins, _ = replays(name)
@@ -342,8 +337,6 @@ def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_
                 worst[key] = max(worst.get(key, 0.0), float(np.abs(got - want).max()))
     _record(name, sensor_keys=len(worst), sensor_worst=max(worst.values()),
             derived_keys=sorted(k for k, r in roles.items() if r == "derived" and k.startswith("obs/")))
-    if name in MOTION:
-        _record(name, demos=len(builder.names), solver="arm motion, no contact")
     print(f"\n{name}: worst |twin - robosuite| per key: " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
     assert "object" in worst
 
