@@ -165,6 +165,10 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
         cams = scene["two_arm"].get("camera_partners") or {}
         rows.append(("camera partners", ", ".join(f"{c} <- {p or 'none (its images are refused)'}"
                                                    for c, p in cams.items()) or "none"))
+        held = scene["two_arm"].get("held_bodies") or {}
+        if held:
+            rows.append(("held bodies", ", ".join(f"{b} ({r}'s hand)" for b, r in held.items())
+                         + ": fixed in the twin's model_file where their mirror images are"))
     for i, b in enumerate(scene.get("mirror_images", [])):
         rows.append(("mirror images" if i == 0 else "", f"{b['body']} ({b['kind']}, {b['reason']}): replaced by "
                                                          "its mirror image in the twin's model_file"))

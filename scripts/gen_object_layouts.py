@@ -48,17 +48,17 @@ TOL32 = 2e-6        # components robosuite computes through transform_utils in f
 ENVS = [
     "Door", "Lift", "NutAssembly", "NutAssemblyRound", "NutAssemblySquare", "PickPlace",
     "PickPlaceBread", "PickPlaceCan", "PickPlaceCereal", "PickPlaceMilk", "Stack", "ToolHang", "Wipe",
-    "TwoArmTransport",
+    "TwoArmTransport", "TwoArmPegInHole",
 ]
 #: two-arm envs: two Pandas in this configuration (robot i's grip site is ``robot{i}_eef_pos``)
-TWO_ARM = {"TwoArmTransport": "single-arm-opposed"}
+TWO_ARM = {"TwoArmTransport": "single-arm-opposed", "TwoArmPegInHole": "single-arm-opposed"}
 
 #: Envs deliberately not tabulated, and why (recorded in the JSON).
 EXCLUDED = {
     "PickPlaceSingle": "single_object_mode=1: the observed object is re-drawn at every reset, so the "
                        "layout (which body each slice refers to) changes per episode",
     "NutAssemblySingle": "single_object_mode=1: the observed nut is re-drawn at every reset",
-    "TwoArm*": "other two-arm envs are not tabulated (TwoArmLift's layout is derived from the data)",
+    "TwoArm*": "other two-arm envs are not tabulated (TwoArmLift's and TwoArmHandover's layouts are derived from the data)",
 }
 
 #: MimicGen envs (NVlabs/mimicgen, mimicgen/envs/robosuite/*.py) whose object observables are
@@ -302,6 +302,16 @@ def _rule(env, qualname: str, obs_name: str) -> dict | None:
                  "gripper1_to_trash": _disp("trash_pos", "robot1_eef_pos", [trash, grip[1]])}
         rules.update({k: {"kind": "scalar_unchanged", "meaning": v} for k, v in flags.items()})
         return rules.get(fn)
+    if cls == "TwoArmPegInHole":  # the peg (robot0's hand) and the hole (robot1's): bodies of the hands
+        hole, peg = _body(env.hole.root_body), _body(env.peg.root_body)
+        why = ("TwoArmPegInHole._compute_orientation: the peg's axis against the hole's centre and normal; "
+               "a mirror maps both, so it is unchanged")
+        rules = {"hole_pos": _wp(hole), "hole_quat": _wq(hole), "peg_quat": _wq(peg),
+                 "peg_to_hole": _disp("hole_pos", "peg_pos", [hole, peg]),
+                 "angle": {"kind": "scalar_unchanged", "meaning": f"|cos| of the peg axis to the hole normal ({why})"},
+                 "t": {"kind": "scalar_unchanged", "meaning": f"distance along the peg axis to the hole centre ({why})"},
+                 "d": {"kind": "scalar_unchanged", "meaning": f"distance of the hole centre from the peg axis ({why})"}}
+        return rules.get(fn)
     if cls == "Wipe":
         centroid = {"type": "derived", "name": "mean of the unwiped markers' body_xpos"}
         return {"proportion_wiped": {"kind": "scalar_unchanged", "meaning": "fraction of markers wiped"},
@@ -408,8 +418,9 @@ def perturb(env, rng):
     for robot in env.robots:
         qi = np.asarray(robot._ref_joint_pos_indexes, dtype=int)
         sim.data.qpos[qi] = robot.init_qpos + rng.uniform(-0.6, 0.6, len(qi))
-        gi = np.asarray(robot._ref_gripper_joint_pos_indexes, dtype=int)
-        sim.data.qpos[gi] = rng.uniform(-0.02, 0.02, len(gi))
+        if robot.has_gripper:  # TwoArmPegInHole's arms have none
+            gi = np.asarray(robot._ref_gripper_joint_pos_indexes, dtype=int)
+            sim.data.qpos[gi] = rng.uniform(-0.02, 0.02, len(gi))
         robot_joints |= set(robot.robot_joints) | set(robot.gripper.joints)
     for j in range(m.njnt):
         name = m.joint_id2name(j)
@@ -466,11 +477,12 @@ def check_layout(env, env_name: str, layout: dict, label: str):
             a, b = (point_of(p["frame"]) for p in c["of_points"])
             if np.abs(v - (a - b)).max() > TOL:
                 fail(c, f"not {c['of'][0]} - {c['of'][1]} in world: {v} vs {a - b}")
-            for term in c["of"]:
-                if term not in obs:
-                    fail(c, f"term {term} is not an observation")
-            if np.abs(v - (np.asarray(obs[c["of"][0]]) - np.asarray(obs[c["of"][1]]))).max() > TOL:
+            # both terms observations: the difference of them too (TwoArmPegInHole's peg_pos is none)
+            if all(term in obs for term in c["of"]) and \
+                    np.abs(v - (np.asarray(obs[c["of"][0]]) - np.asarray(obs[c["of"][1]]))).max() > TOL:
                 fail(c, "not the difference of the named observations")
+            if not any(term in obs for term in c["of"]):
+                fail(c, f"neither of {c['of']} is an observation")
         elif kind == "eef_frame_position":
             p, _ = frame_pose(sim, c["frame"])
             want = r_eef.T @ (p - p_eef)
@@ -523,6 +535,8 @@ def scalar_truth(env, name):
         return float(env._check_tool_on_frame())
     if name in ("payload_in_target_bin", "trash_in_trash_bin"):
         return float(getattr(env.transport, name))
+    if name in ("t", "d", "angle"):
+        return float(dict(zip(("t", "d", "angle"), env._compute_orientation()))[name])
     raise LayoutCheckError(f"no independent computation for scalar {name}")
 
 

@@ -94,15 +94,24 @@ FIXTURE_SPECS = {
     # two arms: TwoArmLift (two Pandas, single-arm-opposed; scripted: both handles grasped, the pot lifted)
     "twoarmlift": dict(task="TwoArmLift", n_demos=2, side="any", seed=0,
                        cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
-    # TwoArmTransport (no solver): both arms rise 15 cm above the bins and move, no contact (the images:
-    # the plane exchanges the arms)
-    "twoarmtransport_motion": dict(task="TwoArmTransport", n_demos=2, seed=0, recorder="motion", rise=0.15, sweep=0.5,
-                                   cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"), image_size=84),
+    # TwoArmTransport (no solver): both arms rise 15 cm above the bins, no contact (the images: the plane
+    # exchanges the arms); 1 demo of 30 steps, as each 84x84 render costs 0.37 s on one core
+    "twoarmtransport_motion": dict(task="TwoArmTransport", n_demos=1, seed=0, recorder="motion", steps=30, rise=0.15,
+                                   sweep=0.5, cameras=("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand"),
+                                   image_size=84),
     # TwoArmTransport pushed (TwoArmTransportPushPolicy: robot0 pulls the lid off by its handle and pushes
     # the payload in its bin, robot1 the trash in its bin); agentview only (the plane exchanging the
     # arms; each 84x84 render costs 0.37 s on one core, and the demo has about 360 steps)
     "twoarmtransport_push": dict(task="TwoArmTransport", n_demos=1, seed=0, recorder="push", cameras=("agentview",),
                                  image_size=84),
+    # TwoArmHandover pushed (TwoArmHandoverPushPolicy: robot0 pushes the hammer, robot1 rises and sweeps),
+    # low-dim: mirrored about the arms' shared sagittal plane, each arm onto itself
+    "twoarmhandover_push": dict(task="TwoArmHandover", n_demos=1, seed=0, recorder="push"),
+    # TwoArmPegInHole (no solver, no free bodies, no grippers: the peg and the hole are fixed in the hands):
+    # both arms move, low-dim; mirrored about the arms' shared sagittal plane, the twin's model_file holding
+    # the peg and the hole where their mirror images are
+    "twoarmpeginhole_motion": dict(task="TwoArmPegInHole", n_demos=1, seed=0, recorder="motion", rise=0.15,
+                                   sweep=0.5),
 }
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
@@ -118,7 +127,7 @@ _SUBMIT_ORDER = ("twoarmtransport_push", "square_lowdim", "pickplace", "pickplac
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "coffee_d0_push", "coffee_d2_push",
                  "threading_d0_push", "threading_d1_push", "coffee_d1_push", "toolhang_push", "lift_jaco",
                  "threepiece_d1_push", "threepiece_d0_push", "coffeeprep_d0_push",
-                 "mugcleanup_d0_push")
+                 "mugcleanup_d0_push", "twoarmhandover_push", "twoarmpeginhole_motion")
 HAVE_MIMICGEN = importlib.util.find_spec("mimicgen") is not None
 
 
@@ -310,7 +319,7 @@ class _SharedRecordings:
 
 def _recorder_call(path: Path, spec: dict) -> tuple:
     """``(function, *args)`` recording a fixture spec: ``record_push`` for ``recorder="push"``,
-    ``record_motion`` (60 steps a demo) for ``"motion"``, else ``record_dataset`` (a scripted solver)."""
+    ``record_motion`` (60 steps a demo unless the spec says ``steps``) for ``"motion"``, else ``record_dataset`` (a scripted solver)."""
     from functools import partial
 
     from mirrorgen.validators.record import record_dataset, record_motion, record_push
@@ -321,7 +330,7 @@ def _recorder_call(path: Path, spec: dict) -> tuple:
     if recorder == "push":
         return partial(record_push, **spec), path, task, n
     if recorder == "motion":
-        return partial(record_motion, steps=60, **spec), path, task, n
+        return partial(record_motion, **{"steps": 60, **spec}), path, task, n
     return partial(record_dataset, progress=False, **spec), path, task, n
 
 
@@ -557,7 +566,7 @@ def twoarmlift(request, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def twoarmtransport_motion(request, tmp_path_factory) -> Path:
-    """2 robosuite TwoArmTransport demos of both arms moving without contact (two Pandas,
+    """1 robosuite TwoArmTransport demo of both arms rising without contact (30 steps; two Pandas,
     ``single-arm-opposed``) with agentview and both eye-in-hand cameras at 84x84."""
     return _recording(request, tmp_path_factory, "twoarmtransport_motion")
 
@@ -567,6 +576,20 @@ def twoarmtransport_push(request, tmp_path_factory) -> Path:
     """1 robosuite TwoArmTransport push demo (two Pandas, ``single-arm-opposed``; the lid pulled off by
     its handle, the payload and the trash pushed in their bins) with agentview at 84x84."""
     return _recording(request, tmp_path_factory, "twoarmtransport_push")
+
+
+@pytest.fixture(scope="session")
+def twoarmpeginhole_motion(request, tmp_path_factory) -> Path:
+    """1 robosuite TwoArmPegInHole demo of both arms moving (60 steps; the peg in robot0's hand, the
+    hole in robot1's), low-dim."""
+    return _recording(request, tmp_path_factory, "twoarmpeginhole_motion")
+
+
+@pytest.fixture(scope="session")
+def twoarmhandover_push(request, tmp_path_factory) -> Path:
+    """1 robosuite TwoArmHandover push demo (two Pandas, ``single-arm-opposed``; robot0 pushes the
+    hammer 3 cm, robot1 moves without contact), low-dim."""
+    return _recording(request, tmp_path_factory, "twoarmhandover_push")
 
 
 class _Twins:

@@ -48,7 +48,8 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
          "coffee_d2_push": "Coffee_D2", "threading_d0_push": "Threading_D0", "threading_d1_push": "Threading_D1",
          "threepiece_d0_push": "ThreePieceAssembly_D0", "coffeeprep_d0_push": "CoffeePreparation_D0",
          "mugcleanup_d0_push": "MugCleanup_D0", "pickplace_d0": "PickPlace_D0", "toolhang_push": "ToolHang",
-         "twoarmlift": "TwoArmLift", "twoarmtransport_push": "TwoArmTransport"}
+         "twoarmlift": "TwoArmLift", "twoarmtransport_push": "TwoArmTransport",
+         "twoarmhandover_push": "TwoArmHandover", "twoarmpeginhole_motion": "TwoArmPegInHole"}
 #: robosuite's own tasks (no mimicgen needed): the can (a mesh) and the door (hinged, latched)
 #: become mirror images; ToolHang's 0/1 flags come from the shipped table; NutAssemblyRound's
 #: round nut goes onto peg2 (the square nut parked off the table); PickPlace carries all four
@@ -56,12 +57,16 @@ TASKS = {"stackthree_d1": "StackThree_D1", "stackthree_d0": "StackThree_D0", "st
 #: the lid pulled off, the payload and the trash pushed in their bins) have two arms (each twin
 #: gripper follows the reflection of its partner robot's, :func:`_partner_order`)
 ROBOSUITE = {"pickplacecan", "door", "toolhang_push", "nutassemblyround", "pickplace", "twoarmlift",
-             "twoarmtransport_push"}
+             "twoarmtransport_push", "twoarmhandover_push", "twoarmpeginhole_motion"}
 #: fixtures without a scripted solver whose demos push every free body the arm can move by
 #: >= 2 cm after >= 40 steps of arm motion (:class:`mirrorgen.validators.policies.PushPolicy`):
 #: checks 1 and 2, and every such body moved >= 2 cm in the twin's replay too
 PUSH = {name for name in TASKS if name.endswith("_push")}
 PUSHED = 0.02  # m
+#: fixtures whose scenes have nothing a gripper can touch (TwoArmPegInHole: no free bodies, no grippers;
+#: the peg and the hole are fixed in the hands): their demos move the arms without contact, and
+#: check 1 holds them within 1 mm for the whole demo; with no solver, check 3 does not apply
+NO_CONTACT = {"twoarmpeginhole_motion"}
 #: fixtures whose demos must move the arm this many steps before the first contact
 MIN_STEPS_BEFORE_CONTACT = {"door": 40, **{name: 40 for name in PUSH}}
 PRE_CONTACT_TOL = 1e-3
@@ -85,7 +90,10 @@ def _tracked(env) -> tuple[list[int], list[tuple[str, int]]]:
     robot = tuple(f"{p}{i}_" for i in range(n) for p in ("robot", "gripper"))
     bodies = [(m.body(int(m.jnt_bodyid[j])).name, int(m.jnt_bodyid[j])) for j in range(m.njnt)
               if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE or not m.joint(j).name.startswith(robot)]
-    return sites, bodies
+    # bodies fixed in a robot's hand that are not part of it (TwoArmPegInHole's peg and hole)
+    held = [(m.body(b).name, b) for b in range(1, m.nbody) if not m.body(b).name.startswith(robot + ("mount",))
+            and m.body(int(m.body_rootid[b])).name.startswith(robot)]
+    return sites, bodies + held
 
 
 def _success(env) -> bool:
@@ -240,9 +248,14 @@ def test_twin_replays_as_the_reflection_of_the_source(replays, name):
         pre = max(pre, float(err[:c].max(initial=0.0)))
         post = max(post, float(err[c:c + POST_CONTACT_STEPS + 1].max(initial=0.0)))
     _record(name, replay_pre_contact_mm=pre * 1e3,
-            replay_post_contact_mm=post * 1e3)
+            replay_post_contact_mm=None if name in NO_CONTACT else post * 1e3)
     print(f"\n{name}: twin vs reflected source, before contact {pre * 1e3:.3f} mm, "
           f"{POST_CONTACT_STEPS} steps after {post * 1e3:.3f} mm")
+    if name in NO_CONTACT:
+        _record(name, demos=len(sources), solver="arm motion: nothing to touch")
+        assert all(s["contact"] is None for s in sources) and pre <= PRE_CONTACT_TOL
+        assert all(len(s["names"]) >= 2 for s in sources), [s["names"] for s in sources]  # the peg and the hole
+        return
     assert all(s["contact"] is not None for s in sources), "a demo never touches an object"
     assert all(s["contact"] >= MIN_STEPS_BEFORE_CONTACT.get(name, 1) for s in sources), \
         [s["contact"] for s in sources]
@@ -286,7 +299,7 @@ def test_push_demos_move_every_free_body(replays, twins, replay_env, name):
 
 
 
-@pytest.mark.parametrize("name", [t for t in TASKS if t not in PUSH])
+@pytest.mark.parametrize("name", [t for t in TASKS if t not in PUSH | NO_CONTACT])
 def test_twins_succeed_like_their_sources(replays, name):
     _require(name)
     sources, twins, _ = replays(name)

@@ -15,7 +15,7 @@ def _args(env="TwoArmLift", robots=("Panda", "Panda"), config="single-arm-oppose
     return {"env_name": env, "env_kwargs": kw}
 
 
-@pytest.mark.parametrize("env", ["TwoArmLift", "TwoArmTransport"])
+@pytest.mark.parametrize("env", ["TwoArmLift", "TwoArmTransport", "TwoArmHandover", "TwoArmPegInHole"])
 def test_two_arm_tasks_opposed_are_read_as_two_robots(env):
     space = action_space(_args(env=env))
     assert space.robots == 2 and space.controller == "OSC_POSE" and space.delta
@@ -23,15 +23,14 @@ def test_two_arm_tasks_opposed_are_read_as_two_robots(env):
 
 
 @pytest.mark.parametrize("args, why", [
-    (_args(env="TwoArmPegInHole"), "TwoArmPegInHole: only TwoArmLift and TwoArmTransport"),
-    (_args(env="TwoArmHandover"), "TwoArmHandover: only TwoArmLift and TwoArmTransport"),
+    (_args(env="TwoArmMyTask"), "TwoArmMyTask: only TwoArmLift, TwoArmTransport, TwoArmHandover, TwoArmPegInHole"),
     (_args(config="single-arm-parallel"), "'single-arm-parallel'"),
     (_args(robots=("Baxter",), config="bimanual"), "bimanual robot"),
     (_args(robots=("Panda", "Sawyer")), "same model"),
     (_args(robots=("Panda", "Panda", "Panda")), "3 robots"),
     (_args(ctype="OSC_POSITION"), "OSC_POSE delta actions only"),
     (_args(delta=False), "OSC_POSE delta actions only"),
-    (_args(env="Lift", config=None), "Lift: only TwoArmLift and TwoArmTransport"),
+    (_args(env="Lift", config=None), "Lift: only TwoArmLift, TwoArmTransport"),
 ])
 def test_other_multi_arm_files_are_refused_in_one_line_naming_what_is_missing(args, why):
     with pytest.raises(MirrorgenError, match="multi-arm datasets") as e:

@@ -1,5 +1,5 @@
 """robosuite's TwoArmTransport (robomimic's "Transport": two Pandas, ``single-arm-opposed``) mirrored
-with default settings, on the ``twoarmtransport_motion`` recording (both arms moving without contact,
+with default settings, on the ``twoarmtransport_motion`` recording (both arms rising without contact,
 agentview and both eye-in-hand cameras at 84x84, so the plane is agentview's flip, y = 0, which
 exchanges the arms). The task checks (replay, sensors, pushes) run in ``tests/test_mimicgen_tasks.py``
 on the push fixture (``twoarmtransport_push``: agentview only, to keep its recording short); here: what
@@ -89,7 +89,7 @@ def test_a_camera_without_a_mirror_partner_is_refused_in_one_line(twoarmtranspor
     summary = mirror_file(path, tmp_path / "dropped.hdf5", MirrorOptions(drop=("obs/shouldercamera0_image",
                                                                               "next_obs/shouldercamera0_image")),
                           progress=False)
-    assert summary["demos"] == 2
+    assert summary["demos"] == 1
 
 
 def test_inspect_shows_the_plane_the_camera_partners_and_the_layout(twoarmtransport_motion):

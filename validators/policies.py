@@ -1221,6 +1221,53 @@ class TwoArmTransportPushPolicy(ScriptedPolicy):
         return np.concatenate([a.act() for a in self.arms])
 
 
+class _ArmWave(_ArmServo):
+    """Robot ``arm`` of a two-arm env moving without contact: it rises :attr:`rise`, then sweeps
+    :attr:`sweep` along world x (the arms' shared sagittal plane's normal, so its mirror sweeps
+    the other way), gripper open, at its start yaw."""
+
+    rise = 0.10    # m
+    sweep = 0.12   # m
+    rise_steps = 40
+
+    def reset(self) -> None:
+        super().reset()
+        self.start, self.yaw = self.eef_pos().copy(), self.eef_yaw()
+
+    def _act(self):
+        up = self.start + [0.0, 0.0, self.rise]
+        target = up if self.steps < self.rise_steps else up + [self.sweep, 0.0, 0.0]
+        return self.servo(target, self.yaw, OPEN, max_pos=0.5)
+
+
+class TwoArmHandoverPushPolicy(ScriptedPolicy):
+    """TwoArmHandover (two Pandas, ``single-arm-opposed``; no solver): robot0 (at y = -0.81, facing
+    +y) pushes the hammer, which lies on the table in front of it, 3 cm away from itself along +y
+    (:class:`_ArmPush`); robot1, which the hammer is out of reach of, rises and sweeps sideways
+    (:class:`_ArmWave`). The goal: the hammer moved 2 cm and robot0 through its push. The action is
+    robot0's 7 values, then robot1's."""
+
+    task = "push"
+
+    def reset(self) -> None:
+        super().reset()
+        hammer = self.sim.model.body_name2id(self.env.hammer.root_body)
+        self.pusher = _ArmPush(self.env, 0, [Push(hammer, (0.0, 1.0, 0.0))], rng=self.rng, noise=self.noise)
+        self.arms = [self.pusher, _ArmWave(self.env, 1, rng=self.rng, noise=self.noise)]
+        for a in self.arms:
+            a.reset()
+        self.bodies, self.heavy = list(self.pusher.bodies), []
+
+    def goal_reached(self) -> bool:
+        return self.pusher.goal_reached() and self.pusher.index >= len(self.pusher.bodies)
+
+    def max_steps(self) -> int:
+        return self.pusher.max_steps()
+
+    def _act(self):
+        return np.concatenate([a.act() for a in self.arms])
+
+
 class TwoArmLiftPolicy(ScriptedPolicy):
     """TwoArmLift (two Pandas, ``single-arm-opposed``): robot i grasps handle i's bar (robosuite's
     reward pairs gripper0 with handle0), both close together and lift the pot level by raising

@@ -58,9 +58,11 @@ def low_dim_keys(env, raw) -> tuple[str, ...]:
     """The low-dim keys stored for ``env``: :data:`LOW_DIM_KEYS`, and for MimicGen's envs every
     other ``robot0_*`` observable too, as robomimic's ``EnvRobosuite.get_observation`` stores
     them (MimicGen's object-centric ``robot0_eef_pos_rel_pod`` and friends, the eef velocities)."""
-    if len(env.robots) > 1:  # robotN_* keys for every arm (TwoArmLift: robot0's, then robot1's)
-        return LOW_DIM_KEYS + tuple(k.replace("robot0_", f"robot{i}_", 1) for i in range(1, len(env.robots))
-                                    for k in LOW_DIM_KEYS if k.startswith("robot0_"))
+    if len(env.robots) > 1:  # robotN_* keys for every arm (TwoArmLift: robot0's, then robot1's), gripper
+        # keys only for arms with a gripper (TwoArmPegInHole's hold the peg and the hole instead)
+        keys = tuple(k.replace("robot0_", f"robot{i}_", 1) for i, r in enumerate(env.robots)
+                     for k in LOW_DIM_KEYS if k.startswith("robot0_") and (r.has_gripper or "_gripper_" not in k))
+        return tuple(k for k in LOW_DIM_KEYS if not k.startswith("robot0_")) + keys
     if not type(env).__module__.startswith("mimicgen"):
         return LOW_DIM_KEYS
     extra = sorted(k for k in raw if k.startswith("robot0_") and k not in LOW_DIM_KEYS
@@ -104,8 +106,11 @@ DEFAULT_POST_SUCCESS_STEPS = 12
 # environment helpers
 # ---------------------------------------------------------------------------------------
 def _samplers(env) -> dict:
-    """Name -> UniformRandomSampler of the env's placement initializer."""
-    init = env.placement_initializer
+    """Name -> UniformRandomSampler of the env's placement initializer (none for a scene without
+    placed objects: TwoArmPegInHole's peg and hole are parts of the robots' hands)."""
+    init = getattr(env, "placement_initializer", None)
+    if init is None:
+        return {}
     subs = getattr(init, "samplers", None)
     if subs is not None:
         return dict(subs)
@@ -526,33 +531,36 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
 
 
 def _motion_actions(steps: int, rng: np.random.Generator, robots: int = 1, rise: float = 0.05,
-                    sweep: float = 1.0) -> np.ndarray:
-    """Smooth OSC_POSE deltas of each robot (7 per robot, concatenated as robosuite takes them): the
-    eef rises ``rise`` m (5 mm a step), then sweeps on a Lissajous path of its own phases, its
-    horizontal amplitude scaled by ``sweep`` (no contact)."""
+                    sweep: float = 1.0, width: int = 7) -> np.ndarray:
+    """Smooth OSC_POSE deltas of each robot (``width`` per robot, concatenated as robosuite takes
+    them: 7, or 6 for an arm without a gripper, TwoArmPegInHole's): the eef rises ``rise`` m (5 mm a
+    step), then sweeps on a Lissajous path of its own phases, its horizontal amplitude scaled by
+    ``sweep`` (no contact)."""
     t = np.arange(steps, dtype=np.float64)
     up = int(round(rise / 0.005))
     out = []
     for _ in range(robots):
         ph = rng.uniform(0, 2 * np.pi, size=6)
-        a = np.zeros((steps, 7))
+        a = np.full((steps, width), -1.0)  # the gripper, if any, open
         a[:, 0] = 0.25 * sweep * np.sin(t / 9.0 + ph[0])
         a[:, 1] = 0.25 * sweep * np.sin(t / 7.0 + ph[1])
         a[:, 2] = np.where(t < up, 0.1, 0.05 * np.sin(t / 5.0 + ph[2]))
         a[:, 3:6] = 0.15 * np.sin(t[:, None] / np.array([6.0, 8.0, 5.0]) + ph[3:6])
-        a[:, 6] = -1.0
         out.append(a)
     return np.concatenate(out, axis=1)
 
 
 def push_policy(env):
     """The push policy of ``env``: :class:`~mirrorgen.validators.policies.TwoArmTransportPushPolicy` for
-    TwoArmTransport (each arm pushes the bodies on its side), else
+    TwoArmTransport (each arm pushes the bodies on its side), :class:`TwoArmHandoverPushPolicy
+    <mirrorgen.validators.policies.TwoArmHandoverPushPolicy>` for TwoArmHandover (robot0 pushes the
+    hammer, robot1 moves without contact), else
     :class:`~mirrorgen.validators.policies.DrawerPushPolicy` (:class:`PushPolicy
     <mirrorgen.validators.policies.PushPolicy>`'s pushes, a drawer that holds a body opened first)."""
-    from mirrorgen.validators.policies import DrawerPushPolicy, TwoArmTransportPushPolicy
+    from mirrorgen.validators.policies import DrawerPushPolicy, TwoArmHandoverPushPolicy, TwoArmTransportPushPolicy
 
-    return TwoArmTransportPushPolicy(env) if type(env).__name__ == "TwoArmTransport" else DrawerPushPolicy(env)
+    two_arm = {"TwoArmTransport": TwoArmTransportPushPolicy, "TwoArmHandover": TwoArmHandoverPushPolicy}
+    return two_arm.get(type(env).__name__, DrawerPushPolicy)(env)
 
 
 def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: bool = False,
@@ -617,7 +625,7 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
-                actions = _motion_actions(int(steps), rng, len(env.robots), rise, sweep)
+                actions = _motion_actions(int(steps), rng, len(env.robots), rise, sweep, env.action_dim // len(env.robots))
                 states = [env.sim.get_state().flatten()]
                 for a in actions:
                     env.step(a)

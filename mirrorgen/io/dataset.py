@@ -175,7 +175,15 @@ def action_space(args: dict[str, Any], file: str | None = None) -> ActionSpace:
 
 
 #: two-arm tasks mirrorgen mirrors (phase 1), with the env_configuration they need
-TWO_ARM_TASKS = {"TwoArmLift": "single-arm-opposed", "TwoArmTransport": "single-arm-opposed"}
+TWO_ARM_TASKS = {"TwoArmLift": "single-arm-opposed", "TwoArmTransport": "single-arm-opposed",
+                 "TwoArmHandover": "single-arm-opposed", "TwoArmPegInHole": "single-arm-opposed"}
+#: two-arm tasks whose success check the plane exchanging the arms does not preserve (files with
+#: images are mirrored across it: the images' flip), and why; their low-dim files are mirrored
+#: about the arms' shared sagittal plane, which maps each arm onto itself
+EXCHANGE_BREAKS_SUCCESS = {
+    "TwoArmHandover": ("robot0 hands the hammer to robot1 and robosuite's success check needs robot1 to hold it, "
+                       "but under the exchange the twin's robot0 receives it"),
+}
 
 
 def _robots_mirrored(args: dict[str, Any], kwargs: dict[str, Any], robots: list, file: str | None) -> int:
@@ -192,7 +200,7 @@ def _robots_mirrored(args: dict[str, Any], kwargs: dict[str, Any], robots: list,
     elif len(robots) != 2:
         why = f"{len(robots)} robots: only two-robot tasks are mirrored"
     elif env not in TWO_ARM_TASKS:
-        why = (f"{env}: only {' and '.join(TWO_ARM_TASKS)} are mirrored among two-arm tasks (the success checks "
+        why = (f"{env}: only {', '.join(TWO_ARM_TASKS)} are mirrored among two-arm tasks (the success checks "
                "of the others, relative to both grippers, are not checked against the mirror)")
     elif config != TWO_ARM_TASKS[env]:
         why = (f"env_configuration {config!r}: {env} is mirrored in {TWO_ARM_TASKS[env]!r} only (side-by-side "

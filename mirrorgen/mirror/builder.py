@@ -359,6 +359,13 @@ class TwinBuilder:
         if key not in self._two_arm:
             try:
                 kind = plane_kind_for(p for p, r in self.roles.items() if r != "drop")
+                env = self.env_args.get("env_name", "")
+                if kind == "exchange" and env in dataset.EXCHANGE_BREAKS_SUCCESS:
+                    raise MirrorgenError(f"{env}: the images' flip exchanges the two arms, and "
+                                         f"{dataset.EXCHANGE_BREAKS_SUCCESS[env]}",
+                                         hint="--drop the image keys (obs/ and next_obs/) to mirror the low-dim "
+                                              "data about the arms' shared sagittal plane, which maps each arm "
+                                              "onto itself")
                 self._two_arm[key] = two_arm_scene(xml, kind, self.options.camera)
             except MirrorgenError as exc:
                 raise exc.at(file=self.file, demo=demo, key="model_file") from None
@@ -470,7 +477,8 @@ class TwinBuilder:
 
     def _mirror_two_arm(self, grp: h5py.Group, name: str, xml: str, read: DemoReader, image_steps: int | None):
         """A two-arm demo (:func:`mirrorgen.mirror.two_arm.mirror_two_arm_demo`); the twin's
-        ``model_file`` is the source's (its fixed bodies are symmetric in place)."""
+        ``model_file`` is the source's (its fixed bodies are symmetric in place) with the bodies held in
+        the hands fixed where their mirror images are (:meth:`~mirrorgen.scene.two_arm.TwoArmScene.twin_xml`)."""
         scene, _ = self.two_arm_scene_for(xml, name)
         arrays, dtypes, kept = {}, {}, {}
         for path, ds in read.tree.datasets.items():
@@ -487,7 +495,7 @@ class TwinBuilder:
         out = {p: np.asarray(v).astype(dtypes[p], copy=False) for p, v in out.items() if p in dtypes}
         out.update(kept)
         attrs = dict(grp.attrs)
-        attrs["model_file"] = xml
+        attrs["model_file"] = scene.twin_xml(xml)
         return out, attrs, None, read
 
     def centre_shift(self, grp: h5py.Group, name: str, xml: str, read) -> tuple[str, int]:

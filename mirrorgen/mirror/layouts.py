@@ -73,13 +73,16 @@ class _Candidates:
 
 
 class _TwoArmCandidates:
-    """:class:`_Candidates` of a two-arm scene (:func:`two_arm_candidates`: both robots left out,
-    displacements from each robot's grip site) for the first demo's ``states``."""
+    """:class:`_Candidates` of a two-arm scene (:func:`two_arm_candidates`: both robots left out but
+    for the bodies held in their hands, displacements from each robot's grip site and between held
+    bodies) for the first demo's ``states``."""
 
     def __init__(self, scene, states: np.ndarray):
         self.scene, self.states = scene, np.asarray(states, dtype=np.float64)
         self.twin_states = scene.mirror_states(self.states)
-        self.robots = sorted(set(scene.arms[0].robot_body_ids) | set(scene.arms[1].robot_body_ids))
+        held = {h.body_id for h in scene.held}  # the peg and the hole: quantities of their own
+        self.robots = sorted((set(scene.arms[0].robot_body_ids) | set(scene.arms[1].robot_body_ids)) - held)
+        self.held = [h.body for h in scene.held]
         self.grip_sites = [a.grip_site for a in scene.arms]
         self._by_timing: dict[bool, list] = {}
 
@@ -87,14 +90,14 @@ class _TwoArmCandidates:
         if substep_before not in self._by_timing:
             self._by_timing[substep_before] = two_arm_candidates(
                 self.scene.model, self.robots, self.grip_sites, self.states, self.twin_states,
-                substep_before=substep_before)
+                substep_before=substep_before, held=self.held, twin_model=self.scene.twin_model)
         return self._by_timing[substep_before]
 
 
 def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple[ObjectLayout, list]:
     """The layout of ``key`` and the candidates it was matched with: the states' own
     quantities, else the quantities one physics step before them (:func:`scene_candidates`),
-    else (``obs/object``) the same around the shipped table's 0/1 flags (:func:`_table_flags`)."""
+    else (``obs/object``) the same around the shipped table's scalars (:func:`_table_flags`)."""
     shipped = shipped_layout(env_name) if key == OBJECT_KEY else None
     reference = shipped if shipped is not None and shipped.width == x.shape[1] else None
     try:
@@ -116,8 +119,9 @@ def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple
                 raise exact from None
             comps.append(dataclasses.replace(c, start=start, stop=stop))
         spans = ", ".join(f"[{f.start}:{f.stop}] {f.name}" for f in flags)
+        what = "0/1 flags" if all(np.isin(x[:, f.slice], (0.0, 1.0)).all() for f in flags) else "mirror-invariant scalars"
         return dataclasses.replace(layout, components=tuple(sorted(comps + flags, key=lambda c: c.start)),
-                                   source=f"{layout.source}; 0/1 flags of the task's code from the shipped table: "
+                                   source=f"{layout.source}; {what} of the task's code from the shipped table: "
                                           f"{spans}"), matched
 
 
@@ -134,15 +138,17 @@ def _derive_timed(key: str, x: np.ndarray, cands: _Candidates, env_name: str,
 
 
 def _table_flags(x: np.ndarray, reference: ObjectLayout | None) -> list:
-    """The shipped table's mirror-invariant scalars of ``obs/object`` that are 0/1 flags in the
-    data (ToolHang's ``frame_is_assembled``, ``tool_on_frame``): booleans the task's own code
-    computes, which no forward kinematics gives and whose invariance only the table (read from
-    the task's source) knows. Empty without a table of the key's width, or for columns holding
-    other values."""
+    """The shipped table's mirror-invariant scalars of ``obs/object``: 0/1 flags in the data
+    (ToolHang's ``frame_is_assembled``, ``tool_on_frame``) and quantities the task's own code
+    computes from several frames (TwoArmPegInHole's ``angle``, ``t``, ``d``: the peg's axis against
+    the hole), which no single candidate gives and whose invariance only the table (read from the
+    task's source and checked against the sim by ``scripts/gen_object_layouts.py``) knows. Empty
+    without a table of the key's width; the other columns must still match the table's components
+    (:func:`_check_table`)."""
     if reference is None:
         return []
     return [c for c in reference.components if c.kind == "scalar_unchanged" and c.body is None
-            and np.isin(x[:, c.start:c.stop], (0.0, 1.0)).all()]
+            and np.isfinite(x[:, c.start:c.stop]).all()]
 
 
 def _without(reference: ObjectLayout | None, keep: list[int]) -> ObjectLayout | None:

@@ -1,5 +1,6 @@
-"""The twin of a two-arm demo's low-dim data (robosuite's TwoArmLift and TwoArmTransport, two
-Pandas, ``single-arm-opposed``), from its MuJoCo states and :class:`mirrorgen.scene.two_arm.TwoArmScene`.
+"""The twin of a two-arm demo's low-dim data (robosuite's TwoArmLift, TwoArmTransport, TwoArmHandover
+and TwoArmPegInHole, two Pandas, ``single-arm-opposed``), from its MuJoCo states and
+:class:`mirrorgen.scene.two_arm.TwoArmScene`.
 
 The twin's robot ``i`` is the reflection of the source's robot ``j = scene.robot_partner[i]``
 (``j = 1 - i`` when the plane exchanges the arms), so each ``robot{i}_*`` key of the twin is the
@@ -9,10 +10,11 @@ single-arm rule applied to the source's ``robot{j}_*``:
   flip ``C = I - 2 m m^T = R_j^T S R_i`` read at the reference configuration, its sign the one
   MuJoCo's forward kinematics gives for the twin's own state (a sensor reads ``xquat``);
 * ``joint_pos`` / ``_cos`` / ``_sin`` / ``_vel``: the joint partners' map ``q_ref + s (q - q_ref)``;
-* ``gripper_qpos`` / ``_qvel``: ``sign_k q[partner_k]`` (the Panda's fingers swap);
+* ``gripper_qpos`` / ``_qvel``: ``sign_k q[partner_k]`` (the Panda's fingers swap; none for arms without a
+  gripper, TwoArmPegInHole's);
 * ``object``: by the layout derived from the data (:func:`mirrorgen.mirror.layouts.resolve_two_arm_layout`),
   each component by the single-arm rule of its kind (positions reflected, quaternions with the
-  object's own symmetry and the sign the twin's state gives, 0/1 flags unchanged), except the
+  object's own symmetry and the sign the twin's state gives, the table's invariant scalars unchanged), except the
   displacements from a grip site: ``gripper{i}_to_X`` is the twin's own difference
   ``P X - P e_j = S (X - e_j)``, which under the exchange is *not* a reflected slice of the
   source's (TwoArmLift's ``gripper{j}_to_handle{j}`` is to the other handle, and Transport's
@@ -114,7 +116,8 @@ def _robot_keys(obs: dict, scene: TwoArmScene, fk: dict, normals: dict) -> dict[
         _check_same_order(arm.arm_joint_names, scene.arms[j].arm_joint_names, by_name)
         if not np.array_equal(q_ref, scene.arms[j].q_ref):
             raise MirrorgenError(f"robot{i} and robot{j} have different reference configurations", key="model_file")
-        g_idx, g_sign = _gripper_map(arm.gripper.names, scene.arms[j].gripper.names, by_name)
+        names = [a.gripper.names if a.gripper is not None else () for a in (arm, scene.arms[j])]  # None: no gripper
+        g_idx, g_sign = _gripper_map(*names, by_name)
         src = {k[len(f"robot{j}_"):]: v for k, v in obs.items() if k.startswith(f"robot{j}_")}
         rules = {
             "eef_pos": lambda x: scene.plane.reflect_points(x),
@@ -137,11 +140,13 @@ def _robot_keys(obs: dict, scene: TwoArmScene, fk: dict, normals: dict) -> dict[
 
 def object_normals(scene: TwoArmScene, source_states: np.ndarray) -> dict[str, np.ndarray]:
     """Each free object's body-frame symmetry normal for this demo, the one
-    :meth:`TwoArmScene.mirror_states` uses (picked at the first state)."""
+    :meth:`TwoArmScene.mirror_states` uses (picked at the first state), and each held body's, the
+    flip its robot's joint map gives it (:class:`~mirrorgen.scene.two_arm.HeldBody`)."""
     x0 = np.asarray(source_states, dtype=np.float64)[:1]
-    return {o.body: np.asarray(free_object_normals(o, x0[:, 1 + o.qpos_adr + 3:1 + o.qpos_adr + 7],
+    free = {o.body: np.asarray(free_object_normals(o, x0[:, 1 + o.qpos_adr + 3:1 + o.qpos_adr + 7],
                                                    scene.plane.normal, "first", None)[0])
             for o in scene.free_objects}
+    return {**free, **{h.body: np.asarray(h.normal) for h in scene.held}}
 
 
 def _rows_of(fk: np.ndarray, n: int) -> np.ndarray:
@@ -175,7 +180,7 @@ def _half_turns(out: np.ndarray, layout, scene: TwoArmScene, twin_states: np.nda
             continue
         rows = [t for t in np.flatnonzero(np.abs(out[:, c.stop - 1]) <= HALF_TURN_W) if t < len(twin_states)]
         if rows:
-            out[rows, c.slice] = matrix_to_quat_xyzw_mat2quat(frame_rotations(scene.model, twin_states[rows],
+            out[rows, c.slice] = matrix_to_quat_xyzw_mat2quat(frame_rotations(scene.twin_model, twin_states[rows],
                                                                               [c.frame])[0])
     return out
 
@@ -189,7 +194,7 @@ def mirror_two_arm_object(x: np.ndarray, obs: dict, layout, scene: TwoArmScene, 
     ``gripper0_to_lid_handle`` is no reflected slice of the source's. ``obs``: the demo's robot keys."""
     x = np.asarray(x, dtype=np.float64)
     bodies = sensor_quat_bodies(layout)
-    fk = body_quats_xyzw(twin_states, scene.arms[0], sorted(set(bodies.values())), model=scene.model) if bodies else {}
+    fk = body_quats_xyzw(twin_states, scene.arms[0], sorted(set(bodies.values())), model=scene.twin_model) if bodies else {}
     refs = {name: _rows_of(fk[body], len(x)) for name, body in bodies.items()}
     out = mirror_object_obs(x, layout, scene.plane, object_normals=normals, sensor_quats_xyzw=refs)
     for c in layout.components:
@@ -206,7 +211,7 @@ def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray, s
     states: :meth:`TwoArmScene.mirror_states` of the source's; for ``next_obs``, ``states[1:]``,
     one row fewer). ``layout``: ``obs/object``'s; ``normals``: :func:`object_normals`."""
     twin_states = np.asarray(twin_states, dtype=np.float64)
-    fk = body_quats_xyzw(twin_states, scene.arms[0], [_hand(0), _hand(1)], model=scene.model)
+    fk = body_quats_xyzw(twin_states, scene.arms[0], [_hand(0), _hand(1)], model=scene.twin_model)
     out = _robot_keys(obs, scene, fk, hand_normals(scene))
     for key, x in obs.items():
         if key == "object":

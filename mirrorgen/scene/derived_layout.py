@@ -141,7 +141,10 @@ def _frames(scene: SceneModel) -> list[_Frame]:
         b = int(m.geom_bodyid[g])
         if b != 0 and b not in robot and mj_name(m, _G, g) and not placeholders[g]:
             out.append(("geom", mj_name(m, _G, g), g, b))
-    return [_Frame(t, n, i, mj_name(m, _B, _rigid_host(m, b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
+    def host(b: int) -> int:  # a body held in a robot's hand is its own frames' host (the robot is left out)
+        h = _rigid_host(m, b)
+        return h if h not in robot else b
+    return [_Frame(t, n, i, mj_name(m, _B, host(b)) or "", np.zeros(3), np.array([0, 0, 0, 1.0]))
             for t, n, i, b in out]
 
 
@@ -348,7 +351,8 @@ class _RobotsOut:
 
 
 def two_arm_candidates(model, robot_body_ids, grip_sites: Sequence[str], states: np.ndarray,
-                       twin_states: np.ndarray, *, substep_before: bool = False) -> list[Candidate]:
+                       twin_states: np.ndarray, *, substep_before: bool = False,
+                       held: Sequence[str] = (), twin_model=None) -> list[Candidate]:
     """The candidates of a scene with several robots (robosuite's TwoArm tasks; ``robot_body_ids``:
     the bodies of all of them, ``grip_sites[i]``: robot ``i``'s grip site, ``robot{i}_eef_pos``).
     Per frame outside the robots: its world position and quaternion (MuJoCo's ``xquat``, and
@@ -356,13 +360,17 @@ def two_arm_candidates(model, robot_body_ids, grip_sites: Sequence[str], states:
     ``gripper{i}_to_*``), ``of`` naming the observations it is the difference of, so the rule knows
     robot ``i``. A twin value is the same quantity of the twin (robot ``i``'s grip site in the twin's
     states), which under an exchange plane is not the reflection of the source's quantity of robot ``i``.
-    Both states are of the one ``model`` (a two-arm twin's ``model_file`` is its source's)."""
+    ``held``: bodies in the robots' hands that are not part of them (TwoArmPegInHole's peg and hole;
+    leave them out of ``robot_body_ids``): also the displacement of each from each other one
+    (``peg_to_hole``). ``twin_model``: the twin's compiled ``model_file`` (its held bodies fixed where
+    their mirror images are: :class:`mirrorgen.scene.two_arm.HeldBody`), default ``model``."""
     scene = _RobotsOut(model, tuple(robot_body_ids), grip_sites[0])
     frames = _frames(scene)
     n = len(frames)
     grips = [_Frame("site", g, _ids(model, g, _S), "", np.zeros(3), np.array([0, 0, 0, 1.0])) for g in grip_sites]
     joints = _scene_joints(scene)
-    k0, k1 = (_kinematics(model, x, frames + grips, scene, joints, substep_before) for x in (states, twin_states))
+    k0, k1 = (_kinematics(mod, x, frames + grips, scene, joints, substep_before)
+              for mod, x in ((model, states), (model if twin_model is None else twin_model, twin_states)))
     own = [_Kinematics(k.pos[:, :n], k.rot[:, :n], k.xquat[:, :n], k.eef_pos, k.hand_rot, k.site_rot, k.joints)
            for k in (k0, k1)]
     _place_frames(frames, own[0])
@@ -381,6 +389,16 @@ def two_arm_candidates(model, robot_body_ids, grip_sites: Sequence[str], states:
             out.append(Candidate(f"world_displacement grip site {g} - {f.type} {f.name}", -d0, -d1,
                                  {"kind": "world_displacement", "name": f"{f.name}_to_gripper{i}", "body": None,
                                   "of": of[::-1], "of_points": pts[::-1]}))
+    ids = {f.name: k for k, f in enumerate(frames) if f.type == "body"}
+    for a in held:
+        for b in held:
+            if a != b:
+                ka, kb = ids[a], ids[b]
+                out.append(Candidate(f"world_displacement body {b} - body {a}", k0.pos[:, kb] - k0.pos[:, ka],
+                                     k1.pos[:, kb] - k1.pos[:, ka],
+                                     {"kind": "world_displacement", "name": f"{a}_to_{b}", "body": None,
+                                      "of": [f"{b}_pos", f"{a}_pos"],
+                                      "of_points": [_point_fields(frames[kb]), _point_fields(frames[ka])]}))
     return out + _joint_candidates(scene, joints, *own)
 
 

@@ -38,7 +38,6 @@ Both are exact involutions.
 """
 from __future__ import annotations
 
-import re
 
 import mujoco
 import numpy as np
@@ -52,7 +51,7 @@ from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree, refuse_frame_constraints
 from mirrorgen.scene.mjcf import mj_name
 from mirrorgen.scene.symmetry import choose_axis
-from mirrorgen.scene.xml_edit import fmt, has_attr, set_attr
+from mirrorgen.scene.xml_edit import set_body_pose
 
 __all__ = [
     "mirror_states",
@@ -420,9 +419,6 @@ def mirror_limit_slack(states, scene: SceneModel) -> np.ndarray:
 # model_file
 # ---------------------------------------------------------------------------------------
 
-_ORIENT_ATTRS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
-
-
 def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = None) -> str:
     """The model XML of the twin's scene: the scene's fixed non-robot bodies reflected (e.g.
     NutAssembly's pegs), and every chiral or articulated body replaced by its mirror image.
@@ -449,7 +445,7 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
                                  "in the XML", key="model_file", hint="name the body in the MJCF")
         r = quat_wxyz_to_matrix(body.quat_wxyz)
         m = body.mirror_normal if body.mirror_image else choose_axis(body.preferred_axes, r.T @ n)
-        out = _reflect_body_tag(out, body.body, *mirror_free_pose_wxyz(body.pos, body.quat_wxyz, plane, m))
+        out = set_body_pose(out, body.body, *mirror_free_pose_wxyz(body.pos, body.quat_wxyz, plane, m))
         if body.mirror_image:
             out = reflect_subtree(out, body.body, m, meshes, free_top=False)[0]
     for o in scene.free_objects:
@@ -465,23 +461,3 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
                  if mj_name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.site_bodyid[s])) in bodies}
         refuse_frame_constraints(out, bodies, sites - {None})
     return reflect_meshes(out, meshes)
-
-
-def _reflect_body_tag(xml: str, name: str, pos: np.ndarray, quat: np.ndarray) -> str:
-    """``xml`` with body ``name``'s start tag at ``pos``, ``quat`` (wxyz; the sign with w >= 0)."""
-    pattern = re.compile(r'<body\b[^>]*?\sname\s*=\s*(["\'])' + re.escape(name) + r'\1[^>]*>')
-    hits = list(pattern.finditer(xml))
-    if len(hits) != 1:
-        raise MirrorgenError(f"found {len(hits)} <body name={name!r}> tags in the XML, expected one",
-                             key="model_file")
-    if quat[0] < 0 or (quat[0] == 0 and quat[np.flatnonzero(quat)[0]] < 0):
-        quat = -quat  # a static pose: pick the sign with w >= 0
-    tag = hits[0].group(0)
-    had_orientation = any(has_attr(tag, a) for a in _ORIENT_ATTRS)
-    new = tag
-    for a in _ORIENT_ATTRS[1:]:
-        new = set_attr(new, a, None)
-    new = set_attr(new, "pos", fmt(pos))
-    if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
-        new = set_attr(new, "quat", fmt(quat))
-    return xml[:hits[0].start()] + new + xml[hits[0].end():]

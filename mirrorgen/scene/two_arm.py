@@ -27,8 +27,10 @@ be an involution; otherwise the scene is refused in one line.
 Free objects are mirrored as in single-arm scenes (:mod:`mirrorgen.scene.states`: ``P(p)``,
 ``S R C_m`` with the object's preferred symmetry, which for TwoArmLift's pot is the one that
 keeps its two differently coloured handles where the reflection puts them). Top-level fixed
-bodies must be symmetric in place about the plane (phase 1 writes no reflected fixed bodies or
-mirror images into ``model_file``, so the twin's ``model_file`` is the source's).
+bodies must be symmetric in place about the plane (no reflected fixed bodies or mirror images are
+written into ``model_file``). Task bodies fixed in a hand (TwoArmPegInHole's peg and hole:
+:class:`HeldBody`) are re-attached in the twin's ``model_file`` where their mirror images are
+(:meth:`TwoArmScene.twin_xml`); otherwise the twin's ``model_file`` is the source's.
 """
 from __future__ import annotations
 
@@ -39,12 +41,14 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
-from mirrorgen.scene.mjcf import GEOM_TYPE_NAMES, mj_name
+from mirrorgen.scene.mjcf import GEOM_TYPE_NAMES, kinematic_model, mj_name
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import as_states, mirror_free_objects
-from mirrorgen.scene.symmetry import Geom, geom_sets_match, same_geom
+from mirrorgen.scene.symmetry import (Geom, chiral_reason, choose_axis, geom_set_symmetry_axes, geom_sets_match,
+                                      same_geom)
+from mirrorgen.scene.xml_edit import set_body_pose
 
-__all__ = ["ARM_PREFIXES", "PLANE_KINDS", "JointPartner", "TwoArmScene"]
+__all__ = ["ARM_PREFIXES", "PLANE_KINDS", "HeldBody", "JointPartner", "TwoArmScene"]
 
 #: (robot, gripper, mount) name prefixes of robosuite's two robots
 ARM_PREFIXES = (("robot0_", "gripper0_", "mount0_"), ("robot1_", "gripper1_", "mount1_"))
@@ -74,6 +78,30 @@ class JointPartner:
 
 
 @dataclass(frozen=True, eq=False)
+class HeldBody:
+    """A task body inside robot ``robot``'s kinematic tree that is not part of the robot (named without
+    its prefixes: TwoArmPegInHole's ``peg_main`` in robot0's hand, ``hole_main`` in robot1's), fixed
+    in its ``parent`` body.
+
+    The twin's joints move the parent to ``S R_p C_p`` (``C_p``: the parent's flip, read at the
+    reference configuration), which would carry the body to ``S R_p C_p r``: off the reflection
+    ``P(p)`` wherever ``C_p r != r``. robosuite rounds the Panda hand's quaternion (0.924, 0, 0,
+    -0.383: 4.8e-4 rad from 45 deg), which tilts ``C_p`` off the hand's y axis and would put the
+    hole, 11 cm out along the hand's x axis, 0.1 mm from its reflection. So the twin's
+    ``model_file`` fixes the body at ``twin_pos_in_parent = C_p r`` with the rotation
+    ``C_p R_rel C_b`` (``C_b = I - 2 m m^T``, ``m`` = ``normal``: the symmetry of its geoms nearest
+    the flip it gets from the hand): the twin holds it at exactly ``P(p)``, ``S R C_b``, its mirror image."""
+
+    body: str
+    body_id: int
+    robot: int
+    parent: str
+    normal: np.ndarray
+    twin_pos_in_parent: np.ndarray
+    twin_quat_in_parent_wxyz: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class TwoArmScene:
     """A scene with two robots and its mirror across :attr:`plane` (build with :meth:`from_xml`).
 
@@ -89,6 +117,17 @@ class TwoArmScene:
     warnings: tuple[str, ...]
     #: (camera, its partner or None): the twin's image of a camera is its partner's image, flipped
     camera_partners: tuple[tuple[str, str | None], ...] = ()
+    #: task bodies fixed in a robot's hand (TwoArmPegInHole's peg and hole: :class:`HeldBody`)
+    held: tuple[HeldBody, ...] = ()
+    #: the compiled model of :meth:`twin_xml` (the source's ``model`` when nothing is held)
+    twin_model: mujoco.MjModel | None = None
+
+    def twin_xml(self, xml: str) -> str:
+        """The twin's ``model_file``: the source's, each held body fixed where its mirror image is
+        (:class:`HeldBody`); the source's own text when nothing is held."""
+        for h in self.held:
+            xml = set_body_pose(xml, h.body, h.twin_pos_in_parent, h.twin_quat_in_parent_wxyz)
+        return xml
 
     @property
     def exchange(self) -> bool:
@@ -110,7 +149,8 @@ class TwoArmScene:
                 "point": np.round(self.plane.point, 9).tolist(), "exchanges_arms": self.exchange,
                 "robot_partner": list(self.robot_partner),
                 "joint_partners": {p.name: [p.source, p.sign] for p in self.partners},
-                "camera_partners": dict(self.camera_partners)}
+                "camera_partners": dict(self.camera_partners),
+                "held_bodies": {h.body: f"robot{h.robot}" for h in self.held}}
 
     def summary(self) -> str:
         what = "exchanges robot0 and robot1" if self.exchange else "maps each arm onto itself"
@@ -137,9 +177,13 @@ class TwoArmScene:
         partners = _joint_partners(model, data, joints, the_plane, axis_atol, pos_atol)
         robot_partner = _robot_partner(partners)
         warnings = _fixed_geoms_check(model, data, arms, the_plane)
-        return cls(model=model, arms=arms, plane_kind=plane, plane=the_plane, partners=partners,
-                   robot_partner=robot_partner, warnings=tuple(warnings),
-                   camera_partners=_camera_partners(model, data, the_plane))
+        held = _held_bodies(model, data, arms, the_plane, robot_partner)
+        scene = cls(model=model, arms=arms, plane_kind=plane, plane=the_plane, partners=partners,
+                    robot_partner=robot_partner, warnings=tuple(warnings),
+                    camera_partners=_camera_partners(model, data, the_plane), held=held, twin_model=model)
+        if held:
+            object.__setattr__(scene, "twin_model", kinematic_model(scene.twin_xml(xml_string)))
+        return scene
 
     # -- states ---------------------------------------------------------------------------
     def mirror_states(self, states, *, axis_choice: str = "first", normals: dict | None = None) -> np.ndarray:
@@ -179,7 +223,7 @@ def _check_arms(arms: tuple[SceneModel, SceneModel]) -> None:
         if a.arm_mirror != "joint_map":
             raise MirrorgenError(f"two-arm scenes need arms with a joint mirror map; robot{i}: {a.ik_reason}",
                                  key="model_file")
-        if a.gripper is None or a.gripper.mirror_image:
+        if a.gripper is not None and a.gripper.mirror_image:  # an arm without a gripper (TwoArmPegInHole's) is fine
             raise MirrorgenError(f"two-arm scenes need grippers with a joint mirror map; gripper{i} has none",
                                  key="model_file")
         images = [o.body for o in a.free_objects if o.mirror_image]
@@ -223,7 +267,7 @@ def _robot_joints(model, arms) -> list[int]:
     ids = []
     for a in arms:
         ids += [j.joint_id for j in a.arm_joints]
-        ids += [mujoco.mj_name2id(model, _J, n) for n in a.gripper.names]
+        ids += [mujoco.mj_name2id(model, _J, n) for n in (a.gripper.names if a.gripper is not None else ())]
     return sorted(ids)
 
 
@@ -282,6 +326,56 @@ def _robot_partner(partners: tuple[JointPartner, ...]) -> tuple[int, int]:
         raise MirrorgenError(f"the plane maps joints of one robot onto both robots ({sorted(pairs)})",
                              key="model_file")
     return out
+
+
+def _held_bodies(model, data, arms, plane: Plane, robot_partner, atol: float = 1e-5) -> tuple[HeldBody, ...]:
+    """The task bodies in the robots' trees (:class:`HeldBody`). The plane must map their robot onto
+    itself (under the exchange the other robot would have to hold them, and mirrorgen does not move
+    bodies between the hands), their parent's flip at the reference configuration must be a
+    reflection, and their geoms (their own frame) must have a mirror symmetry through its origin."""
+    out = []
+    for i, a in enumerate(arms):
+        for b in a.robot_body_ids:
+            name = mj_name(model, _B, b)
+            if name.startswith(ARM_PREFIXES[i]) or model.body_parentid[b] == 0:
+                continue
+            if robot_partner[i] != i:
+                raise MirrorgenError(f"body {name!r} is held by robot{i}, and the plane exchanges the arms: the "
+                                     f"twin's robot{robot_partner[i]} would hold it, which its model_file does not "
+                                     "(mirrorgen does not move bodies between the hands)", key="model_file",
+                                     hint="drop the images (--drop obs/CAMERA_image ...) to mirror about the arms' "
+                                          "shared sagittal plane, which maps each arm onto itself")
+            out.append(_held_body(model, data, int(b), name, i, plane, atol))
+    return tuple(out)
+
+
+def _held_body(model, data, b: int, name: str, robot: int, plane: Plane, atol: float) -> HeldBody:
+    """One :class:`HeldBody`: its parent's flip ``C_p``, the symmetry of its geoms nearest the flip
+    ``R_rel^T C_p R_rel`` it would get, and the pose in its parent that puts it at its mirror image."""
+    p = int(model.body_parentid[b])
+    r_p = data.xmat[p].reshape(3, 3)
+    c_p = r_p.T @ plane.linear @ r_p
+    w, v = np.linalg.eigh((c_p + c_p.T) / 2.0)
+    m_p = v[:, 0]
+    if w[0] > -1 + 1e-9 or np.max(np.abs(c_p - (np.eye(3) - 2 * np.outer(m_p, m_p)))) > 1e-9:
+        raise MirrorgenError(f"body {name!r} held by robot{robot}: the flip of its parent "
+                             f"{mj_name(model, _B, p)!r} at the reference configuration is not a reflection",
+                             key="model_file")
+    r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
+    geoms = [g.transformed(r_b.T, -r_b.T @ p_b) for g in _world_geoms(model, data, lambda k: k == b)]
+    axes = geom_set_symmetry_axes(geoms, atol)
+    if not axes:
+        raise MirrorgenError(f"body {name!r} held by robot{robot} has no mirror symmetry through its origin "
+                             f"({chiral_reason(geoms, axes)}): its mirror image would have to be written into "
+                             "the hand, which mirrorgen does not do", key="model_file")
+    r_rel = r_p.T @ r_b
+    m = choose_axis(axes, r_rel.T @ m_p)
+    c_b = np.eye(3) - 2 * np.outer(m, m)
+    twin_rel = c_p @ r_rel @ c_b
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, twin_rel.reshape(-1))
+    pos = c_p @ (r_p.T @ (p_b - data.xpos[p]))
+    return HeldBody(name, b, robot, mj_name(model, _B, p), np.asarray(m, dtype=np.float64), pos, quat)
 
 
 def _camera_partners(model, data, plane: Plane, pos_atol: float = 1e-3,

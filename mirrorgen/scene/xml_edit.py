@@ -11,8 +11,12 @@ import re
 
 import numpy as np
 
-__all__ = ["TAG", "fmt", "has_attr", "get_attr", "set_attr", "vector_attr"]
+from mirrorgen.errors import MirrorgenError
 
+__all__ = ["TAG", "ORIENT_ATTRS", "fmt", "has_attr", "get_attr", "set_attr", "set_body_pose", "vector_attr"]
+
+#: a body's orientation attributes (MJCF allows one of them)
+ORIENT_ATTRS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
 #: one comment, start tag or end tag: groups (closing "/", tag name, attributes, self-closing "/")
 TAG = re.compile(r'<!--.*?-->|<(/?)([A-Za-z_][\w.:-]*)((?:[^>"\']|"[^"]*"|\'[^\']*\')*?)(/?)>', re.S)
 
@@ -49,3 +53,23 @@ def set_attr(tag: str, name: str, value: str | None) -> str:
         return pat.sub(lambda mt: f'{mt.group(1)}{name}="{value}"', tag, count=1)
     end = len(tag) - (2 if tag.endswith("/>") else 1)
     return tag[:end].rstrip() + f' {name}="{value}"' + tag[end:]
+
+
+def set_body_pose(xml: str, name: str, pos: np.ndarray, quat: np.ndarray) -> str:
+    """``xml`` with body ``name``'s start tag at ``pos``, ``quat`` (wxyz; the sign with w >= 0)."""
+    pattern = re.compile(r'<body\b[^>]*?\sname\s*=\s*(["\'])' + re.escape(name) + r'\1[^>]*>')
+    hits = list(pattern.finditer(xml))
+    if len(hits) != 1:
+        raise MirrorgenError(f"found {len(hits)} <body name={name!r}> tags in the XML, expected one",
+                             key="model_file")
+    if quat[0] < 0 or (quat[0] == 0 and quat[np.flatnonzero(quat)[0]] < 0):
+        quat = -quat  # a static pose: pick the sign with w >= 0
+    tag = hits[0].group(0)
+    had_orientation = any(has_attr(tag, a) for a in ORIENT_ATTRS)
+    new = tag
+    for a in ORIENT_ATTRS[1:]:
+        new = set_attr(new, a, None)
+    new = set_attr(new, "pos", fmt(pos))
+    if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
+        new = set_attr(new, "quat", fmt(quat))
+    return xml[:hits[0].start()] + new + xml[hits[0].end():]
