@@ -167,8 +167,10 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
                                                    for c, p in cams.items()) or "none"))
         held = scene["two_arm"].get("held_bodies") or {}
         if held:
-            rows.append(("held bodies", ", ".join(f"{b} ({r}'s hand)" for b, r in held.items())
-                         + ": fixed in the twin's model_file where their mirror images are"))
+            rows.append(("held bodies", ", ".join(
+                f"{b} ({h['held_by']}'s hand" + ("" if h["twin_held_by"] == h["held_by"] else
+                                                  f"; the twin's {h['twin_held_by']}'s") + ")"
+                for b, h in held.items()) + ": fixed in the twin's model_file where their mirror images are"))
     for i, b in enumerate(scene.get("mirror_images", [])):
         rows.append(("mirror images" if i == 0 else "", f"{b['body']} ({b['kind']}, {b['reason']}): replaced by "
                                                          "its mirror image in the twin's model_file"))

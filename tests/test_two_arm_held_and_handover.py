@@ -1,18 +1,20 @@
-"""robosuite's TwoArmPegInHole and TwoArmHandover (two Pandas, ``single-arm-opposed``), low-dim files
-mirrored with default settings about the arms' shared sagittal plane (x = 0: each arm onto itself).
-The task checks (replay, sensors, pushes) run in ``tests/test_mimicgen_tasks.py`` on the
-``twoarmpeginhole_motion`` and ``twoarmhandover_push`` recordings; here: what is special about them.
+"""robosuite's TwoArmPegInHole and TwoArmHandover (two Pandas, ``single-arm-opposed``) mirrored with
+default settings. The task checks (replay, sensors, pushes) run in ``tests/test_mimicgen_tasks.py`` on
+the low-dim ``twoarmpeginhole_motion`` and ``twoarmhandover_push`` recordings, mirrored about the arms'
+shared sagittal plane (x = 0: each arm onto itself); here: what is special about them.
 
 * TwoArmPegInHole's peg and hole are bodies fixed in the hands (robot0 holds the peg, robot1 the
   hole). The twin's ``model_file`` fixes each where its mirror image is: robosuite rounds the Panda
-  hand's quaternion, which tilts the hand's flip 4.8e-4 rad, and the unchanged attachment would hold
-  the hole 0.1 mm off its reflection. So the twin's peg and hole geoms, at the twin's own states, are
-  the reflection of the source's (1e-9 m), and nothing else in ``model_file`` changes.
+  hand's quaternion, which tilts the hand's flip 4.9e-4 rad, and the unchanged attachment would hold
+  the hole 0.1 mm off its reflection. With images the plane is the images' flip, which exchanges the
+  arms, and the twin's ``model_file`` moves the peg to robot1's hand and the hole to robot0's. Either
+  way the twin's peg and hole geoms, at the twin's own states, are the reflection of the source's
+  (1e-9 m); for the exchange twin (the task checks above cover the sagittal one) its replay follows
+  the reflection and its low-dim keys are what robosuite reports for its states.
 * ``obs/object`` is derived (positions, quaternions, ``peg_to_hole``) with the shipped table's three
   mirror-invariant scalars (``angle``, ``t``, ``d``), and ``inspect`` names the held bodies.
-* Files with images are mirrored across the images' flip, which exchanges the arms: refused in one
-  line for both tasks (Handover's success needs robot1 to receive the hammer; PegInHole's twin would
-  need the peg and the hole moved between the hands), and mirrored about the sagittal plane once the
+* TwoArmHandover files with images are refused in one line (the exchange makes robot0 the receiver,
+  which robosuite's success check does not accept) and mirror about the sagittal plane once the
   images are dropped.
 """
 from __future__ import annotations
@@ -45,20 +47,53 @@ def _geoms_world(model, state, body: str) -> np.ndarray:
     return np.array([np.r_[d.geom_xpos[g], d.geom_xmat[g]] for g in range(model.ngeom) if model.geom_bodyid[g] == b])
 
 
-def test_the_twin_holds_the_peg_and_the_hole_at_their_reflections(twins):
-    src, twin = twins.twin("twoarmpeginhole_motion")
+def _with_agentview(src, path):
+    """``src`` with an 8x8 agentview image in every obs/next_obs (the images' flip: y = 0 here)."""
+    shutil.copyfile(src, path)
+    with h5py.File(path, "r+") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        args["env_kwargs"].update(camera_names=["agentview"], use_camera_obs=True, camera_heights=8, camera_widths=8)
+        f["data"].attrs["env_args"] = json.dumps(args)
+        for demo in f["data"]:
+            for group in ("obs", "next_obs"):
+                g = f["data"][demo][group]
+                n = g["robot0_eef_pos"].shape[0]
+                g.create_dataset("agentview_image", data=np.zeros((n, 8, 8, 3), np.uint8))
+    return path
+
+
+@pytest.fixture(scope="module")
+def peg_exchange(twoarmpeginhole_motion, tmp_path_factory):
+    """(source with images, its twin): mirrored across the images' flip, which exchanges the arms."""
+    from mirrorgen.commands.twin import mirror_file
+
+    d = tmp_path_factory.mktemp("peg_exchange")
+    src = _with_agentview(twoarmpeginhole_motion, d / "images.hdf5")
+    mirror_file(src, d / "twin.hdf5", progress=False)
+    return src, d / "twin.hdf5"
+
+
+@pytest.mark.parametrize("plane", ["sagittal", "exchange"])
+def test_the_twin_holds_the_peg_and_the_hole_at_their_reflections(twins, request, plane):
+    src, twin = twins.twin("twoarmpeginhole_motion") if plane == "sagittal" else request.getfixturevalue("peg_exchange")
     with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
         gs, gt = fs["data/demo_0"], ft["data/demo_0"]
         xs, xt = gs.attrs["model_file"], gt.attrs["model_file"]
-        changed = [line for line in difflib.unified_diff(xs.splitlines(), xt.splitlines(), lineterm="", n=0)
-                   if line[:1] in "+-" and not line.startswith(("+++", "---"))]
-        assert len(changed) == 4 and all('name="peg_main"' in c or 'name="hole_main"' in c for c in changed), changed
         two = json.loads(ft["data"].attrs["mirrorgen"])["two_arm"]
-        assert two["kind"] == "sagittal" and not two["exchanges_arms"]
-        assert two["held_bodies"] == {"peg_main": "robot0", "hole_main": "robot1"}
+        assert two["kind"] == plane and two["exchanges_arms"] == (plane == "exchange")
+        holder = {"sagittal": ("robot0", "robot1"), "exchange": ("robot1", "robot0")}[plane]
+        assert two["held_bodies"] == {"peg_main": {"held_by": "robot0", "twin_held_by": holder[0]},
+                                      "hole_main": {"held_by": "robot1", "twin_held_by": holder[1]}}
+        ms, mt = kinematic_model(xs), kinematic_model(xt)
+        for body, hand in (("peg_main", holder[0]), ("hole_main", holder[1])):
+            assert mt.body(int(mt.body(body).parentid[0])).name == f"{hand}_right_hand"
+        if plane == "sagittal":  # nothing else in model_file changes
+            changed = [line for line in difflib.unified_diff(xs.splitlines(), xt.splitlines(), lineterm="", n=0)
+                       if line[:1] in "+-" and not line.startswith(("+++", "---"))]
+            assert len(changed) == 4 and all('name="peg_main"' in c or 'name="hole_main"' in c for c in changed)
+        assert (ms.nbody, ms.ngeom, ms.nq) == (mt.nbody, mt.ngeom, mt.nq)
         normal, point = np.array(two["normal"]), np.array(two["point"])
         S = np.eye(3) - 2 * np.outer(normal, normal)
-        ms, mt = kinematic_model(xs), kinematic_model(xt)
         for s, t in zip(gs["states"][()][::10], gt["states"][()][::10]):
             for body in ("peg_main", "hole_main"):
                 a, b = _geoms_world(ms, s, body), _geoms_world(mt, t, body)
@@ -69,6 +104,51 @@ def test_the_twin_holds_the_peg_and_the_hole_at_their_reflections(twins):
                 dots = np.abs(np.einsum("gji,gjk->gik", S @ ra, rb))
                 assert np.allclose(np.sort(dots, axis=-1)[..., -1], 1.0, atol=1e-9), body
                 assert np.allclose(np.linalg.det(rb), 1.0)
+
+
+def test_the_exchange_twin_is_what_robosuite_reports_and_replays_as_the_reflection(peg_exchange, replay_env):
+    """The exchange twin in its own scene (the peg in robot1's hand): every low-dim key equals
+    robosuite's observation of its states (1e-9), and replayed open loop its grip sites (each against
+    its partner robot's) and the peg and the hole follow the reflection of the source (1 mm)."""
+    from mirrorgen.validators.record import load_model_xml, observation_at, reset_to_state
+
+    src, twin = peg_exchange
+    env = replay_env(twin)
+    m = env.sim.model._model
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        gs, gt = fs["data/demo_0"], ft["data/demo_0"]
+        two = json.loads(ft["data"].attrs["mirrorgen"])["two_arm"]
+        load_model_xml(env, gt.attrs["model_file"])
+        m = env.sim.model._model
+        states = gt["states"][()]
+        rows = [observation_at(env, x) for x in states]
+        for key in rows[0]:
+            want = np.stack([r[key] for r in rows])
+            assert np.abs(gt[f"obs/{key}"][()] - want).max() < 1e-9, key
+            assert np.abs(gt[f"next_obs/{key}"][()][:-1] - want[1:]).max() < 1e-9, key
+
+        def points(model, d, order):
+            return np.concatenate([[d.site_xpos[model.site(f"gripper{i}_grip_site").id] for i in order],
+                                   [d.xpos[model.body(b).id] for b in ("peg_main", "hole_main")]])
+        reset_to_state(env, states[0])
+        got = [points(m, env.sim.data._data, two["robot_partner"])]
+        for a in gt["actions"][()]:
+            env.step(a)
+            env.sim.forward()
+            got.append(points(m, env.sim.data._data, two["robot_partner"]))
+        ms, d = kinematic_model(gs.attrs["model_file"]), None
+        d = mujoco.MjData(ms)
+        want = []
+        for x in gs["states"][()]:
+            d.qpos[:] = x[1:1 + ms.nq]
+            mujoco.mj_kinematics(ms, d)
+            want.append(points(ms, d, (0, 1)))
+    normal, point = np.array(two["normal"]), np.array(two["point"])
+    S = np.eye(3) - 2 * np.outer(normal, normal)
+    want = (np.array(want) - point) @ S + point
+    err = np.linalg.norm(np.array(got)[:len(want)] - want, axis=-1).max()
+    print(f"\nTwoArmPegInHole exchange twin: replayed vs reflected source {err * 1e3:.1e} mm")
+    assert err < 1e-3
 
 
 def test_peg_in_hole_layout_is_derived_with_the_tables_scalars(twoarmpeginhole_motion):
@@ -95,29 +175,12 @@ def test_inspect_names_the_held_bodies(twoarmpeginhole_motion):
     assert "shared sagittal plane" in text and "mirror would run" in text
 
 
-def _with_agentview(src, path):
-    """``src`` with an agentview image in every obs/next_obs (the images' flip: y = 0 here)."""
-    shutil.copyfile(src, path)
-    with h5py.File(path, "r+") as f:
-        args = json.loads(f["data"].attrs["env_args"])
-        args["env_kwargs"].update(camera_names=["agentview"], use_camera_obs=True, camera_heights=8, camera_widths=8)
-        f["data"].attrs["env_args"] = json.dumps(args)
-        for demo in f["data"]:
-            for group in ("obs", "next_obs"):
-                g = f["data"][demo][group]
-                n = g["robot0_eef_pos"].shape[0]
-                g.create_dataset("agentview_image", data=np.zeros((n, 8, 8, 3), np.uint8))
-    return path
-
-
-@pytest.mark.parametrize("name, why", [
-    ("twoarmhandover_push", "TwoArmHandover: the images' flip exchanges the two arms, and robot0 hands the hammer"),
-    ("twoarmpeginhole_motion", "body 'peg_main' is held by robot0, and the plane exchanges the arms"),
-])
-def test_image_files_are_refused_in_one_line_and_mirror_once_the_images_are_dropped(request, tmp_path, name, why):
+def test_handover_image_files_are_refused_in_one_line_and_mirror_once_the_images_are_dropped(
+        twoarmhandover_push, tmp_path):
     from mirrorgen.commands.twin import mirror_file
 
-    path = _with_agentview(request.getfixturevalue(name), tmp_path / "images.hdf5")
+    why = "TwoArmHandover: the images' flip exchanges the two arms, and robot0 hands the hammer"
+    path = _with_agentview(twoarmhandover_push, tmp_path / "images.hdf5")
     with pytest.raises(MirrorgenError) as e:
         mirror_file(path, tmp_path / "twin.hdf5", progress=False)
     line = e.value.one_line()

@@ -32,7 +32,7 @@ thing for the mirror; the first (bodies before sites before geoms) names the com
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import mujoco
@@ -153,6 +153,13 @@ def _ids(model, name: str, obj) -> int:
     if i < 0:
         raise MirrorgenError(f"model_file has no {name!r}", key="model_file")
     return i
+
+
+def _in_model(frames: list[_Frame], model) -> list[_Frame]:
+    """``frames`` with their ids in ``model`` (a twin's: moving a held body between the hands
+    renumbers bodies, geoms and sites; joints and their addresses stay)."""
+    kinds = {"body": _B, "site": _S, "geom": _G}
+    return [replace(f, idx=_ids(model, f.name, kinds[f.type])) for f in frames]
 
 
 def _kinematics(model, states: np.ndarray, frames: list[_Frame], scene: SceneModel, joints,
@@ -369,8 +376,9 @@ def two_arm_candidates(model, robot_body_ids, grip_sites: Sequence[str], states:
     n = len(frames)
     grips = [_Frame("site", g, _ids(model, g, _S), "", np.zeros(3), np.array([0, 0, 0, 1.0])) for g in grip_sites]
     joints = _scene_joints(scene)
-    k0, k1 = (_kinematics(mod, x, frames + grips, scene, joints, substep_before)
-              for mod, x in ((model, states), (model if twin_model is None else twin_model, twin_states)))
+    twin_model = model if twin_model is None else twin_model
+    k0 = _kinematics(model, states, frames + grips, scene, joints, substep_before)
+    k1 = _kinematics(twin_model, twin_states, _in_model(frames + grips, twin_model), scene, joints, substep_before)
     own = [_Kinematics(k.pos[:, :n], k.rot[:, :n], k.xquat[:, :n], k.eef_pos, k.hand_rot, k.site_rot, k.joints)
            for k in (k0, k1)]
     _place_frames(frames, own[0])

@@ -46,7 +46,7 @@ from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import as_states, mirror_free_objects
 from mirrorgen.scene.symmetry import (Geom, chiral_reason, choose_axis, geom_set_symmetry_axes, geom_sets_match,
                                       same_geom)
-from mirrorgen.scene.xml_edit import set_body_pose
+from mirrorgen.scene.xml_edit import move_body, set_body_pose
 
 __all__ = ["ARM_PREFIXES", "PLANE_KINDS", "HeldBody", "JointPartner", "TwoArmScene"]
 
@@ -85,12 +85,14 @@ class HeldBody:
 
     The twin's joints move the parent to ``S R_p C_p`` (``C_p``: the parent's flip, read at the
     reference configuration), which would carry the body to ``S R_p C_p r``: off the reflection
-    ``P(p)`` wherever ``C_p r != r``. robosuite rounds the Panda hand's quaternion (0.924, 0, 0,
-    -0.383: 4.8e-4 rad from 45 deg), which tilts ``C_p`` off the hand's y axis and would put the
+    ``P(p)`` wherever ``C_p r != r``. robosuite rounds the Panda hand's quaternion (0.923785, 0,
+    0, -0.382911: 4.9e-4 rad from 45 deg), which tilts ``C_p`` off the hand's y axis and would put the
     hole, 11 cm out along the hand's x axis, 0.1 mm from its reflection. So the twin's
     ``model_file`` fixes the body at ``twin_pos_in_parent = C_p r`` with the rotation
     ``C_p R_rel C_b`` (``C_b = I - 2 m m^T``, ``m`` = ``normal``: the symmetry of its geoms nearest
-    the flip it gets from the hand): the twin holds it at exactly ``P(p)``, ``S R C_b``, its mirror image."""
+    the flip it gets from the hand): the twin holds it at exactly ``P(p)``, ``S R C_b``, its mirror image.
+    Under the plane exchanging the arms the twin's other robot holds it (``twin_robot``), in its own
+    ``twin_parent`` (the same body of that robot): the twin's ``model_file`` moves it there."""
 
     body: str
     body_id: int
@@ -99,6 +101,9 @@ class HeldBody:
     normal: np.ndarray
     twin_pos_in_parent: np.ndarray
     twin_quat_in_parent_wxyz: np.ndarray
+    #: the twin's robot holding it (``robot``'s partner: the other one under the exchange) and its parent there
+    twin_robot: int = 0
+    twin_parent: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +131,8 @@ class TwoArmScene:
         """The twin's ``model_file``: the source's, each held body fixed where its mirror image is
         (:class:`HeldBody`); the source's own text when nothing is held."""
         for h in self.held:
+            if h.twin_parent != h.parent:
+                xml = move_body(xml, h.body, h.twin_parent)
             xml = set_body_pose(xml, h.body, h.twin_pos_in_parent, h.twin_quat_in_parent_wxyz)
         return xml
 
@@ -150,7 +157,8 @@ class TwoArmScene:
                 "robot_partner": list(self.robot_partner),
                 "joint_partners": {p.name: [p.source, p.sign] for p in self.partners},
                 "camera_partners": dict(self.camera_partners),
-                "held_bodies": {h.body: f"robot{h.robot}" for h in self.held}}
+                "held_bodies": {h.body: {"held_by": f"robot{h.robot}", "twin_held_by": f"robot{h.twin_robot}"}
+                                for h in self.held}}
 
     def summary(self) -> str:
         what = "exchanges robot0 and robot1" if self.exchange else "maps each arm onto itself"
@@ -329,53 +337,63 @@ def _robot_partner(partners: tuple[JointPartner, ...]) -> tuple[int, int]:
 
 
 def _held_bodies(model, data, arms, plane: Plane, robot_partner, atol: float = 1e-5) -> tuple[HeldBody, ...]:
-    """The task bodies in the robots' trees (:class:`HeldBody`). The plane must map their robot onto
-    itself (under the exchange the other robot would have to hold them, and mirrorgen does not move
-    bodies between the hands), their parent's flip at the reference configuration must be a
-    reflection, and their geoms (their own frame) must have a mirror symmetry through its origin."""
+    """The task bodies in the robots' trees (:class:`HeldBody`), each held in the twin by the robot
+    the plane maps its own onto, in that robot's body of its parent's name."""
     out = []
     for i, a in enumerate(arms):
+        k = robot_partner.index(i)  # the twin's robot k is the reflection of the source's robot i
         for b in a.robot_body_ids:
             name = mj_name(model, _B, b)
             if name.startswith(ARM_PREFIXES[i]) or model.body_parentid[b] == 0:
                 continue
-            if robot_partner[i] != i:
-                raise MirrorgenError(f"body {name!r} is held by robot{i}, and the plane exchanges the arms: the "
-                                     f"twin's robot{robot_partner[i]} would hold it, which its model_file does not "
-                                     "(mirrorgen does not move bodies between the hands)", key="model_file",
-                                     hint="drop the images (--drop obs/CAMERA_image ...) to mirror about the arms' "
-                                          "shared sagittal plane, which maps each arm onto itself")
-            out.append(_held_body(model, data, int(b), name, i, plane, atol))
+            out.append(_held_body(model, data, int(b), name, i, k, plane, atol))
     return tuple(out)
 
 
-def _held_body(model, data, b: int, name: str, robot: int, plane: Plane, atol: float) -> HeldBody:
-    """One :class:`HeldBody`: its parent's flip ``C_p``, the symmetry of its geoms nearest the flip
-    ``R_rel^T C_p R_rel`` it would get, and the pose in its parent that puts it at its mirror image."""
+def _frame(model, data, b: int) -> np.ndarray:
+    """Body ``b``'s world frame as a 4x4 matrix."""
+    x = np.eye(4)
+    x[:3, :3], x[:3, 3] = data.xmat[b].reshape(3, 3), data.xpos[b]
+    return x
+
+
+def _held_body(model, data, b: int, name: str, robot: int, twin_robot: int, plane: Plane, atol: float) -> HeldBody:
+    """One :class:`HeldBody`. At the reference configuration the twin's parent ``p'`` (the twin robot's
+    body of the parent's name) is ``P X_p G``; the body, ``X_b = X_p T``, must be at ``P X_b F`` (``F``
+    the reflection of its geoms' symmetry ``m`` through its origin, which makes the pose proper), so
+    it is fixed in ``p'`` at ``T' = G^-1 T F``. ``m`` is the symmetry nearest the flip ``T^-1 G^-1 T``
+    would give it."""
     p = int(model.body_parentid[b])
-    r_p = data.xmat[p].reshape(3, 3)
-    c_p = r_p.T @ plane.linear @ r_p
-    w, v = np.linalg.eigh((c_p + c_p.T) / 2.0)
-    m_p = v[:, 0]
-    if w[0] > -1 + 1e-9 or np.max(np.abs(c_p - (np.eye(3) - 2 * np.outer(m_p, m_p)))) > 1e-9:
-        raise MirrorgenError(f"body {name!r} held by robot{robot}: the flip of its parent "
-                             f"{mj_name(model, _B, p)!r} at the reference configuration is not a reflection",
-                             key="model_file")
+    parent = mj_name(model, _B, p)
+    twin_parent = ARM_PREFIXES[twin_robot][0] + parent[len(ARM_PREFIXES[robot][0]):] \
+        if parent.startswith(ARM_PREFIXES[robot][0]) else parent
+    q = mujoco.mj_name2id(model, _B, twin_parent)
+    if q < 0:
+        raise MirrorgenError(f"body {name!r} is held by robot{robot}'s {parent!r}, and the twin's robot{twin_robot} "
+                             f"has no {twin_parent!r} to hold its mirror image", key="model_file")
+    reflect = np.eye(4)
+    reflect[:3, :3], reflect[:3, 3] = plane.linear, (np.eye(3) - plane.linear) @ plane.point
+    g = np.linalg.inv(reflect @ _frame(model, data, p)) @ _frame(model, data, q)
+    w, v = np.linalg.eigh((g[:3, :3] + g[:3, :3].T) / 2.0)
+    if w[0] > -1 + 1e-9 or np.max(np.abs(g[:3, :3] - (np.eye(3) - 2 * np.outer(v[:, 0], v[:, 0])))) > 1e-9:
+        raise MirrorgenError(f"body {name!r} held by robot{robot}: its parent {parent!r} and the twin's "
+                             f"{twin_parent!r} are no mirror images at the reference configuration", key="model_file")
+    t = np.linalg.inv(_frame(model, data, p)) @ _frame(model, data, b)
     r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
-    geoms = [g.transformed(r_b.T, -r_b.T @ p_b) for g in _world_geoms(model, data, lambda k: k == b)]
+    geoms = [gm.transformed(r_b.T, -r_b.T @ p_b) for gm in _world_geoms(model, data, lambda k: k == b)]
     axes = geom_set_symmetry_axes(geoms, atol)
     if not axes:
         raise MirrorgenError(f"body {name!r} held by robot{robot} has no mirror symmetry through its origin "
                              f"({chiral_reason(geoms, axes)}): its mirror image would have to be written into "
                              "the hand, which mirrorgen does not do", key="model_file")
-    r_rel = r_p.T @ r_b
-    m = choose_axis(axes, r_rel.T @ m_p)
-    c_b = np.eye(3) - 2 * np.outer(m, m)
-    twin_rel = c_p @ r_rel @ c_b
+    m = choose_axis(axes, t[:3, :3].T @ v[:, 0])
+    flip = np.eye(4)
+    flip[:3, :3] = np.eye(3) - 2 * np.outer(m, m)
+    twin = np.linalg.inv(g) @ t @ flip
     quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, twin_rel.reshape(-1))
-    pos = c_p @ (r_p.T @ (p_b - data.xpos[p]))
-    return HeldBody(name, b, robot, mj_name(model, _B, p), np.asarray(m, dtype=np.float64), pos, quat)
+    mujoco.mju_mat2Quat(quat, twin[:3, :3].reshape(-1))
+    return HeldBody(name, b, robot, parent, np.asarray(m, dtype=np.float64), twin[:3, 3].copy(), quat,
+                    twin_robot, twin_parent)
 
 
 def _camera_partners(model, data, plane: Plane, pos_atol: float = 1e-3,

@@ -13,7 +13,8 @@ import numpy as np
 
 from mirrorgen.errors import MirrorgenError
 
-__all__ = ["TAG", "ORIENT_ATTRS", "fmt", "has_attr", "get_attr", "set_attr", "set_body_pose", "vector_attr"]
+__all__ = ["TAG", "ORIENT_ATTRS", "fmt", "has_attr", "get_attr", "move_body", "set_attr", "set_body_pose",
+           "vector_attr"]
 
 #: a body's orientation attributes (MJCF allows one of them)
 ORIENT_ATTRS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
@@ -73,3 +74,36 @@ def set_body_pose(xml: str, name: str, pos: np.ndarray, quat: np.ndarray) -> str
     if had_orientation or not np.allclose(quat, [1, 0, 0, 0], atol=1e-12):
         new = set_attr(new, "quat", fmt(quat))
     return xml[:hits[0].start()] + new + xml[hits[0].end():]
+
+
+def _body_span(xml: str, name: str) -> tuple[int, int, int]:
+    """(start, end of the start tag, end) of body ``name``'s element in ``xml``."""
+    depth, start, tag_end = 0, None, None
+    for mt in TAG.finditer(xml):
+        closing, tag, attrs, empty = mt.group(1), mt.group(2), mt.group(3), mt.group(4)
+        if tag != "body":
+            continue
+        if start is None:
+            if not closing and get_attr(f"<body{attrs or ''}>", "name") == name:
+                if empty:
+                    return mt.start(), mt.end(), mt.end()
+                start, tag_end, depth = mt.start(), mt.end(), 1
+            continue
+        if closing:
+            depth -= 1
+            if depth == 0:
+                return start, tag_end, mt.end()
+        elif not empty:
+            depth += 1
+    raise MirrorgenError(f"model_file has no <body name={name!r}> element", key="model_file")
+
+
+def move_body(xml: str, name: str, parent: str) -> str:
+    """``xml`` with body ``name``'s whole element (its children included) moved from where it is to
+    the first child of body ``parent``; its own pose attributes unchanged (they are now relative to
+    ``parent``: :func:`set_body_pose` them). The rest of the text stays byte for byte."""
+    start, _, end = _body_span(xml, name)
+    element = xml[start:end]
+    rest = xml[:start] + xml[end:]
+    _, into, _ = _body_span(rest, parent)
+    return rest[:into] + element + rest[into:]
