@@ -4,7 +4,8 @@ lerobot cannot share mirrorgen's venv (its torch pin, and lerobot 0.6 needs Pyth
 so the reader tests run ``tests/lerobot_reader.py`` with the Python of a venv built here once
 and cached by ``venvs.cached_env``. lerobot 0.4.x pins ``torch < 2.11`` and this machine's
 local CPU wheel is newer, so torch and torchvision come from PyPI at exact versions
-(CUDA builds; they run on CPU). Run this file directly to build the venvs ahead of a test run.
+(CUDA builds; they run on CPU), installed once in a venv of their own that both readers use.
+Run this file directly to build the venvs ahead of a test run.
 """
 from __future__ import annotations
 
@@ -33,16 +34,37 @@ def _pip(env_dir: Path, *args) -> None:
         raise Unavailable(f"pip install {' '.join(args)}: {proc.stderr.strip()[-800:]}")
 
 
-def lerobot_env(name: str = "lerobot04", tmp_path_factory=None) -> dict:
-    """The reader venv ``name`` (built the first time): its python and package versions."""
-    requirement, _ = READERS[name]
+def _site_packages(python: Path) -> str:
+    return run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['platlib'])"]).stdout.strip()
 
+
+def torch_env(tmp_path_factory=None) -> dict:
+    """The venv holding :data:`TORCH` alone (several GB), which both reader venvs use (a ``.pth``
+    file of theirs adds its site-packages): installed once instead of once per reader."""
     def build(env_dir):
         _pip(env_dir, *TORCH)
-        _pip(env_dir, requirement, *TORCH)
-        return json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
+        return {"site_packages": _site_packages(env_python(env_dir))}
 
-    return cached_env(name, [TORCH, requirement], build, tmp_path_factory)
+    return cached_env("torch", [TORCH], build, tmp_path_factory)
+
+
+def lerobot_env(name: str = "lerobot04", tmp_path_factory=None) -> dict:
+    """The reader venv ``name`` (built the first time): its python and package versions. torch and
+    torchvision are :func:`torch_env`'s; pip sees them there as installed and keeps them."""
+    requirement, _ = READERS[name]
+    base = torch_env(tmp_path_factory)["site_packages"]
+
+    def build(env_dir):
+        site = Path(_site_packages(env_python(env_dir)))
+        (site / "mirrorgen-torch.pth").write_text(base + "\n")
+        _pip(env_dir, requirement, *TORCH)
+        info = json.loads(run([env_python(env_dir), "-c", _VERSIONS]).stdout)
+        torch_at = run([env_python(env_dir), "-c", "import torch; print(torch.__file__)"]).stdout.strip()
+        if not torch_at.startswith(base):
+            raise Unavailable(f"{name}: pip installed its own torch ({torch_at}) instead of using {base}")
+        return info
+
+    return cached_env(name, [TORCH, requirement, base], build, tmp_path_factory)
 
 
 if __name__ == "__main__":

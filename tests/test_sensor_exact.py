@@ -83,3 +83,72 @@ def test_the_sources_match_their_own_states(replay_env, request, name):
         grp = f["data"]["demo_0"]
         for key, want in _sensor_rows(env, grp).items():
             np.testing.assert_array_equal(grp[f"obs/{key}"][()], want, err_msg=key)
+
+
+def _observed_by_robosuite(env, path) -> None:
+    """``path`` with every low-dim ``obs``/``next_obs`` key of every demo what robosuite reports for
+    its states (in its own ``model_file``; the last ``next_obs`` row has no state and is kept)."""
+    with h5py.File(path, "r+") as f:
+        for demo in f["data"]:
+            grp = f["data"][demo]
+            for key, v in _sensor_rows(env, grp).items():
+                grp[f"obs/{key}"][...] = v
+                grp[f"next_obs/{key}"][:-1] = v[1:]
+
+
+#: axes of the half turns the can is put at relative to the hand (rows 0..7 of the test demo)
+HALF_TURN_AXES = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1], [1, -1, 0]],
+                          dtype=float)
+
+
+def test_relative_half_turns_take_the_sign_robosuite_gives_the_twin(pickplacecan, replay_env, tmp_path):
+    """PickPlaceCan's ``Can_to_robot0_eef_quat`` is ``mat2quat`` (float32) of the can's rotation in
+    the hand's frame. At a half turn its ``w`` is 0 up to float32 rounding, and the sign of the whole
+    quaternion goes with that rounding: the mirror of the source's value has a rounding of its own,
+    so only the twin's state gives robosuite's sign. A file whose twin holds the can at half turns
+    about 8 axes relative to the hand (made by mirroring such a file twice, every file's keys observed
+    by robosuite): the twin's keys are robosuite's, signs included."""
+    import shutil
+
+    import mujoco
+
+    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.validators.record import load_model_xml
+
+    env = replay_env(pickplacecan)
+    mirror_file(pickplacecan, tmp_path / "t1.hdf5", progress=False)
+    y = tmp_path / "y.hdf5"
+    shutil.copyfile(tmp_path / "t1.hdf5", y)
+    with h5py.File(y, "r+") as f:
+        grp = f["data/demo_0"]
+        load_model_xml(env, grp.attrs["model_file"])
+        m = env.sim.model._model
+        d = mujoco.MjData(m)
+        adr = int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "Can_joint0")])
+        hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0_right_hand")
+        states = grp["states"][()]
+        for t, a in enumerate(HALF_TURN_AXES / np.linalg.norm(HALF_TURN_AXES, axis=1, keepdims=True)):
+            d.qpos[:] = states[t, 1:1 + m.nq]
+            mujoco.mj_kinematics(m, d)
+            rot = d.xmat[hand].reshape(3, 3) @ (2 * np.outer(a, a) - np.eye(3))  # a half turn about a, in the hand
+            q = np.empty(4)
+            mujoco.mju_mat2Quat(q, rot.reshape(-1))
+            states[t, 1 + adr + 3:1 + adr + 7] = q
+        grp["states"][...] = states
+    _observed_by_robosuite(env, y)
+    mirror_file(y, tmp_path / "x.hdf5", progress=False)
+    _observed_by_robosuite(env, tmp_path / "x.hdf5")  # the source: robosuite's own values only
+    z = tmp_path / "z.hdf5"
+    mirror_file(tmp_path / "x.hdf5", z, progress=False)
+    comps = {c.name: c for c in load_object_layout("PickPlaceCan").components}
+    rel = comps["Can_to_robot0_eef_quat"].slice
+    with h5py.File(z, "r") as f, h5py.File(y, "r") as fy:
+        grp = f["data/demo_0"]
+        assert np.abs(grp["states"][()] - fy["data/demo_0/states"][()]).max() < 1e-9  # mirror of mirror
+        want = _sensor_rows(env, grp)["object"]
+        got = grp["obs/object"][()]
+        n = len(HALF_TURN_AXES)
+        assert np.abs(want[:n, rel.stop - 1]).max() < 1e-6  # half turns: w at rounding level
+        err = np.abs(got - want)
+        assert err[:, rel].max() <= FLOAT32_TOL, err[:n, rel]
+        assert err.max() <= FLOAT32_TOL

@@ -18,6 +18,8 @@ importing scipy (0.2-0.6 s) cost more than ``inspect`` or mirroring a small file
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
@@ -31,6 +33,8 @@ __all__ = [
     "quat_xyzw_signs_like",
     "quat_xyzw_w_nonnegative",
     "matrix_to_quat_xyzw_mat2quat",
+    "quat_xyzw_to_matrix_quat2mat",
+    "relative_quat_xyzw_mat2pose",
     "mean_rotation",
     "is_rotation",
     "project_to_so3",
@@ -316,6 +320,54 @@ def matrix_to_quat_xyzw_mat2quat(matrices) -> np.ndarray:
         best[n] = v[:, int(np.argmax(w))]  # x y z w
     best = np.where(best[:, 3:4] < 0.0, -best, best).astype(np.float64)
     return best[0] if single else best.reshape(np.shape(matrices)[:-2] + (4,))
+
+
+def quat_xyzw_to_matrix_quat2mat(quat_xyzw) -> np.ndarray:
+    """One xyzw quaternion ``(4,)`` as robosuite's ``transform_utils.quat2mat`` gives its matrix
+    (float64 ``(3, 3)``), bit for bit: the quaternion cast to float32 and normalised there, as
+    numba compiles it (``np.dot`` in float32, the scale ``sqrt(2 / n)`` in float64, the products
+    in float32, the sums in float64). Its rounding decides :func:`relative_quat_xyzw_mat2pose`'s
+    sign at half turns.
+
+    >>> quat_xyzw_to_matrix_quat2mat(np.array([0.0, 0.0, 1.0, 0.0])).round(6).tolist()
+    [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
+    """
+    q = np.asarray(quat_xyzw, dtype=np.float64).astype(np.float32)[[3, 0, 1, 2]]
+    n = np.dot(q, q)
+    if n < _QUAT2MAT_EPS:
+        return np.identity(3)
+    q = (q.astype(np.float64) * math.sqrt(2.0 / np.float64(n))).astype(np.float32)
+    q2 = np.outer(q, q)
+
+    def g(i: int, j: int) -> np.float64:
+        return np.float64(q2[i, j])
+    return np.array([[1.0 - g(2, 2) - g(3, 3), np.float64(q2[1, 2] - q2[3, 0]), np.float64(q2[1, 3] + q2[2, 0])],
+                     [np.float64(q2[1, 2] + q2[3, 0]), 1.0 - g(1, 1) - g(3, 3), np.float64(q2[2, 3] - q2[1, 0])],
+                     [np.float64(q2[1, 3] - q2[2, 0]), np.float64(q2[2, 3] + q2[1, 0]), 1.0 - g(1, 1) - g(2, 2)]])
+
+
+#: robosuite's ``transform_utils.EPS``
+_QUAT2MAT_EPS = np.finfo(float).eps * 4.0
+
+
+def relative_quat_xyzw_mat2pose(ref_xyzw, quat_xyzw) -> np.ndarray:
+    """Rows ``(T, 4)`` of the orientation of frame ``quat_xyzw`` in frame ``ref_xyzw`` (both world
+    xyzw, ``(T, 4)``) as robosuite's object sensors compute it (PickPlace's ``Can_to_robot0_eef_quat``:
+    ``mat2pose(pose_in_A_to_pose_in_B(pose2mat(obj), pose_inv(pose2mat(eef))))``), bit for bit:
+    each rotation from :func:`quat_xyzw_to_matrix_quat2mat` stored in robosuite's float32 pose
+    matrix, the reference's transposed into a float64 one, their 4x4 product, and
+    :func:`matrix_to_quat_xyzw_mat2quat`. Positions do not enter the rotation block."""
+    ref, obj = (np.asarray(q, dtype=np.float64).reshape(-1, 4) for q in (ref_xyzw, quat_xyzw))
+    rel = np.empty((len(ref), 3, 3))
+    for t, (a, b) in enumerate(zip(ref, obj)):
+        pose_a, pose_b = np.zeros((4, 4), dtype=np.float32), np.zeros((4, 4), dtype=np.float32)
+        pose_a[:3, :3], pose_b[:3, :3] = quat_xyzw_to_matrix_quat2mat(a), quat_xyzw_to_matrix_quat2mat(b)
+        pose_a[3, 3] = pose_b[3, 3] = 1.0
+        inv = np.zeros((4, 4))
+        inv[:3, :3] = pose_a[:3, :3].T
+        inv[3, 3] = 1.0
+        rel[t] = inv.dot(pose_b)[:3, :3]
+    return matrix_to_quat_xyzw_mat2quat(rel)
 
 
 # --------------------------------------------------------------------------------------

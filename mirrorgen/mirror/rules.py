@@ -16,7 +16,7 @@ from mirrorgen.geometry.joints import (mirror_joint_cos_sin, mirror_joint_positi
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw, mirror_pose_matrices
 from mirrorgen.geometry.recentre import RHO
 from mirrorgen.geometry.rotations import (matrix_to_quat_xyzw_mat2quat, matrix_to_rotvec, quat_xyzw_signs_like,
-                                          rotvec_to_matrix)
+                                          relative_quat_xyzw_mat2pose, rotvec_to_matrix)
 from mirrorgen.io.buffers import large_arrays
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
@@ -268,19 +268,37 @@ def mirror_with_layout(x, ctx, key, layout):
 HALF_TURN_W = 1e-4
 
 
+_FRAME_TYPES = ("body", "geom", "site")
+
+
 def _half_turns(out, ctx, key, layout):
-    """``out`` with the half turns of its float32 ``world_quat`` components (``|w| <=``
-    :data:`HALF_TURN_W`) read from the twin's own state, as robosuite's sensor reads them
-    (``mat2quat`` of the frame's rotation, :func:`matrix_to_quat_xyzw_mat2quat`). There ``w`` is
-    0 up to float32 rounding, and the sign of the whole quaternion goes with it: the mirror of
-    the source's rounded value has its own rounding, so only the twin's state gives robosuite's
-    sign (a twin of an object at yaw 0 whose symmetry normal is its x axis is a half turn)."""
+    """``out`` with the half turns of its float32 quaternion components (``|w| <=``
+    :data:`HALF_TURN_W`) read from the twin's own state, as robosuite's sensor reads them: a world
+    ``world_quat`` as ``mat2quat`` of the frame's rotation (:func:`matrix_to_quat_xyzw_mat2quat`),
+    a body's ``eef_frame_quat`` as robosuite's object sensors compute it from the hand's and the
+    body's ``xquat`` (:func:`relative_quat_xyzw_mat2pose`). There ``w`` is 0 up to float32
+    rounding, and the sign of the whole quaternion goes with it: the mirror of the source's rounded
+    value has its own rounding, so only the twin's state gives robosuite's sign (a twin of an object
+    at yaw 0 whose symmetry normal is its x axis is a half turn). ``frame_quat`` components and
+    relative ones of geoms and sites (and of layouts read one physics step before the states) keep
+    the formula's sign: robosuite's arithmetic for them is the task's own code."""
     substep = SUBSTEP_NOTE in layout.source
     for c in layout.components:
-        if c.kind != "world_quat" or c.precision != "float32" or not c.frame or c.frame[0] not in ("body", "geom", "site"):
+        if c.precision != "float32" or not c.frame or c.frame[0] not in _FRAME_TYPES:
+            continue
+        relative = c.kind == "eef_frame_quat" and c.frame[0] == "body" and not substep  # xquat: no substep
+        if c.kind != "world_quat" and not relative:
             continue
         rows = np.flatnonzero(np.abs(out[..., c.stop - 1]) <= HALF_TURN_W) if out.ndim == 2 else np.zeros(0, int)
         if not rows.size:
+            continue
+        if relative:
+            hand, body = ctx.simulated_quats_xyzw(key, HAND_BODY), ctx.simulated_quats_xyzw(key, c.frame[1])
+            if hand is None or body is None:
+                continue
+            known = rows[~np.isnan(hand[rows, 0]) & ~np.isnan(body[rows, 0])]
+            if known.size:
+                out[known, c.start:c.stop] = relative_quat_xyzw_mat2pose(hand[known], body[known])
             continue
         rot = ctx.twin_rotations(key, [tuple(c.frame)], rows, substep_before=substep)
         if rot is None:
