@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 from conftest import RESULTS, require_mimicgen
+from mirrorgen.errors import MirrorgenError
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.scene.model import SceneModel
 
@@ -515,3 +516,46 @@ def test_validate_replay_of_two_arm_twins_checks_both_grippers(twins, replay_env
     r = CliRunner().invoke(main, ["--no-config", "validate", "--replay", "--servo", str(twin),
                                   "--report", str(tmp_path / "s.json")])
     assert r.exit_code == 2 and "--servo is not supported for two-arm files yet" in r.stderr, r.stderr
+
+
+def test_validate_render_gives_back_a_camera_the_mirror_dropped(twins, tmp_path):
+    """A camera with no partner across the exchange plane (TwoArmLift's sideview here; robomimic's
+    Transport image files have two, the shoulder cameras) is refused by ``mirror``, which says to
+    ``--drop`` it; ``validate --replay --render`` renders every camera of env_args in the twin's
+    scene, the dropped one included: the kept file has it again, and its re-rendered eye-in-hand
+    images are close to the twin's flipped and exchanged ones."""
+    import shutil
+
+    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.validators.replay import replay_file
+
+    src, _ = twins.twin("twoarmlift")
+    path = tmp_path / "sideview.hdf5"
+    shutil.copyfile(src, path)
+    with h5py.File(path, "r+") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        args["env_kwargs"]["camera_names"] = list(args["env_kwargs"]["camera_names"]) + ["sideview"]
+        f["data"].attrs["env_args"] = json.dumps(args)
+        for group in ("obs", "next_obs"):
+            g = f["data/demo_0"][group]
+            g.create_dataset("sideview_image", data=np.zeros_like(g["agentview_image"][()]))
+        for demo in [d for d in f["data"] if d != "demo_0"]:
+            del f["data"][demo]
+    twin, kept = tmp_path / "twin.hdf5", tmp_path / "kept.hdf5"
+    with pytest.raises(MirrorgenError, match="'sideview' has no mirror partner") as e:
+        mirror_file(path, twin, progress=False)
+    assert "validate --replay --render" in e.value.one_line()
+    drop = ("obs/sideview_image", "next_obs/sideview_image")
+    mirror_file(path, twin, MirrorOptions(drop=drop), progress=False)
+    report = replay_file(twin, kept, render=True, progress=False)
+    assert report["kept"] == report["total"] == 1
+    key = "obs/robot0_eye_in_hand_image"
+    with h5py.File(kept, "r") as k, h5py.File(twin, "r") as t, h5py.File(path, "r") as s:
+        g = k["data/demo_0"]
+        side = g["obs/sideview_image"][()]
+        assert "obs/sideview_image" not in t["data/demo_0"] and "next_obs/sideview_image" in g
+        assert side.shape == s["data/demo_0/obs/sideview_image"].shape and side.std() > 10
+        rendered, flipped = g[key][()].astype(float), t[f"data/demo_0/{key}"][()].astype(float)
+        unflipped = s[f"data/demo_0/{key}"][()].astype(float)
+        d_render, d_unflipped = np.abs(rendered - flipped).mean(), np.abs(unflipped - flipped).mean()
+        assert 0.0 < d_render < 0.75 * d_unflipped, (d_render, d_unflipped)

@@ -9,7 +9,8 @@ is special about the task's files, the eye-in-hand cameras included.
   displacements from each robot's grip site) and agrees with the shipped table (its 0/1 contact flags
   ``payload_in_target_bin`` and ``trash_in_trash_bin`` come from the table);
 * images: every camera is its partner's flipped (agentview its own, robot0's eye-in-hand camera
-  robot1's); the shoulder cameras have no partner across the plane, so their images are refused;
+  robot1's); the shoulder cameras have no partner across the plane, so their images are refused, and
+  ``validate --replay --render`` renders them in the twin's scene;
 * ``inspect`` shows the plane, the camera partners and the layout.
 """
 from __future__ import annotations
@@ -85,6 +86,7 @@ def test_a_camera_without_a_mirror_partner_is_refused_in_one_line(twoarmtranspor
         mirror_file(path, tmp_path / "twin.hdf5", progress=False)
     line = e.value.one_line()
     assert "shouldercamera0_image" in line and "has no mirror partner" in line and "--drop" in line and "\n" not in line
+    assert "validate --replay --render" in line
     assert not (tmp_path / "twin.hdf5").exists()
     summary = mirror_file(path, tmp_path / "dropped.hdf5", MirrorOptions(drop=("obs/shouldercamera0_image",
                                                                               "next_obs/shouldercamera0_image")),

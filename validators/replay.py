@@ -842,8 +842,9 @@ def _write_kept(writer, tgrp: h5py.Group, name: str, arrays: dict, render: bool)
     for group, target in (("obs", obs), ("next_obs", next_obs)):
         if group in tgrp:
             for key in list(target):
-                if key not in tgrp[group]:
-                    del target[key]  # same keys as the twin
+                if key not in tgrp[group] and not (render and key.endswith("_image")):
+                    del target[key]  # same keys as the twin, and with --render every camera rendered: one the
+                    # twin had to drop (no camera's flipped image is its view) is back, as the twin's scene shows it
     attrs = {k: v for k, v in tgrp.attrs.items() if k not in ("num_samples", "model_file")}
     writer.write_demo(name, actions=arrays["actions"], states=arrays["states"], obs=obs, next_obs=next_obs,
                       rewards=arrays["rewards"], dones=arrays["dones"], model_file=arrays["model_file"],

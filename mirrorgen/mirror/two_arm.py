@@ -271,7 +271,8 @@ def _image(key: str, arrays: dict, prefix: str, scene: TwoArmScene, flip) -> np.
     if partners.get(name) is None:
         why = "is not in model_file" if name not in partners else "has no mirror partner across the plane"
         raise MirrorgenError(f"camera {name!r} {why}: no camera of the twin's scene sees its flipped image",
-                             key=key, hint=f"--drop {key} (and its next_obs/ twin)")
+                             key=key, hint=f"--drop {key} (and its next_obs/ twin); `mirrorgen validate --replay "
+                                           "--render` then renders it in the twin's scene")
     source = f"{prefix}{partners[name]}_image"
     if source not in arrays:
         raise MirrorgenError(f"{key}'s twin needs {source}", key=source)
