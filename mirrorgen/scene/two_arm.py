@@ -365,8 +365,11 @@ def _held_body(model, data, b: int, name: str, robot: int, twin_robot: int, plan
     would give it."""
     p = int(model.body_parentid[b])
     parent = mj_name(model, _B, p)
-    twin_parent = ARM_PREFIXES[twin_robot][0] + parent[len(ARM_PREFIXES[robot][0]):] \
-        if parent.startswith(ARM_PREFIXES[robot][0]) else parent
+    if not parent.startswith(ARM_PREFIXES[robot]):
+        raise MirrorgenError(f"body {name!r} is a child of {parent!r}, itself held in robot{robot}'s hand: nested held "
+                             "bodies are not supported", key="model_file")
+    j = next(j for j, pre in enumerate(ARM_PREFIXES[robot]) if parent.startswith(pre))  # robot, gripper or mount
+    twin_parent = ARM_PREFIXES[twin_robot][j] + parent[len(ARM_PREFIXES[robot][j]):]
     q = mujoco.mj_name2id(model, _B, twin_parent)
     if q < 0:
         raise MirrorgenError(f"body {name!r} is held by robot{robot}'s {parent!r}, and the twin's robot{twin_robot} "
