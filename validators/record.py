@@ -625,7 +625,8 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)
-                actions = _motion_actions(int(steps), rng, len(env.robots), rise, sweep, env.action_dim // len(env.robots))
+                width = env.action_dim // len(env.robots)
+                actions = _motion_actions(int(steps), rng, len(env.robots), rise, sweep, width)
                 states = [env.sim.get_state().flatten()]
                 for a in actions:
                     env.step(a)

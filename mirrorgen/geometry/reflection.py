@@ -14,7 +14,7 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.rotations import as_array, as_unit_vector
 
-__all__ = ["Plane", "angle_between_planes_deg", "plane_distance_at"]
+__all__ = ["Plane", "angle_between_planes_deg", "plane_distance_at", "reflection_normal"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,3 +123,19 @@ def plane_distance_at(a: Plane, b: Plane, point) -> np.ndarray:
     on_a = a.project_points(p)
     on_b = b.project_points(p)
     return np.maximum(np.abs(b.signed_distance(on_a)), np.abs(a.signed_distance(on_b)))
+
+
+def reflection_normal(c, atol: float = 1e-9) -> np.ndarray | None:
+    """The unit normal ``m`` of a (3, 3) reflection ``c = I - 2 m m^T`` (its eigenvector of
+    eigenvalue -1; the sign is the eigen-solver's), or None when ``c`` is no such reflection within
+    ``atol``: a frame's flip read between a frame and its mirror partner must be one.
+
+    >>> reflection_normal(np.diag([1.0, -1.0, 1.0])).round(6).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    c = np.asarray(c, dtype=np.float64)
+    w, v = np.linalg.eigh((c + c.T) / 2.0)
+    m = v[:, 0]
+    if w[0] > -1 + atol or np.max(np.abs(c - (np.eye(3) - 2 * np.outer(m, m)))) > atol:
+        return None
+    return m

@@ -119,7 +119,8 @@ def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple
                 raise exact from None
             comps.append(dataclasses.replace(c, start=start, stop=stop))
         spans = ", ".join(f"[{f.start}:{f.stop}] {f.name}" for f in flags)
-        what = "0/1 flags" if all(np.isin(x[:, f.slice], (0.0, 1.0)).all() for f in flags) else "mirror-invariant scalars"
+        flags01 = all(np.isin(x[:, f.slice], (0.0, 1.0)).all() for f in flags)
+        what = "0/1 flags" if flags01 else "mirror-invariant scalars"
         return dataclasses.replace(layout, components=tuple(sorted(comps + flags, key=lambda c: c.start)),
                                    source=f"{layout.source}; {what} of the task's code from the shipped table: "
                                           f"{spans}"), matched

@@ -36,6 +36,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.actions import exchange_robot_actions, mirror_osc_pose_delta
 from mirrorgen.geometry.joints import mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
+from mirrorgen.geometry.reflection import reflection_normal
 from mirrorgen.geometry.rotations import matrix_to_quat_xyzw_mat2quat
 from mirrorgen.mirror.frames import camera_check
 from mirrorgen.mirror.rules import HALF_TURN_W
@@ -64,10 +65,8 @@ def hand_normals(scene: TwoArmScene) -> dict[int, np.ndarray]:
     for i in (0, 1):
         j = scene.robot_partner[i]
         rot = [d.xmat[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, _hand(k))].reshape(3, 3) for k in (i, j)]
-        c = rot[1].T @ scene.plane.linear @ rot[0]
-        w, v = np.linalg.eigh((c + c.T) / 2.0)
-        n = v[:, 0]
-        if w[0] > -1 + 1e-9 or np.max(np.abs(c - (np.eye(3) - 2 * np.outer(n, n)))) > 1e-9:
+        n = reflection_normal(rot[1].T @ scene.plane.linear @ rot[0])
+        if n is None:
             raise MirrorgenError(f"the hand flip of robot{i} is not a reflection at the reference configuration",
                                  key="model_file")
         out[i] = n
@@ -194,7 +193,8 @@ def mirror_two_arm_object(x: np.ndarray, obs: dict, layout, scene: TwoArmScene, 
     ``gripper0_to_lid_handle`` is no reflected slice of the source's. ``obs``: the demo's robot keys."""
     x = np.asarray(x, dtype=np.float64)
     bodies = sensor_quat_bodies(layout)
-    fk = body_quats_xyzw(twin_states, scene.arms[0], sorted(set(bodies.values())), model=scene.twin_model) if bodies else {}
+    fk = (body_quats_xyzw(twin_states, scene.arms[0], sorted(set(bodies.values())), model=scene.twin_model)
+          if bodies else {})
     refs = {name: _rows_of(fk[body], len(x)) for name, body in bodies.items()}
     out = mirror_object_obs(x, layout, scene.plane, object_normals=normals, sensor_quats_xyzw=refs)
     for c in layout.components:

@@ -40,7 +40,8 @@ import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
+from mirrorgen.geometry.poses import invert_pose_matrices, pose_matrices
+from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg, reflection_normal
 from mirrorgen.scene.mjcf import GEOM_TYPE_NAMES, kinematic_model, mj_name
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import as_states, mirror_free_objects
@@ -350,11 +351,9 @@ def _held_bodies(model, data, arms, plane: Plane, robot_partner, atol: float = 1
     return tuple(out)
 
 
-def _frame(model, data, b: int) -> np.ndarray:
-    """Body ``b``'s world frame as a 4x4 matrix."""
-    x = np.eye(4)
-    x[:3, :3], x[:3, 3] = data.xmat[b].reshape(3, 3), data.xpos[b]
-    return x
+def _frame(data, b: int) -> np.ndarray:
+    """Body ``b``'s world frame (4, 4)."""
+    return pose_matrices(data.xpos[b], data.xmat[b].reshape(3, 3))
 
 
 def _held_body(model, data, b: int, name: str, robot: int, twin_robot: int, plane: Plane, atol: float) -> HeldBody:
@@ -374,14 +373,12 @@ def _held_body(model, data, b: int, name: str, robot: int, twin_robot: int, plan
     if q < 0:
         raise MirrorgenError(f"body {name!r} is held by robot{robot}'s {parent!r}, and the twin's robot{twin_robot} "
                              f"has no {twin_parent!r} to hold its mirror image", key="model_file")
-    reflect = np.eye(4)
-    reflect[:3, :3], reflect[:3, 3] = plane.linear, (np.eye(3) - plane.linear) @ plane.point
-    g = np.linalg.inv(reflect @ _frame(model, data, p)) @ _frame(model, data, q)
-    w, v = np.linalg.eigh((g[:3, :3] + g[:3, :3].T) / 2.0)
-    if w[0] > -1 + 1e-9 or np.max(np.abs(g[:3, :3] - (np.eye(3) - 2 * np.outer(v[:, 0], v[:, 0])))) > 1e-9:
+    g = invert_pose_matrices(plane.matrix @ _frame(data, p)) @ _frame(data, q)
+    n = reflection_normal(g[:3, :3])
+    if n is None:
         raise MirrorgenError(f"body {name!r} held by robot{robot}: its parent {parent!r} and the twin's "
                              f"{twin_parent!r} are no mirror images at the reference configuration", key="model_file")
-    t = np.linalg.inv(_frame(model, data, p)) @ _frame(model, data, b)
+    t = invert_pose_matrices(_frame(data, p)) @ _frame(data, b)
     r_b, p_b = data.xmat[b].reshape(3, 3), data.xpos[b]
     geoms = [gm.transformed(r_b.T, -r_b.T @ p_b) for gm in _world_geoms(model, data, lambda k: k == b)]
     axes = geom_set_symmetry_axes(geoms, atol)
@@ -389,10 +386,10 @@ def _held_body(model, data, b: int, name: str, robot: int, twin_robot: int, plan
         raise MirrorgenError(f"body {name!r} held by robot{robot} has no mirror symmetry through its origin "
                              f"({chiral_reason(geoms, axes)}): its mirror image would have to be written into "
                              "the hand, which mirrorgen does not do", key="model_file")
-    m = choose_axis(axes, t[:3, :3].T @ v[:, 0])
+    m = choose_axis(axes, t[:3, :3].T @ n)
     flip = np.eye(4)
     flip[:3, :3] = np.eye(3) - 2 * np.outer(m, m)
-    twin = np.linalg.inv(g) @ t @ flip
+    twin = invert_pose_matrices(g) @ t @ flip
     quat = np.empty(4)
     mujoco.mju_mat2Quat(quat, twin[:3, :3].reshape(-1))
     return HeldBody(name, b, robot, parent, np.asarray(m, dtype=np.float64), twin[:3, 3].copy(), quat,
