@@ -13,6 +13,7 @@ import termios
 import time
 from pathlib import Path
 
+import click
 import h5py
 import numpy as np
 import pytest
@@ -42,7 +43,9 @@ def twin(tmp_path_factory):
 
 
 def test_every_command_has_quiet_verbose_and_json():
-    for name, cmd in main.commands.items():
+    ctx = click.Context(main)
+    for name in main.list_commands(ctx):
+        cmd = main.get_command(ctx, name)
         opts = {o for p in cmd.params for o in getattr(p, "opts", [])}
         assert {"-q", "--quiet", "-v", "--verbose", "--json"} <= opts, name
 

@@ -12,6 +12,10 @@ import pytest
 from h5rewrite import SAMPLE
 
 HEAVY = ("cv2", "scipy", "tqdm", "importlib.metadata", "robosuite", "zarr", "torch", "pyarrow", "av")
+#: loaded only for what they serve: two-arm files, and the command that runs
+SINGLE_ARM_SKIPS = ("mirrorgen.mirror.two_arm", "mirrorgen.scene.two_arm")
+OTHER_COMMANDS = ("mirrorgen.cli.merge_cmd", "mirrorgen.cli.preview_cmd", "mirrorgen.cli.record_cmd",
+                  "mirrorgen.cli.validate_cmd")
 
 
 def _imported(*argv: str) -> set[str]:
@@ -43,6 +47,7 @@ def test_inspect_imports_no_image_progress_or_simulator_library():
     mods = _imported("inspect", str(SAMPLE))
     assert "h5py" in mods and "mujoco" in mods  # what it needs: the file and the scene
     assert not [m for m in HEAVY if m in mods], sorted(m for m in HEAVY if m in mods)
+    assert not [m for m in (*SINGLE_ARM_SKIPS, *OTHER_COMMANDS) if m in mods]
 
 
 @pytest.mark.parametrize("images", [False, True])
@@ -50,5 +55,5 @@ def test_mirror_imports_opencv_only_for_images(tmp_path, images):
     src = SAMPLE if images else _lowdim(tmp_path)
     mods = _imported("mirror", str(src), str(tmp_path / "twin.hdf5"), "-q")
     assert ("cv2" in mods) is images  # the flip of whole demos' frames is OpenCV's
-    rest = [m for m in HEAVY if m in mods and m != "cv2"]
+    rest = [m for m in (*HEAVY, *SINGLE_ARM_SKIPS, *OTHER_COMMANDS) if m in mods and m != "cv2"]
     assert not rest, rest

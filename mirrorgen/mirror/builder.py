@@ -30,7 +30,6 @@ from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_pat
 from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.mirror.rules import centred, flip_width
-from mirrorgen.mirror.two_arm import TWO_ARM_ROLE, mirror_two_arm_demo, plane_kind_for, two_arm_role, two_arm_scene
 from mirrorgen.scene.centring import camera_from_model, centring_shift
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.mirror.layouts import derivable, resolve_layouts, resolve_two_arm_layout
@@ -252,6 +251,8 @@ class TwinBuilder:
         if user is not None:
             raise MirrorgenError(f"--rule {path}={user}: two-arm files take --drop or --rule KEY=unchanged only",
                                  file=self.file, demo=demo, key=path)
+        from mirrorgen.mirror.two_arm import two_arm_role  # two-arm code loads for two-arm files only
+
         found = two_arm_role(path)
         if found is None:
             raise MirrorgenError("no two-arm rule for this key", file=self.file, demo=demo, key=path,
@@ -355,6 +356,8 @@ class TwinBuilder:
     def two_arm_scene_for(self, xml: str, demo: str):
         """A two-arm file's (TwoArmScene, camera check) for ``xml``, across the image flip's plane
         when the file has images, else the arms' shared sagittal plane (analysed once per scene)."""
+        from mirrorgen.mirror.two_arm import plane_kind_for, two_arm_scene
+
         key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
         if key not in self._two_arm:
             try:
@@ -479,6 +482,8 @@ class TwinBuilder:
         """A two-arm demo (:func:`mirrorgen.mirror.two_arm.mirror_two_arm_demo`); the twin's
         ``model_file`` is the source's (its fixed bodies are symmetric in place) with the bodies held in
         the hands fixed where their mirror images are (:meth:`~mirrorgen.scene.two_arm.TwoArmScene.twin_xml`)."""
+        from mirrorgen.mirror.two_arm import TWO_ARM_ROLE, mirror_two_arm_demo
+
         scene, _ = self.two_arm_scene_for(xml, name)
         arrays, dtypes, kept = {}, {}, {}
         for path, ds in read.tree.datasets.items():
