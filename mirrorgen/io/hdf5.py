@@ -277,12 +277,28 @@ def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray
                tree: DemoTree | None = None) -> bytes:
     """The bytes of an HDF5 file that lives only in memory (core driver, nothing on disk)
     holding one group per entry of ``groups`` (name -> (arrays, attrs)), each written exactly
-    as :func:`write_demo` writes it into an output."""
-    with h5py.File(_image_name(), "w", driver="core", backing_store=False, track_order=True) as f:
+    as :func:`write_demo` writes it into an output.
+
+    The image grows in blocks of :func:`image_block_size` bytes: the core driver reallocates
+    (and copies) its whole buffer at every block, so h5py's default 64 KiB blocks made a
+    2.5 MB demo's image cost a fifth of its gzip again."""
+    tree = tree or DemoTree(src_grp)
+    block = image_block_size(tree, len(groups))
+    with h5py.File(_image_name(), "w", driver="core", backing_store=False, track_order=True,
+                   block_size=block) as f:
         for name, (arrays, attrs) in groups.items():
             write_demo(f, src_grp, name, arrays, attrs, tree)
         f.flush()
         return f.id.get_file_image()
+
+
+def image_block_size(tree: DemoTree, copies: int = 1, slack: int = 1 << 20, cap: int = 1 << 28) -> int:
+    """The core driver's growth block for a :func:`demo_image` of ``copies`` groups like ``tree``:
+    the demo's stored bytes (as compressed in the source, about what the twin compresses to)
+    times ``copies``, plus ``slack`` for metadata, at most ``cap``. One block then usually holds
+    the whole image, and memory the image does not use is never touched."""
+    stored = sum(ds.id.get_storage_size() for ds in tree.datasets.values())
+    return min(cap, stored * copies + slack)
 
 
 def open_image(image: bytes) -> h5py.File:
