@@ -163,11 +163,12 @@ def _scalar(path: Path, where: str, param: click.Option, value: Any, ctx: click.
 
 def build_default_map(data: dict[str, Any], path: Path, group: click.Group) -> dict[str, dict[str, Any]]:
     """Check ``data`` (the parsed TOML) against ``group``'s commands; return the default_map."""
-    commands = dict(group.commands)
+    ctx = click.Context(group, info_name="mirrorgen")
+    # every command, loaded (the group loads them lazily): a table or key is checked against all
+    commands = {name: group.get_command(ctx, name) for name in group.list_commands(ctx)}
     tables = {k: v for k, v in data.items() if isinstance(v, dict) and k in commands}
     shared = {k: v for k, v in data.items() if k not in tables}
     out: dict[str, dict[str, Any]] = {name: {} for name in commands}
-    ctx = click.Context(group, info_name="mirrorgen")
     for key, value in shared.items():
         key = key.replace("-", "_")
         users = [name for name, cmd in commands.items() if key in _option_names(cmd)]
