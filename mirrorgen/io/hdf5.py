@@ -128,6 +128,28 @@ def copy_attrs(src, dst, skip: tuple[str, ...] = ()) -> None:
             dst.attrs[k] = v
 
 
+_VLEN_STR = h5py.string_dtype()
+
+
+def set_attrs(obj: h5py.Group | h5py.Dataset, attrs: dict[str, Any]) -> None:
+    """``obj.attrs[k] = v`` for every item, in order, written exactly as h5py writes them
+    (a ``str`` as a scalar variable-length UTF-8 string; an integer or float, or an array of
+    them, with its numpy dtype and shape) with one HDF5 create and write each: h5py's
+    ``AttributeManager`` spends about ten times that in Python per attribute, which a demo's
+    few attributes (``model_file`` among them) made a fifth of writing an uncompressed demo.
+    Anything else (bools, bytes, objects, an existing name) goes through h5py itself."""
+    oid = obj.id
+    for k, v in attrs.items():
+        data = np.array(v, dtype=_VLEN_STR) if isinstance(v, str) else np.asarray(v)
+        name = k.encode("utf-8")
+        if ((data.dtype.kind not in "iuf" and not isinstance(v, str)) or h5py.h5a.exists(oid, name)):
+            obj.attrs[k] = v
+            continue
+        tid = h5py.h5t.py_create(data.dtype, logical=True)
+        space = h5py.h5s.create(h5py.h5s.SCALAR) if data.ndim == 0 else h5py.h5s.create_simple(data.shape)
+        h5py.h5a.create(oid, name, tid, space).write(np.ascontiguousarray(data))
+
+
 def check_links(grp: h5py.Group, file: str, demo: str, prefix: str = "") -> bool:
     """Refuse external links (they read other files) and dangling soft links inside a demo;
     whether it has soft links at all.
@@ -218,8 +240,7 @@ def write_demo(data: h5py.Group, src_grp: h5py.Group, name: str, arrays: dict[st
     ``behind`` the output's :class:`~mirrorgen.io.write_behind.WriteBehind`, which writes the
     contiguous datasets' bytes on its thread."""
     grp = data.create_group(name, track_order=True)
-    for k, v in attrs.items():
-        grp.attrs[k] = v
+    set_attrs(grp, attrs)
     groups, written = {"": grp}, set()
     for path, obj in (tree or DemoTree(src_grp)).members:
         parent, _, key = path.rpartition("/")

@@ -14,7 +14,7 @@ import os
 import h5py
 import numpy as np
 
-__all__ = ["addresses_are_offsets", "contiguous_plist", "raw_span"]
+__all__ = ["addresses_are_offsets", "contiguous_plist", "raw_offset", "raw_span"]
 
 
 def addresses_are_offsets(f: h5py.File) -> bool:
@@ -48,6 +48,20 @@ def raw_span(ds: h5py.Dataset | h5py.h5d.DatasetID) -> tuple[int, tuple[int, ...
     if not nbytes or dsid.get_storage_size() != nbytes:
         return None
     return int(offset), shape, dtype
+
+
+def raw_offset(dsid: h5py.h5d.DatasetID, arr: np.ndarray) -> int | None:
+    """The file offset of a dataset created for ``arr`` (its type and dataspace are ``arr``'s
+    dtype and shape: the caller made it so) whose storage is ``arr``'s bytes, or None.
+    :func:`raw_span` without asking HDF5 for the type and shape the caller already knows
+    (two thirds of its cost, paid for every dataset a run writes)."""
+    dtype = arr.dtype
+    if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None or not arr.nbytes:
+        return None
+    offset = dsid.get_offset()
+    if offset is None or dsid.get_storage_size() != arr.nbytes:
+        return None
+    return int(offset)
 
 
 def contiguous_plist(dcpl: h5py.h5p.PropDCID) -> h5py.h5p.PropDCID:

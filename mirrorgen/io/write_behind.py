@@ -26,7 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import h5py
 import numpy as np
 
-from mirrorgen.io.raw_storage import addresses_are_offsets, raw_span
+from mirrorgen.io.raw_storage import addresses_are_offsets, raw_offset
 
 __all__ = ["WriteBehind"]
 
@@ -55,15 +55,15 @@ class WriteBehind:
         self.bytes_written = 0  #: queued so far (every one written once :meth:`drain` returns)
 
     def write(self, dsid: h5py.h5d.DatasetID, arr: np.ndarray) -> bool:
-        """Queue ``arr`` (the dataset's whole value, its dtype and shape) to be written into
-        ``dsid``'s storage at the next :meth:`commit`; False when it cannot be (the caller
-        writes it through HDF5)."""
+        """Queue ``arr`` (the dataset's whole value: ``dsid`` was created with its dtype and
+        shape) to be written into ``dsid``'s storage at the next :meth:`commit`; False when it
+        cannot be (the caller writes it through HDF5)."""
         if not self.enabled:
             return False
-        span = raw_span(dsid)  # numbers in the machine's order, contiguous, allocated whole
-        if span is None or span[1:] != (arr.shape, arr.dtype):
+        offset = raw_offset(dsid, arr)  # numbers in the machine's order, contiguous, allocated whole
+        if offset is None:
             return False
-        self._batch.append((span[0], np.ascontiguousarray(arr)))
+        self._batch.append((offset, np.ascontiguousarray(arr)))
         return True
 
     def commit(self) -> None:
