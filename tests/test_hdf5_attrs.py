@@ -31,18 +31,25 @@ def _described(obj: h5py.Group) -> list:
     return out
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.dictionaries(st.text(min_size=1, max_size=12), _values, max_size=6))
 def test_set_attrs_writes_what_h5py_writes(tmp_path_factory, attrs):
     path = tmp_path_factory.mktemp("attrs") / "a.hdf5"
     with h5py.File(path, "w", track_order=True) as f:
         ours, theirs = f.create_group("ours", track_order=True), f.create_group("theirs", track_order=True)
-        set_attrs(ours, attrs)
-        for k, v in attrs.items():
-            theirs.attrs[k] = v
+        errors = []
+        for write in (lambda: set_attrs(ours, attrs), lambda: [theirs.attrs.__setitem__(k, v) for k, v in attrs.items()]):
+            try:
+                write()
+                errors.append(None)
+            except Exception as exc:  # noqa: BLE001 - h5py's own refusal (a NUL in a string) must be ours too
+                errors.append((type(exc), str(exc)))
+        assert errors[0] == errors[1]
     with h5py.File(path, "r") as f:
         a, b = _described(f["ours"]), _described(f["theirs"])
-    assert [x[0] for x in a] == [x[0] for x in b] == list(attrs)
+    assert [x[0] for x in a] == [x[0] for x in b]  # h5py's names, in order (it cuts a name at a NUL)
+    if errors[0] is None and not any("\0" in k for k in attrs):
+        assert [x[0] for x in a] == list(attrs)
     for x, y in zip(a, b):
         assert x[1] == y[1], (x[0], x[1].dtype, y[1].dtype)  # H5Tequal: the same HDF5 type
         assert x[2:] == y[2:], (x, y)

@@ -137,14 +137,19 @@ def set_attrs(obj: h5py.Group | h5py.Dataset, attrs: dict[str, Any]) -> None:
     them, with its numpy dtype and shape) with one HDF5 create and write each: h5py's
     ``AttributeManager`` spends about ten times that in Python per attribute, which a demo's
     few attributes (``model_file`` among them) made a fifth of writing an uncompressed demo.
-    Anything else (bools, bytes, objects, an existing name) goes through h5py itself."""
+    Anything else (bools, bytes, objects, a NUL in a name or string, an existing name) goes
+    through h5py itself, errors included."""
     oid = obj.id
     for k, v in attrs.items():
-        data = np.array(v, dtype=_VLEN_STR) if isinstance(v, str) else np.asarray(v)
-        name = k.encode("utf-8")
-        if ((data.dtype.kind not in "iuf" and not isinstance(v, str)) or h5py.h5a.exists(oid, name)):
+        text = isinstance(v, str)
+        if "\0" in k or (text and "\0" in v) or not (text or np.asarray(v).dtype.kind in "iuf"):
             obj.attrs[k] = v
             continue
+        name = k.encode("utf-8")
+        if h5py.h5a.exists(oid, name):
+            obj.attrs[k] = v
+            continue
+        data = np.array(v, dtype=_VLEN_STR) if text else np.asarray(v)
         tid = h5py.h5t.py_create(data.dtype, logical=True)
         space = h5py.h5s.create(h5py.h5s.SCALAR) if data.ndim == 0 else h5py.h5s.create_simple(data.shape)
         h5py.h5a.create(oid, name, tid, space).write(np.ascontiguousarray(data))
