@@ -122,10 +122,9 @@ def creation_kwargs(src: h5py.Dataset) -> dict[str, Any]:
 
 
 def copy_attrs(src, dst, skip: tuple[str, ...] = ()) -> None:
-    """Copy every attribute of ``src`` to ``dst`` as stored, except those in ``skip``."""
-    for k, v in src.attrs.items():
-        if k not in skip:
-            dst.attrs[k] = v
+    """Copy every attribute of ``src`` to ``dst`` as stored, except those in ``skip``
+    (:func:`set_attrs`)."""
+    set_attrs(dst, {k: v for k, v in src.attrs.items() if k not in skip})
 
 
 _VLEN_STR = h5py.string_dtype()
@@ -141,15 +140,12 @@ def set_attrs(obj: h5py.Group | h5py.Dataset, attrs: dict[str, Any]) -> None:
     through h5py itself, errors included."""
     oid = obj.id
     for k, v in attrs.items():
-        text = isinstance(v, str)
-        if "\0" in k or (text and "\0" in v) or not (text or np.asarray(v).dtype.kind in "iuf"):
-            obj.attrs[k] = v
-            continue
-        name = k.encode("utf-8")
-        if h5py.h5a.exists(oid, name):
-            obj.attrs[k] = v
-            continue
+        text = isinstance(v, str) and "\0" not in v
         data = np.array(v, dtype=_VLEN_STR) if text else np.asarray(v)
+        name = k.encode("utf-8")
+        if "\0" in k or not (text or data.dtype.kind in "iuf") or h5py.h5a.exists(oid, name):
+            obj.attrs[k] = v
+            continue
         tid = h5py.h5t.py_create(data.dtype, logical=True)
         space = h5py.h5s.create(h5py.h5s.SCALAR) if data.ndim == 0 else h5py.h5s.create_simple(data.shape)
         h5py.h5a.create(oid, name, tid, space).write(np.ascontiguousarray(data))

@@ -28,6 +28,11 @@ def addresses_are_offsets(f: h5py.File) -> bool:
         return False
 
 
+def _native_numbers(dtype: np.dtype) -> bool:
+    """Numbers in the machine's byte order: their array's bytes are the bytes as stored."""
+    return dtype.kind in "fiu" and dtype.isnative and dtype.fields is None
+
+
 def raw_span(ds: h5py.Dataset | h5py.h5d.DatasetID) -> tuple[int, tuple[int, ...], np.dtype] | None:
     """(file offset, shape, dtype) of a dataset (or its low-level ID) stored as its array's
     bytes, or None.
@@ -38,7 +43,7 @@ def raw_span(ds: h5py.Dataset | h5py.h5d.DatasetID) -> tuple[int, tuple[int, ...
     numbers in the machine's byte order qualify (their bytes are the array's as stored)."""
     dsid = ds if isinstance(ds, h5py.h5d.DatasetID) else ds.id
     dtype = dsid.dtype
-    if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None:
+    if not _native_numbers(dtype):
         return None
     offset = dsid.get_offset()
     if offset is None:
@@ -55,8 +60,7 @@ def raw_offset(dsid: h5py.h5d.DatasetID, arr: np.ndarray) -> int | None:
     dtype and shape: the caller made it so) whose storage is ``arr``'s bytes, or None.
     :func:`raw_span` without asking HDF5 for the type and shape the caller already knows
     (two thirds of its cost, paid for every dataset a run writes)."""
-    dtype = arr.dtype
-    if dtype.kind not in "fiu" or not dtype.isnative or dtype.fields is not None or not arr.nbytes:
+    if not _native_numbers(arr.dtype) or not arr.nbytes:
         return None
     offset = dsid.get_offset()
     if offset is None or dsid.get_storage_size() != arr.nbytes:
