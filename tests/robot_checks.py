@@ -44,11 +44,14 @@ def tolerances(env_name: str, key: str, width: int) -> np.ndarray:
 
 def replay(env, grp, servo: bool = False) -> tuple[bool, float, float, np.ndarray, int]:
     """(success, max grip-site deviation from ``next_obs/robot0_eef_pos`` before the first close
-    action and over the whole demo (m), the replayed grip-site path (T, 3), the first close step)."""
+    action and over the whole demo (m), the replayed grip-site path (T, 3), the first close step).
+    A twin replays in its own world (:func:`mirrorgen.validators.servo.start_in_twin_world`)."""
     from mirrorgen.validators.record import load_model_xml, reset_to_state
+    from mirrorgen.validators.servo import start_in_twin_world
 
     load_model_xml(env, grp.attrs["model_file"])
     reset_to_state(env, grp["states"][0])
+    first = start_in_twin_world(env, grp.attrs["model_file"], grp["states"][0], grp.attrs.get("mirrorgen_first_action"))
     site = env.sim.model.site_name2id("gripper0_grip_site")
     target, actions = grp["next_obs/robot0_eef_pos"][()], grp["actions"][()]
     close = int(np.argmax(actions[:, 6] > 0)) if np.any(actions[:, 6] > 0) else len(actions)
@@ -57,12 +60,14 @@ def replay(env, grp, servo: bool = False) -> tuple[bool, float, float, np.ndarra
         from mirrorgen.io.dataset import action_space
         from mirrorgen.validators.servo import hold_nullspace_posture, servo_action, site_poses, twin_nullspace_posture
 
-        if grp.attrs.get("mirrorgen_arm_joints") == "ik":
+        if first is None:
             hold_nullspace_posture(env, twin_nullspace_posture(grp.attrs["model_file"], grp["states"][0]))
         space = action_space(json.loads(grp.file["data"].attrs["env_args"]))
         poses = site_poses(env, grp["states"][()])
         scale = np.asarray(space.output_max, dtype=np.float64)
     for t, a in enumerate(actions):
+        if t == 0 and first is not None:
+            a = first
         if servo and t > 0:
             a = servo_action(env, a, (poses[0][t], poses[1][t]), scale, space.arm_dims)
         env.step(a)
@@ -120,6 +125,7 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
         finally:
             env.close()
         attrs = [dict(ft["data"][n].attrs) for n in names]
+        images = [b["kind"] for b in json.loads(ft["data"].attrs["mirrorgen"]).get("mirror_images", [])]
     worst = max(sensors, key=lambda s: s[0])
     return {
         "robot": env_args["env_kwargs"]["robots"][0], "demos": len(names),
@@ -132,6 +138,7 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
         "servo_pre_contact_vs_reflected_replay_mm": 1000 * max(servo_gaps) if servo else None,
         "sensor_rel_err": worst[0], "sensor_worst_at": worst[1],
         "arm_mirror": str(attrs[0].get("mirrorgen_arm_joints", "joint_map")),
+        "gripper_mirror": "mirror image" if "gripper" in images else "joint map",
         "ik_error_mm": max(float(a.get("mirrorgen_ik_error_mm", 0.0)) for a in attrs),
         "ik_error_deg": max(float(a.get("mirrorgen_ik_error_deg", 0.0)) for a in attrs),
         "check_seconds": round(time.perf_counter() - t0, 1),

@@ -9,12 +9,16 @@ and arm (tests/robot_checks.py, :data:`CASES`):
 * the twins replay on the mirrored side at >= 95% of the originals' rate, and the twin's
   grip-site path before the first close action (the first contact with the object) stays within
   2 mm of the reflection of the original's replayed path, open loop or goal-consistently
-  (``--servo``), wherever the arm meets those bounds; the IIWA's model is not mirror-symmetric
-  in its dynamics, the arms mirrored by IK carry a mirror-image *posture* that the OSC controller
-  drives with other inertias, and where they do not meet the bounds the measured numbers are
-  asserted against bounds just above them (:data:`CASES`, the table in docs/tasks.md);
+  (``--servo``), wherever the arm meets those bounds; a twin replays in its own world (its
+  controller's first snapshot at the twin of ``init_qpos``). The UR5e and Jaco mirror by a joint
+  map about a symmetric configuration far from ``init_qpos`` and replay exactly; the IIWA's model
+  is not mirror-symmetric in its dynamics, the arms mirrored by IK (Kinova3, Sawyer) carry
+  another posture that the OSC controller drives with other inertias, and where they do not meet
+  the bounds the measured numbers are asserted against bounds just above them (:data:`CASES`,
+  the table in docs/tasks.md);
 * every low-dim key equals robosuite's own observation of the twin's states (1e-9 / 2e-6);
-* the Jaco's three-finger hand (its thumb has no partner joint) becomes its mirror image in the
+* the Jaco's three-finger hand (its thumb has no partner joint) and the IIWA's Robotiq 2F-140
+  (its collision geometry is not its own reflection) become their mirror images in the
   twin's ``model_file``: every vertex, site and joint anchor of the twin's hand at the twin's
   states is the world reflection of the original's, and the mirror image of the mirror image is
   the original hand; a hand that cannot be written reflected is refused in one line naming it.
@@ -54,28 +58,28 @@ DOC = REPO / "docs" / "tasks.md"
 CASES = {
     "lift_lowdim": dict(task="Lift", robot="Panda", open_mm=2.0),
     "lift_iiwa": dict(task="Lift", robot="IIWA", open_mm=2.5, servo_mm=2.0),
+    # the Kinova3 (IK: its symmetric configuration holds only to its model's decimals, 7e-6 rad):
+    # measured 4.7 mm open loop, 1.2 mm with --servo
     "lift_kinova3": dict(task="Lift", robot="Kinova3", open_mm=8.0, servo_mm=2.0),
-    # the UR5e (6 joints, no null space) goal-consistently: measured 10.3 mm (open loop 17.8 mm)
-    "lift_ur5e": dict(task="Lift", robot="UR5e", open_mm=25.0, servo_mm=12.0),
-    # the Jaco (IK arm, its hand a mirror image): measured 2.9 mm open loop, 1.5 mm with --servo
-    "lift_jaco": dict(task="Lift", robot="Jaco", open_mm=3.5, servo_mm=2.0),
+    # the UR5e and the Jaco: a joint map about a q_ref far from init_qpos (mirrorgen.scene.reference),
+    # replayed in the twin's own world (mirrorgen.validators.servo.start_in_twin_world): exact
+    "lift_ur5e": dict(task="Lift", robot="UR5e", open_mm=2.0),
+    "lift_jaco": dict(task="Lift", robot="Jaco", open_mm=2.0),
     "square_d0": dict(task="Square_D0", robot="Panda", open_mm=2.0),
     # Square_D0's grasp of the nut's thin handle and its insertion onto the peg (a few mm of play)
     # amplify the drift: a grip a millimetre or two off the reflected one closes one finger first
     # and pushes the nut the other way. Measured: the Kinova3's twins replay 50% open loop (3.5 mm)
-    # and 100% with --servo (1.2 mm: the issue's bounds); the IIWA's 0% either way (open loop 2.2
-    # mm, --servo 1.8 mm before the grasp, the nut pushed 25 mm off at the close); the UR5e's 0%
-    # open loop (17.8 mm), 50% with --servo (10.4 mm). Where twins do not replay at all (ratio
-    # None) no success bound is asserted here; test_issue_bounds records them as not met
-    "square_d0_iiwa": dict(task="Square_D0", robot="IIWA", open_mm=2.5, servo_mm=2.0, open_ratio=None,
-                           servo_ratio=None),
+    # and 100% with --servo (1.2 mm: the issue's bounds); the IIWA's 50% open loop (2.2 mm) and
+    # 100% with --servo (1.8 mm), its 2F-140 a mirror image (with the 2F-140's joint map: 0%
+    # either way, the inner fingers 27 mrad off theirs before the grasp); the UR5e's 100% open
+    # loop, exact
+    "square_d0_iiwa": dict(task="Square_D0", robot="IIWA", open_mm=2.5, open_ratio=0.5, servo_mm=2.0),
     "square_d0_kinova3": dict(task="Square_D0", robot="Kinova3", open_mm=4.0, open_ratio=0.5, servo_mm=2.0),
-    "square_d0_ur5e": dict(task="Square_D0", robot="UR5e", open_mm=20.0, servo_mm=12.0, open_ratio=None,
-                           servo_ratio=0.5),
+    "square_d0_ur5e": dict(task="Square_D0", robot="UR5e", open_mm=2.0),
 }
 #: cases where neither replay meets issue #14's bounds (2 mm before contact, 95% of the
 #: originals' success): test_issue_bounds fails for them, as expected, until they do
-SHORT_OF_ISSUE = {"lift_ur5e", "square_d0_iiwa", "square_d0_ur5e"}
+SHORT_OF_ISSUE: set[str] = set()
 #: issue #14's bounds: the pre-contact gap (mm) and the twins / originals success ratio
 ISSUE_GAP_MM, ISSUE_RATIO = 2.0, 0.95
 #: the Sawyer's goal-consistent replay (measured 26 mm: its base joint is held by the contact of
@@ -120,6 +124,95 @@ def test_arm_twins_replay_and_match_robosuite(twins, fixture):
             assert json.loads(f["data"].attrs["mirrorgen"])["arm_mirror"] == "ik"
 
 
+#: recording -> whether its gripper keeps a joint map (the reason a mirror image is used otherwise)
+GRIPPER_RULES = {"lift_lowdim": None, "lift_ur5e": None, "lift_kinova3": None,
+                 "lift_iiwa": "its collision geometry is not its own mirror image",
+                 "lift_jaco": "no partner for gripper0_joint_thumb"}
+
+
+@pytest.mark.parametrize("fixture", sorted(GRIPPER_RULES))
+def test_grippers_keep_a_joint_map_only_where_their_collision_geometry_is_symmetric(request, fixture):
+    """The Panda's and the Robotiq 2F-85's hands keep their joint maps; the 2F-140's joints pair
+    up, but its collision geometry is 0.02-0.15 mm from its reflection, so (like the Jaco's hand,
+    whose thumb has no partner) its twin is its mirror image, and the reason names the geom."""
+    from mirrorgen.scene.gripper import collision_asymmetry, gripper_root
+    from mirrorgen.scene.model import SceneModel
+
+    path = request.getfixturevalue(fixture)
+    with h5py.File(path, "r") as f:
+        scene = SceneModel.from_xml(f["data/demo_0"].attrs["model_file"])
+    g, why = scene.gripper, GRIPPER_RULES[fixture]
+    if why is None:
+        assert not g.mirror_image and g.reason is None, g
+        import mujoco
+
+        ids = [mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in g.names]
+        d = mujoco.MjData(scene.model)
+        mujoco.mj_kinematics(scene.model, d)
+        root = gripper_root(scene.model, ids, "gripper0_")
+        assert collision_asymmetry(scene.model, d, root, np.asarray(g.normal), atol=1e-6, joint_ids=ids) is None
+    else:
+        assert g.mirror_image and why in g.reason, g.reason
+        assert scene.gripper_image is not None
+    if fixture == "lift_iiwa":
+        assert "'gripper0_" in g.reason and "mm from every collision geom of the hand" in g.reason, g.reason
+
+
+@pytest.mark.parametrize("fixture", ["lift_ur5e", "lift_jaco"])
+def test_arm_mirror_image_is_a_posture_of_the_arm(twins, fixture):
+    """The UR5e and the Jaco have no symmetric configuration near init_qpos, but one far from it
+    (mirrorgen.scene.reference.search_reference): about it the joint map is exact. At random
+    configurations and at every recorded state, each arm link of the twin (origin, centre of
+    mass, inertia) is the reflection of the original's, and the grip site pose too."""
+    import mujoco
+
+    from mirrorgen.scene.model import SceneModel
+
+    src, twin = twins.twin(fixture)
+    with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
+        xml, states, tstates = fs["data/demo_0"].attrs["model_file"], fs["data/demo_0/states"][()], \
+            ft["data/demo_0/states"][()]
+    scene = SceneModel.from_xml(xml)
+    assert scene.arm_mirror == "joint_map" and scene.reference_moved, (scene.q_ref, scene.init_qpos)
+    assert any("using the symmetric configuration" in w for w in scene.warnings)
+    sym = scene.check_robot_symmetry(n_samples=24, seed=3)
+    assert sym.max_body_pos_err < 1e-9 and sym.max_site_pos_err < 1e-9 and sym.max_site_rot_err_deg < 1e-7, sym
+    m, d0, d1 = scene.model, mujoco.MjData(scene.model), mujoco.MjData(scene.model)
+    links = [j.joint_id for j in scene.arm_joints]
+    S = scene.plane.linear
+    worst_com = worst_inertia = 0.0
+    for x, y in zip(states[::5], tstates[::5]):
+        d0.qpos[:], d1.qpos[:] = x[1:1 + m.nq], y[1:1 + m.nq]
+        mujoco.mj_kinematics(m, d0)
+        mujoco.mj_kinematics(m, d1)
+        for b in (int(m.jnt_bodyid[j]) for j in links):
+            i0 = d0.ximat[b].reshape(3, 3) @ np.diag(m.body_inertia[b]) @ d0.ximat[b].reshape(3, 3).T
+            i1 = d1.ximat[b].reshape(3, 3) @ np.diag(m.body_inertia[b]) @ d1.ximat[b].reshape(3, 3).T
+            worst_com = max(worst_com, float(np.linalg.norm(scene.plane.reflect_points(d0.xipos[b][None])[0] - d1.xipos[b])))
+            worst_inertia = max(worst_inertia, float(np.abs(S @ i0 @ S - i1).max()))
+    print(f"\n{fixture}: q_ref {np.round(scene.q_ref, 4).tolist()}, links' centres of mass {worst_com:.1e} m, "
+          f"inertias {worst_inertia:.1e} from the reflection")
+    assert worst_com < 1e-9 and worst_inertia < 1e-9
+
+
+def test_validate_replays_a_moved_reference_twin_exactly(twins, tmp_path):
+    """The UR5e's twin (a joint map about its symmetric configuration, its base half a turn from
+    init_qpos): ``validate --replay`` starts it in its own world (the controller's snapshot at the
+    twin of init_qpos, ``mirrorgen_first_action`` stepped first) and replays it as exactly as the
+    Panda's: every demo succeeds, its grip site within 0.05 mm of the twin's recorded path."""
+    src, twin = twins.twin("lift_ur5e")
+    with h5py.File(twin, "r") as f:
+        g = f["data/demo_0"]
+        assert "mirrorgen_arm_joints" not in g.attrs and g.attrs["mirrorgen_first_action"].shape == (7,)
+    report = tmp_path / "replay.json"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", "--replay", str(twin), "--report", str(report)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = json.loads(report.read_text())["demos"]
+    print(f"\nUR5e twin, validate --replay: {[(d['success'], d['max_eef_deviation_mm']) for d in rows]}")
+    assert rows and all(d["success"] and d["max_eef_deviation_mm"] < 0.05 for d in rows), rows
+
+
 def _meets_issue(row: dict) -> list[str]:
     """The replays of ``row`` within issue #14's bounds (2 mm before contact, 95% success)."""
     return [what for what, gap, ok in (("open loop", row["pre_contact_vs_reflected_replay_mm"], row["twin_success"]),
@@ -157,12 +250,42 @@ def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     ROWS["Lift", "Sawyer"] = row
     print(f"\nSawyer: {json.dumps(row)}")
     assert row["mujoco"] == "2.3.7"
+    assert row["gripper_mirror"] == "mirror image"   # the Rethink's finger boxes: 10 mm from their reflection
     _exact(row)
     assert row["servo_success"] >= 0.95 * row["original_success"], row
     assert row["servo_pre_contact_vs_reflected_replay_mm"] < SAWYER_SERVO_BOUND, row
     with h5py.File(tmp_path / "lift_Sawyer_twin.hdf5", "r") as f:   # why open loop fails, measured
         first = np.stack([f["data"][n]["actions"][0, :3] for n in f["data"]])
     assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
+
+
+#: the Sawyer's Square_D0, measured (open loop 50 mm, --servo 34 mm before the grasp, no twin
+#: replayed): bounds just above, so a change shows
+SAWYER_SQUARE_BOUNDS = {"open_mm": 60.0, "servo_mm": 40.0}
+MIMICGEN_WHEEL = REPO.parent / "shared" / "vendor" / "mimicgen-1.0.0-py3-none-any.whl"
+
+
+def test_sawyer_square_d0_under_mujoco_2_3(mujoco23_env, tmp_path):
+    """MimicGen's Square_D0 with the Sawyer, recorded, mirrored and checked in the mujoco 2.3.7
+    venv (mimicgen imported from its wheel, which that venv does not install). Its twin is exact
+    as data (IK to 1e-9 mm, every sensor, the Rethink hand a mirror image); its twins do not
+    replay, open loop or with --servo, and the measured gaps are asserted just above."""
+    require_mimicgen()
+    if not MIMICGEN_WHEEL.exists():
+        pytest.skip(f"the mimicgen wheel is not at {MIMICGEN_WHEEL}")
+    proc = subprocess.run([mujoco23_env["python"], str(REPO / "tests" / "robot_checks.py"), "--robot", "Sawyer",
+                           "--task", "Square_D0", "--demos", "2", "--dir", str(tmp_path), "--servo"],
+                          capture_output=True, text=True, timeout=900, cwd=REPO / "tests",
+                          env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+                               "PYTHONPATH": str(MIMICGEN_WHEEL)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = json.loads(proc.stdout.strip().splitlines()[-1])   # mimicgen prints its import warnings first
+    ROWS["Square_D0", "Sawyer"] = row
+    print(f"\nSawyer Square_D0: {json.dumps(row)}")
+    assert row["mujoco"] == "2.3.7" and row["gripper_mirror"] == "mirror image"
+    _exact(row)
+    assert row["pre_contact_vs_reflected_replay_mm"] < SAWYER_SQUARE_BOUNDS["open_mm"], row
+    assert row["servo_pre_contact_vs_reflected_replay_mm"] < SAWYER_SQUARE_BOUNDS["servo_mm"], row
 
 
 HAND = "gripper0_right_gripper"   # the Jaco hand's root body (below the arm's robot0_right_hand)
@@ -351,8 +474,8 @@ JACO_SQUARE_D0 = "arm motion recorded: the scripted solver does not hold the nut
 
 def test_jaco_square_d0_arm_motion_mirrors_exactly(tmp_path):
     """MimicGen's Square_D0 with the Jaco, arm motion without contact (the scripted solver does
-    not hold the nut with its hand): mirrored with default settings, the twin's arm joints by IK
-    and its hand a mirror image; every low-dim key equals robosuite's observation of the twin's
+    not hold the nut with its hand): mirrored with default settings, the twin's arm joints by its
+    joint map (about the symmetric configuration away from init_qpos) and its hand a mirror image; every low-dim key equals robosuite's observation of the twin's
     states, and the twin replays its reflected path open loop (no contact: nothing to succeed at)."""
     require_mimicgen()
     from mirrorgen.commands.twin import mirror_file
@@ -374,7 +497,7 @@ def test_jaco_square_d0_arm_motion_mirrors_exactly(tmp_path):
             env.close()
         plane = scene_of(g0.attrs["model_file"]).plane
         gap = 1000 * robot_checks.reflected_gap(plane, orig[3], mirrored[3], len(orig[3]) - 1)
-        assert g1.attrs["mirrorgen_arm_joints"] == "ik" and float(g1.attrs["mirrorgen_ik_error_mm"]) < 1e-6
+        assert "mirrorgen_arm_joints" not in g1.attrs   # a joint map about its symmetric q_ref, not IK
         images = [b["body"] for b in json.loads(ft["data"].attrs["mirrorgen"])["mirror_images"]]
     print(f"\nSquare_D0 Jaco (arm motion): sensors {sensor:.3f} of the tolerance ({where}), open-loop gap {gap:.2f} mm")
     assert HAND in images
@@ -412,20 +535,19 @@ GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR
             "Kinova3": "Robotiq 2F-85", "Jaco": "Jaco three-finger"}
 TASKS = ("Lift", "Square_D0")
 #: rows no test measures, and why
-UNMEASURED = {("Square_D0", "Sawyer"): "not in the suite (3.3 min in the mujoco 2.3.7 venv): measured once with "
-                                      "robot_checks.py --task Square_D0, IK exact and sensors equal, twins 0% open loop "
-                                      "(45 mm) and 0% with --servo (34 mm)"}
+UNMEASURED: dict[tuple[str, str], str] = {}
 
 
 def _row_line(task: str, robot: str, r: dict) -> str:
     name = f"{task} | {robot} ({GRIPPERS[robot]})"
     if "motion" in r:
-        return (f"| {name} | IK (residual < 1e-6 mm); {r['motion']} | - | {r['gap_mm']:.1f} mm (arm motion, no "
+        return (f"| {name} | joint map; hand: mirror image; {r['motion']} | - | {r['gap_mm']:.1f} mm (arm motion, no "
                 f"contact) | - | - | equal ({r['sensor_rel_err']:.3f} of the tolerance) | "
                 "mujoco 3.3.7 (robosuite 1.4.1) |")
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
     joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"
+    joints += f"; hand: {r['gripper_mirror']}" if "gripper_mirror" in r else ""
     servo = "-" if r.get("servo_pre_contact_vs_reflected_replay_mm") is None else \
         f"{r['servo_pre_contact_vs_reflected_replay_mm']:.1f} mm, {r['servo_success']:.0%} replayed"
     stack = "mujoco 2.3.7 (robosuite 1.4.1)" if robot == "Sawyer" else "mujoco 3.3.7 (robosuite 1.4.1)"
@@ -437,7 +559,7 @@ def _row_line(task: str, robot: str, r: dict) -> str:
 
 def render_table(rows: dict[tuple[str, str], dict]) -> str:
     """One line per task and robot."""
-    head = ("| task | robot (gripper) | twin's arm joints | twins / originals replayed | pre-contact gap, open loop | "
+    head = ("| task | robot (gripper) | twin's arm joints; hand | twins / originals replayed | pre-contact gap, open loop | "
             "goal-consistent replay | within 2 mm and 95% | low-dim obs vs robosuite | stack |\n"
             "|---|---|---|---|---|---|---|---|---|\n")
     rows = dict(rows)

@@ -238,13 +238,15 @@ def reflected_success(env, scene, goal=None):
     return check
 
 
-def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None, success=None):
+def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo=None, success=None, first=None):
     """Step ``actions`` open loop from the env's current state: the states after each step
     (first the start), the steps at which the task succeeded (``success()``, default robosuite's
     check), and the largest distance (m) of a robot's grip site from ``ref`` (``(T, robots, 3)``,
     each robot's ``next_obs`` eef positions). ``at[0]`` is the step being run. ``servo`` (the twin's grip-site poses, scale,
     arm dims) re-expresses each action after the first against the pose reached
-    (:mod:`mirrorgen.validators.servo`); ``actions`` then receives the actions stepped."""
+    (:mod:`mirrorgen.validators.servo`); ``actions`` then receives the actions stepped. ``first``
+    is stepped instead of ``actions[0]`` (a twin in its own world: ``actions[0]`` stays the
+    file's, which robomimic's playback steps)."""
     from mirrorgen.validators.servo import servo_action
 
     success = success or env._check_success
@@ -256,7 +258,7 @@ def _play(env, actions: np.ndarray, ref: np.ndarray | None, at: list[int], servo
         at[0] = t
         if servo is not None and t > 0:
             a = actions[t] = servo_action(env, a, (servo[0][t], servo[1][t]), servo[2], servo[3])
-        env.step(a)
+        env.step(first if t == 0 and first is not None else a)
         _check_stable(env, warned, t)
         env.sim.forward()
         rec.append(env.sim.get_state().flatten())
@@ -309,12 +311,16 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         ref = np.stack([grp[k][()] for k in keys], axis=1) if all(k in grp for k in keys) else None
         load_model_xml(env, xml)
         reset_to_state(env, states[0])
-        if servo and decode(grp.attrs.get("mirrorgen_arm_joints", "")) == "ik":   # a twin's arm from IK
-            from mirrorgen.validators.servo import hold_nullspace_posture, twin_nullspace_posture
+        first = None
+        if arms == 1:   # a twin replays in its own world: the controller starts at the twin of init_qpos
+            from mirrorgen.validators.servo import hold_nullspace_posture, start_in_twin_world, twin_nullspace_posture
 
-            hold_nullspace_posture(env, twin_nullspace_posture(xml, states[0]))
+            first = start_in_twin_world(env, xml, states[0], grp.attrs.get("mirrorgen_first_action"))
+            if servo and first is None:   # a twin written before mirrorgen_first_action
+                hold_nullspace_posture(env, twin_nullspace_posture(xml, states[0]))
         judge = reflected_success(env, _scene(xml, scene_cache)) if reflect else None
-        rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None, judge)
+        rec, succ_steps, dev = _play(env, actions, ref, at, _servo_args(env, grp, states) if servo else None, judge,
+                                     first=first)
         _judge(row, succ_steps, len(actions), success_at)
         row["max_eef_deviation_mm"] = round(dev * 1000.0, 3) if ref is not None else None
         if row["success"] and keep:

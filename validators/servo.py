@@ -19,6 +19,19 @@ open loop from ``states[0]`` it reproduces this run exactly (the simulator is de
 so the KEPT file of ``validate --replay`` with ``servo`` is an exact, executable twin (for an IK
 arm: under the same controller set-up, below; robomimic's playback holds ``init_qpos`` instead).
 
+**The twin's own world** (:func:`start_in_twin_world`). robosuite's controller starts a replay
+from a snapshot of the arm at ``init_qpos``: its first goal, and the torques of the first
+simulation substep (Jacobian, mass matrix, pose), come from that snapshot, not from
+``states[0]``. The mirror of that is a snapshot at the twin of ``init_qpos``. Where that is
+another posture (an arm mirrored by IK; an arm whose joint map is about a ``q_ref`` other than
+``init_qpos``, the UR5e's base half a turn away), a replay that keeps robosuite's snapshot runs
+its first substep on the Jacobian and inertia of a posture the twin is not in (the UR5e: 0.11
+rad/s of joint speed off after that one step, 4.4 mm off the reflected path at the grasp).
+``mirror`` writes ``actions[0]`` for robosuite's snapshot (robomimic's playback) and the first
+action for the twin's own snapshot as the demo attribute ``mirrorgen_first_action``; a replay
+of the twin in its own world takes the snapshot at the twin of ``init_qpos``, holds that posture
+in the controller's null space, and steps that action first.
+
 For an arm mirrored by IK the controller's own posture target is mirrored too
 (:func:`twin_nullspace_posture`): robosuite's OSC holds ``init_qpos`` in its null space, the
 posture the original starts near; the twin starts near the IK twin of ``init_qpos`` instead, far
@@ -38,7 +51,8 @@ import numpy as np
 
 from mirrorgen.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
-__all__ = ["site_poses", "servo_action", "twin_nullspace_posture", "hold_nullspace_posture", "scene_of"]
+__all__ = ["site_poses", "servo_action", "twin_nullspace_posture", "hold_nullspace_posture", "scene_of",
+           "start_in_twin_world"]
 
 GRIP_SITE = "gripper0_grip_site"
 
@@ -85,13 +99,14 @@ def scene_of(model_file: str):
 def twin_nullspace_posture(model_file: str, first_state: np.ndarray) -> np.ndarray | None:
     """The twin of ``init_qpos`` for an arm mirrored by IK: the arm joints putting the grip site
     at the mirror of its pose at ``init_qpos`` (:func:`mirrorgen.scene.ik.solve_mirrored_arm`),
-    seeded from the twin's ``first_state`` (``[time, qpos, qvel]``); None for an arm with a joint
-    map (its ``init_qpos`` is its own mirror)."""
+    seeded from the twin's ``first_state`` (``[time, qpos, qvel]``); for an arm with a joint map,
+    its joint map's image of ``init_qpos`` where ``q_ref`` is elsewhere, else None
+    (``init_qpos`` is then its own mirror)."""
     from mirrorgen.scene.ik import solve_mirrored_arm
 
     scene = scene_of(model_file)
     if scene.arm_mirror != "ik" or not scene.arm_joints:
-        return None
+        return scene.twin_init_qpos if scene.reference_moved else None
     qa = [j.qpos_adr for j in scene.arm_joints]
     qpos = np.array(first_state[1:1 + scene.nq], dtype=np.float64)[None]
     qpos[0, qa] = scene.q_ref
@@ -109,3 +124,27 @@ def hold_nullspace_posture(env, posture: np.ndarray | None) -> None:
     ctrl = env.robots[0].controller
     if getattr(ctrl, "initial_joint", None) is not None and len(ctrl.initial_joint) == len(posture):
         ctrl.initial_joint = np.array(posture, dtype=np.float64)
+
+
+def start_in_twin_world(env, model_file: str, first_state: np.ndarray, first_action) -> np.ndarray | None:
+    """Start a twin's replay in its own world (see the module doc): the arm controller's
+    snapshot taken with the arm at the twin of ``init_qpos`` and that posture held in its null
+    space, the env then at ``first_state``. Returns the first action to step
+    (``first_action``, the demo's ``mirrorgen_first_action``), or None (no such attribute, or the
+    twin of ``init_qpos`` is ``init_qpos`` itself): then the replay is robomimic's."""
+    from mirrorgen.validators.record import reset_to_state
+
+    if first_action is None:
+        return None
+    posture = twin_nullspace_posture(model_file, first_state)
+    if posture is None:
+        return None
+    scene = scene_of(model_file)
+    x = np.array(first_state, dtype=np.float64)
+    for j, q in zip(scene.arm_joints, posture):
+        x[1 + j.qpos_adr], x[1 + scene.nq + j.qvel_adr] = q, 0.0
+    reset_to_state(env, x)
+    env.robots[0].controller.update(force=True)   # the snapshot; the next goal and substep use it
+    reset_to_state(env, first_state)
+    hold_nullspace_posture(env, posture)
+    return np.asarray(first_action, dtype=np.float64)

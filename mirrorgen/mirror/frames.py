@@ -77,16 +77,23 @@ def resolve_plane(scene: SceneModel, normal=None, point=None) -> Plane:
                                    point if point is not None else scene.plane.point)
 
 
-def _kinematics_at_reference(scene: SceneModel) -> mujoco.MjData:
-    """MuJoCo data with the arm at ``q_ref`` (kinematics, camera poses)."""
+def _kinematics_at_reference(scene: SceneModel, q=None) -> mujoco.MjData:
+    """MuJoCo data with the arm at ``q_ref`` (or ``q``: kinematics, camera poses)."""
     m = scene.model
     d = mujoco.MjData(m)
     for i, j in enumerate(scene.arm_joints):
-        d.qpos[j.qpos_adr] = scene.q_ref[i]
+        d.qpos[j.qpos_adr] = (scene.q_ref if q is None else q)[i]
     mujoco.mj_kinematics(m, d)
     mujoco.mj_comPos(m, d)
     mujoco.mj_camlight(m, d)
     return d
+
+
+def _site_at_init(scene: SceneModel, sid: int) -> tuple[np.ndarray, np.ndarray]:
+    """The grip site's pose with the arm at ``init_qpos``: the OSC controller's first snapshot
+    in a replay from ``model_file`` (an IK arm's ``q_ref`` is its ``init_qpos``)."""
+    d = _kinematics_at_reference(scene, scene.init_qpos if scene.init_qpos is not None else scene.q_ref)
+    return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
 
 
 def camera_check(scene: SceneModel, d: mujoco.MjData, plane: Plane, camera: str) -> dict[str, Any]:
@@ -125,7 +132,7 @@ def frames_at_reference(scene: SceneModel, plane: Plane, camera: str, xml: str) 
     q_hand = np.roll(d.xquat[hid], -1)  # xyzw; q_ref is its own mirror image
     formula = mirror_pos_quat_xyzw(np.zeros((1, 3)), q_hand[None], plane, hand)[1][0]
     sign = 1.0 if float(formula @ q_hand) >= 0.0 else -1.0
-    init_site = (d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()) if scene.arm_mirror == "ik" else None
+    init_site = _site_at_init(scene, sid) if scene.arm_mirror == "ik" or scene.reference_moved else None
     return SceneFrames(scene, plane, np.asarray(site, float), np.asarray(hand, float), hand_to_site,
                        camera_check(scene, d, plane, camera), sign, init_site, xml)
 

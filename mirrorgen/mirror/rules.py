@@ -326,15 +326,23 @@ def rule_derived(x, ctx, key):
 
 
 def rule_actions(x, ctx, key):
+    a = mirrored_actions(x, ctx, key)
+    return first_action_for_stale_snapshot(a, ctx) if ctx.space.delta else a
+
+
+def mirrored_actions(x, ctx, key) -> np.ndarray:
+    """The actions mirrored, the first row as a replay whose controller starts at the twin of
+    ``init_qpos`` steps it (:func:`first_action_for_stale_snapshot` corrects it for a replay
+    that starts at ``init_qpos``, robomimic's)."""
     sp = ctx.space
     if x.ndim != 2 or x.shape[1] < sp.arm_dims:
         raise ctx.error(key, f"{sp.name} actions need at least {sp.arm_dims} columns, got shape {x.shape}")
     if sp.controller == "OSC_POSE":
         if sp.delta:
-            return first_action_for_stale_snapshot(mirror_osc_pose_delta(x, ctx.plane.linear), ctx)
+            return mirror_osc_pose_delta(x, ctx.plane.linear)
         return mirror_osc_pose_absolute(x, ctx.plane, ctx.frames.site_flip)
     if sp.delta:
-        return first_action_for_stale_snapshot(mirror_osc_position(x, ctx.plane.linear), ctx)
+        return mirror_osc_position(x, ctx.plane.linear)
     return mirror_osc_position_absolute(x, ctx.plane)
 
 
@@ -346,11 +354,14 @@ def first_action_for_stale_snapshot(a: np.ndarray, ctx: DemoContext) -> np.ndarr
     ``states[0]``: goal ``e_init + dp``, ``exp(dw) R_init`` (the recorder gives its own
     controller the same snapshot, so the original's first goal is that too). The twin's goal
     must be the mirror of it, ``P(e_init) + S dp`` and ``exp(-S dw) S R_init C``, while its replay
-    starts from the same ``e_init``, ``R_init``. For arms with a joint map ``q_ref`` is its own
-    mirror, so nothing changes; for IK arms the first row gets ``dp += P(e_init) - e_init`` and
+    starts from the same ``e_init``, ``R_init``. For arms with a joint map at ``q_ref =
+    init_qpos`` that is its own mirror, so nothing changes; otherwise the first row gets ``dp += P(e_init) - e_init`` and
     ``exp(dw*) = exp(-S dw) S R_init C R_init^T`` (in action units: ``output_max`` scaling). The
     result is clipped to [-1, 1] as robosuite clips it; what clipping loses is not carried into
-    later rows, whose goals are relative to the pose reached, not to the snapshot (an arm far
+    later rows, whose goals are relative to the pose reached, not to the snapshot. An arm with
+    a joint map whose ``q_ref`` is not its ``init_qpos`` (:mod:`mirrorgen.scene.reference`: the
+    UR5e's) gets the same correction: its twin starts from the mirror of ``init_qpos``, another
+    posture, while the snapshot is taken at ``init_qpos`` (an arm far
     from its own mirror at init_qpos, the Sawyer's 16 cm, jerks in the first step: see
     ``mirrorgen.validators.servo`` for the replay that takes it back)."""
     init = ctx.frames.init_site

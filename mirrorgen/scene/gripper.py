@@ -20,14 +20,21 @@ finger slides share their anchor at ``qpos0``), the one whose range is the image
 range wins: that is the one the twin's finger can actually reach. Joint couplings (the
 Robotiq grippers' tendons and equality constraints) are symmetric too, which
 :func:`coupling_error` checks: the map must send every fixed tendon onto a tendon of the
-model.
+model. So is its collision geometry (:func:`collision_asymmetry`): the reflection of every
+collision geom must be one of the hand's collision geoms, to 10 um, with the same contact
+parameters. The twin's fingers move as the reflection of the original's only then: a hand
+whose fingers touch each other or their own linkage settles where its contacts put it, and a
+hand built from one mesh turned half a turn for the other side is symmetric under that turn,
+not under the reflection. The Robotiq 2F-140 is such a hand (its two sides 0.02-0.15 mm from
+each other's reflection): under its joint map the twin's inner fingers settled 27 mrad from
+the reflected ones before any contact, and closed on Square_D0's nut 25 mm off.
 
 Candidate normals ``m`` are the root frame's x, y and z axes; every candidate under which each
 joint has a partner is a symmetry, and the one nearest the mirror normal seen from the hand
 (``R_root^T n``) is used.
 
-**A gripper with no joint mirror map** (the Jaco's three-finger hand: its thumb has no partner)
-gets the rule for chiral objects (:func:`gripper_mirror_image`): the twin's scene holds the
+**A gripper with no joint mirror map** (the Jaco's three-finger hand: its thumb has no partner;
+the Robotiq 2F-140: its collision geometry is not its own reflection) gets the rule for chiral objects (:func:`gripper_mirror_image`): the twin's scene holds the
 *mirror image* of the hand, its subtree written reflected into ``model_file`` under
 ``C = I - 2 m m^T`` (:func:`mirrorgen.scene.mirror_image.reflect_subtree`, ``m`` in the root
 body's frame), so its joints keep their values (the map is the identity with signs +1) and every
@@ -44,7 +51,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-__all__ = ["GripperJoints", "gripper_symmetry", "gripper_mirror_image", "gripper_root", "coupling_error"]
+__all__ = ["GripperJoints", "gripper_symmetry", "gripper_symmetry_normals", "gripper_mirror_image", "gripper_root",
+           "coupling_error", "collision_asymmetry"]
 
 _SLIDE = int(mujoco.mjtJoint.mjJNT_SLIDE)
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
@@ -167,6 +175,97 @@ def coupling_error(model: mujoco.MjModel, g: GripperJoints) -> str | None:
     return None
 
 
+#: how far (m) a collision geom may lie from the reflection of its partner: float noise in the
+#: model's decimal poses is below 1e-6 m; the 2F-140's sides differ by 2e-5 to 1.5e-4 m
+COLLISION_ATOL = 1e-5
+_CONTACT_PARAMS = ("geom_friction", "geom_solref", "geom_solimp", "geom_condim", "geom_margin", "geom_gap",
+                   "geom_priority", "geom_solmix")
+
+
+def _subtree(model: mujoco.MjModel, root: int) -> set[int]:
+    """The bodies at or below ``root``."""
+    out = {root}
+    for b in range(root + 1, model.nbody):   # MuJoCo numbers a body after its parent
+        if int(model.body_parentid[b]) in out:
+            out.add(b)
+    return out
+
+
+def _geom_points(model: mujoco.MjModel, data: mujoco.MjData, g: int, r: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Points ``(N, 3)`` in the root frame (``r``, ``p``: its world rotation and origin) that fix
+    geom ``g``'s shape and pose: a mesh's vertices, a box's corners, the ends of an ellipsoid's
+    axes, a capsule's or cylinder's axis ends (its radius is compared separately), a sphere's
+    centre."""
+    kind = int(model.geom_type[g])
+    size = model.geom_size[g]
+    if kind == int(mujoco.mjtGeom.mjGEOM_MESH):
+        mid = int(model.geom_dataid[g])
+        local = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+    elif kind == int(mujoco.mjtGeom.mjGEOM_BOX):
+        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * size
+    elif kind == int(mujoco.mjtGeom.mjGEOM_ELLIPSOID):
+        local = np.vstack([np.diag(size), -np.diag(size)])
+    elif kind in (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER)):
+        local = np.array([[0.0, 0.0, size[1]], [0.0, 0.0, -size[1]]])
+    else:
+        local = np.zeros((1, 3))
+    world = data.geom_xpos[g] + np.asarray(local, dtype=np.float64) @ data.geom_xmat[g].reshape(3, 3).T
+    return (world - p) @ r
+
+
+def _hausdorff(a: np.ndarray, b: np.ndarray, chunk: int = 512) -> float:
+    """The Hausdorff distance between point sets ``a`` and ``b`` (brute force, in chunks: a hand's
+    meshes have a few thousand vertices, and scipy's KD-tree would cost its import at start-up)."""
+    def one_way(x, y):
+        worst = 0.0
+        for i in range(0, len(x), chunk):
+            d2 = ((x[i:i + chunk, None, :] - y[None, :, :]) ** 2).sum(axis=-1)
+            worst = max(worst, float(d2.min(axis=1).max()))
+        return worst
+    return float(np.sqrt(max(one_way(a, b), one_way(b, a))))
+
+
+def collision_asymmetry(model: mujoco.MjModel, data: mujoco.MjData, root: int, m: np.ndarray,
+                        atol: float = COLLISION_ATOL, joint_ids=()) -> str | None:
+    """Why the hand below body ``root`` (and below the bodies of its ``joint_ids``: fingers
+    hung from the arm's last link directly) is not its own mirror image in collision under the
+    reflection with root-frame normal ``m`` (None when it is), at the configuration in ``data``.
+
+    Every collision geom (``contype`` or ``conaffinity`` set) of the hand, reflected, must lie
+    within ``atol`` of a collision geom of the hand of the same type, size and contact
+    parameters. A geom may be its own partner (the palm)."""
+    r, p = data.xmat[root].reshape(3, 3), data.xpos[root]
+    c = np.eye(3) - 2.0 * np.outer(m, m)
+    bodies = _subtree(model, root)
+    for j in joint_ids:
+        bodies |= _subtree(model, int(model.jnt_bodyid[j]))
+    geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
+             and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    points = {g: _geom_points(model, data, g, r, p) for g in geoms}
+
+    def same_kind(g: int, h: int) -> bool:
+        if model.geom_type[g] != model.geom_type[h] or len(points[g]) != len(points[h]):
+            return False
+        if not np.allclose(model.geom_size[g], model.geom_size[h], atol=1e-9):
+            return False
+        return all(np.array_equal(getattr(model, f)[g], getattr(model, f)[h]) for f in _CONTACT_PARAMS)
+
+    worst, where = 0.0, None
+    for g in geoms:
+        image = points[g] @ c   # c is symmetric
+        best = min((_hausdorff(image, points[h]) for h in geoms if same_kind(g, h)
+                    and np.linalg.norm(image.mean(axis=0) - points[h].mean(axis=0)) <= 10 * atol + 1e-3), default=np.inf)
+        if best > atol and best >= worst:
+            worst, where = best, g
+    if where is None:
+        return None
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, where) or f"geom {where}"
+    far = "no collision geom of the same shape and contact parameters" if not np.isfinite(worst) else \
+        f"{worst * 1000:.3f} mm from every collision geom of the hand"
+    return (f"its collision geometry is not its own mirror image: the reflection of {name!r} lies {far} "
+            f"(tolerance {atol * 1000:g} mm), so its fingers would not move as the reflection of the original's")
+
+
 def gripper_symmetry(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list[int], prefix: str,
                      normal_world: np.ndarray, *, pos_atol: float = 5e-4,
                      axis_atol: float = 2e-3) -> tuple[GripperJoints | None, str | None]:
@@ -181,27 +280,50 @@ def gripper_symmetry(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list
         adr = int(model.jnt_qposadr[j])
         d.qpos[adr] = model.qpos0[adr]
     mujoco.mj_kinematics(model, d)
-    anchors, axes, kinds = _local_joints(model, d, joint_ids, root)
     seen = d.xmat[root].reshape(3, 3).T @ np.asarray(normal_world, dtype=np.float64)
-    found, failures = [], []
+    found, why = _symmetries(model, d, joint_ids, root, pos_atol, axis_atol)
+    if not found:
+        return None, why
+    g = max(found, key=lambda g: abs(float(np.asarray(g.normal) @ seen)))
+    return g, None
+
+
+def gripper_symmetry_normals(model: mujoco.MjModel, joint_ids: list[int], prefix: str) -> tuple[int, list]:
+    """The gripper's root body and the normals ``m`` (its frame) of its mirror symmetries with a
+    joint map: what the arm's reference configuration must turn onto the mirror normal
+    (:func:`mirrorgen.scene.reference.search_reference`); [] for a hand without one."""
+    root = gripper_root(model, joint_ids, prefix)
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)
+    found, _ = _symmetries(model, d, joint_ids, root, 5e-4, 2e-3)
+    return root, [np.asarray(g.normal, dtype=np.float64) for g in found]
+
+
+def _symmetries(model, d, joint_ids, root, pos_atol, axis_atol) -> tuple[list[GripperJoints], str | None]:
+    """Every joint map of the gripper (candidate normals: the root frame's axes) that keeps its
+    couplings and collision geometry, with ``d`` at the gripper's ``qpos0``; else [] and why."""
+    anchors, axes, kinds = _local_joints(model, d, joint_ids, root)
+    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids)
+    found, failures, why = [], [], None
     for m in np.eye(3):
         partner, signs = _partners(model, joint_ids, anchors, axes, kinds, m, pos_atol, axis_atol)
         if partner is None:
             failures.append(signs)
+            continue
+        g = GripperJoints(names, tuple(int(model.jnt_qposadr[j]) for j in joint_ids),
+                          tuple(int(model.jnt_dofadr[j]) for j in joint_ids), partner, signs,
+                          mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root) or "",
+                          tuple(float(x) for x in m))
+        broken = coupling_error(model, g) or collision_asymmetry(model, d, root, m, joint_ids=joint_ids)
+        if broken:
+            why = why or broken
         else:
-            found.append((abs(float(m @ seen)), m, partner, signs))
-    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids)
-    if not found:
-        worst = min(failures, key=len)
-        return None, (f"no mirror symmetry of the gripper maps every joint onto a joint: no partner for "
-                      f"{', '.join(worst)} (anchors within {pos_atol * 1000:g} mm, axes within {axis_atol:g})")
-    _, m, partner, signs = max(found, key=lambda f: f[0])
-    g = GripperJoints(names, tuple(int(model.jnt_qposadr[j]) for j in joint_ids),
-                      tuple(int(model.jnt_dofadr[j]) for j in joint_ids), partner, signs,
-                      mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root) or "",
-                      tuple(float(x) for x in m))
-    why = coupling_error(model, g)
-    return (None, why) if why else (g, None)
+            found.append(g)
+    if found or why:
+        return found, why
+    worst = min(failures, key=len)
+    return [], (f"no mirror symmetry of the gripper maps every joint onto a joint: no partner for "
+                f"{', '.join(worst)} (anchors within {pos_atol * 1000:g} mm, axes within {axis_atol:g})")
 
 
 def gripper_mirror_image(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list[int], prefix: str,

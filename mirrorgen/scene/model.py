@@ -40,9 +40,9 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.joints import joint_mirror_signs
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
-from mirrorgen.scene.gripper import GripperJoints, gripper_mirror_image, gripper_symmetry
+from mirrorgen.scene.gripper import GripperJoints, gripper_mirror_image, gripper_symmetry, gripper_symmetry_normals
 from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
-from mirrorgen.scene.reference import find_reference
+from mirrorgen.scene.reference import search_reference, twin_of
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
 from mirrorgen.scene.symmetry import (AXES, Geom, axes_str, choose_axis, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
@@ -303,14 +303,22 @@ class _SceneReader:
         self.plane = Plane.from_normal_point(base_rot[:, 1], data.xpos[self.root_id].copy())
         return self.plane
 
-    def symmetric_reference(self, q_ref: np.ndarray, arm_ids: list[int],
-                            robot_name: str | None) -> tuple[np.ndarray, str | None]:
-        """``q_ref`` if the arm is mirror-symmetric there, else the nearest configuration where
-        it is (:func:`mirrorgen.scene.reference.find_reference`); with no such configuration,
+    def symmetric_reference(self, q_ref: np.ndarray, arm_ids: list[int], robot_name: str | None,
+                            grip_ids: list[int] = ()) -> tuple[np.ndarray, str | None]:
+        """``q_ref`` if the arm is mirror-symmetric there, else a configuration where it is, with
+        the hand's own symmetry plane on the mirror plane
+        (:func:`mirrorgen.scene.reference.search_reference`); with no such configuration,
         ``q_ref`` unchanged and why (the twin's arm joints then come from IK)."""
         if not arm_ids:
             return q_ref, None
-        fit = find_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point)
+        def tool():
+            if not grip_ids:
+                return None
+            root, normals = gripper_symmetry_normals(self.model, list(grip_ids), self.gripper_prefix)
+            return (root, normals) if normals else None
+
+        fit = search_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point,
+                               axis_atol=self.axis_atol, pos_atol=self.anchor_atol, tool=tool)
         if fit.ok(self.axis_atol, self.anchor_atol):
             if np.max(np.abs(fit.q - q_ref)) > 0:
                 self.warnings.append(f"q_ref: {robot_name or 'the robot'} is not mirror-symmetric at its init_qpos; "
@@ -591,6 +599,26 @@ class SceneModel:
     flip_normal_world: np.ndarray | None = None
     #: a gripper without a joint mirror map, replaced by its mirror image (``gripper.mirror_image``)
     gripper_image: GripperImage | None = None
+    #: the arm's start configuration (robosuite's ``init_qpos``, or the ``q_ref`` given): the
+    #: configuration a replay's OSC controller snapshots and holds in its null space. It differs
+    #: from ``q_ref`` where the symmetric reference lies elsewhere (the UR5e: base a quarter turn
+    #: away, arm stretched up; :mod:`mirrorgen.scene.reference`)
+    init_qpos: np.ndarray | None = None
+
+    @property
+    def reference_moved(self) -> bool:
+        """Whether ``q_ref`` is not the arm's start configuration, so the twin of ``init_qpos``
+        is another posture (its controller's first snapshot and null-space target differ)."""
+        return self.init_qpos is not None and len(self.q_ref) == len(self.init_qpos) and \
+            bool(np.max(np.abs(np.asarray(self.q_ref) - np.asarray(self.init_qpos)), initial=0.0) > 1e-9)
+
+    @property
+    def twin_init_qpos(self) -> np.ndarray | None:
+        """The twin of ``init_qpos``: the mirror image of the original's start posture (for a
+        joint map; None for an arm mirrored by IK)."""
+        if self.arm_mirror != "joint_map" or self.init_qpos is None or not self.arm_joints:
+            return None
+        return twin_of(self.init_qpos, self.q_ref, self.joint_signs)
 
     # -- convenience ------------------------------------------------------------------------
     @property
@@ -702,9 +730,9 @@ class SceneModel:
         if robot_name is None:
             robot_name = robot_name_from_meshes(xml_string, robot_prefix)
         arm_ids, grip_ids, free_ids = r.classify_joints()
-        q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
+        init_qpos = q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
         plane = r.at_reference(q_ref, arm_ids)
-        q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name)
+        q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name, grip_ids)
         arm_joints = r.arm_joints(arm_ids, q_ref, ik=ik_reason is not None)
         gripper = r.gripper(grip_ids, ik=ik_reason is not None)
         flip = r.flip_normal(gripper, ik_reason is not None)
@@ -718,7 +746,8 @@ class SceneModel:
                    fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
                    plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
                    robot_body_ids=tuple(sorted(r.robot_ids)), arm_mirror="ik" if ik_reason else "joint_map",
-                   ik_reason=ik_reason, flip_normal_world=flip, gripper_image=r.gripper_image(gripper))
+                   ik_reason=ik_reason, flip_normal_world=flip, gripper_image=r.gripper_image(gripper),
+                   init_qpos=init_qpos)
 
     # -- checks -------------------------------------------------------------------------------
     def mirror_robot_qpos(self, qpos: np.ndarray) -> np.ndarray:

@@ -3,20 +3,34 @@
 The joint map ``q* = q_ref + s (q - q_ref)`` is the arm's exact mirror only if, at ``q_ref``,
 every hinge axis is either along the mirror normal (``s = +1``, anywhere) or lies *in* the
 mirror plane (``s = -1``: direction in the plane and its anchor on it, so the axis line is its
-own reflection). robosuite's ``init_qpos`` satisfies this for the Panda and the IIWA; other
-arms may satisfy it at another configuration (their base joint turned), which
-:func:`find_reference` looks for by least squares from ``init_qpos``, inside the joint limits.
-Arms with lateral offsets between joints along axes that point along the normal (Sawyer,
-UR5e, Kinova3, Jaco: the axis lines drift off the plane link by link) have no such
-configuration; :func:`reference_residuals` measures how far they are (mm), and the error says
-so.
+own reflection). robosuite's ``init_qpos`` satisfies this for the Panda and the IIWA, which
+:func:`find_reference` confirms (or polishes, by least squares from ``init_qpos`` inside the
+joint limits).
+
+Other arms are symmetric far from ``init_qpos``: the UR5e, Kinova3 and Jaco with their base
+joint turned a quarter turn and the arm stretched up, so that every lateral offset between
+joints lies along an axis *in* the plane. A local search from ``init_qpos`` cannot get there,
+so :func:`search_reference` walks the chain instead (:func:`grid_references`): joint ``k``'s
+axis and anchor depend only on joints ``0..k-1``, so each joint in turn is set to a quarter
+turn (``0`` or ``pi/2``; a half turn more keeps every child's symmetry) and a branch is kept
+only while every axis so far is along the normal or in the plane with its anchor on it. The
+last joint's reference is then turned so that the hand's own symmetry plane is the mirror
+plane (``tool``), each joint's reference moved by half turns to put the twin of ``init_qpos``
+inside the limits and nearest it, and the result polished by :func:`find_reference`. The
+twin of ``init_qpos`` is then another posture of the same arm (the UR5e's base half a turn
+away), the exact mirror image of the original's, link by link. An arm with no symmetric
+configuration on that grid (the Sawyer: its offsets lie along axes that point along the
+normal) keeps :func:`find_reference`'s residual (mm), and the error says so.
 """
 from __future__ import annotations
+
+from typing import Callable
 
 import mujoco
 import numpy as np
 
-__all__ = ["find_reference", "reference_residuals", "ReferenceFit"]
+__all__ = ["find_reference", "reference_residuals", "ReferenceFit", "grid_references", "search_reference",
+           "twin_of"]
 
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 #: evaluations of the search: where a symmetric configuration exists the residual goes to 0 in
@@ -97,3 +111,143 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point)
     worst = int(np.argmax(np.maximum(ax, an * 10.0)))
     name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, arm_ids[worst]) if arm_ids else ""
     return ReferenceFit(q, signs, float(ax.max(initial=0.0)), float(an.max(initial=0.0)), name or "")
+
+
+def twin_of(q, q_ref, signs) -> np.ndarray:
+    """The joint map ``q* = q_ref + s (q - q_ref)`` (rows ``(..., n)``)."""
+    q_ref = np.asarray(q_ref, dtype=np.float64)
+    return q_ref + np.asarray(signs) * (np.asarray(q, dtype=np.float64) - q_ref)
+
+
+#: how exactly (sine, m) a configuration found on the grid must be symmetric. Such a reference
+#: is far from init_qpos, so a small asymmetry there grows with the twin's distance from it: the
+#: Kinova3's model has joint axes 7e-6 rad off its symmetric configuration, which would put its
+#: twin's grip site 0.03 mm off the reflection and its eef_quat 9e-6 off robosuite's; it keeps
+#: IK, exact to 1e-9 mm
+EXACT = 1e-9
+
+
+def _aligned(model, data, j: int, normal, point, axis_atol: float, pos_atol: float) -> int:
+    """Joint ``j``'s case at the kinematics in ``data``: its sign (hinge +1 along the normal, -1
+    in the plane with its anchor on it; slides the opposite), or 0 when it is neither."""
+    u = data.xaxis[j]
+    hinge = int(model.jnt_type[j]) == _HINGE
+    if float(np.linalg.norm(np.cross(u, normal))) <= axis_atol:
+        return 1 if hinge else -1
+    if abs(float(u @ normal)) <= axis_atol and (not hinge or abs(float((data.xanchor[j] - point) @ normal)) <= pos_atol):
+        return -1 if hinge else 1
+    return 0
+
+
+def grid_references(model: mujoco.MjModel, arm_ids: list[int], normal, point, *, axis_atol: float = 1e-6,
+                    pos_atol: float = 1e-6, max_leaves: int = 256) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Symmetric configurations with every joint but the last at ``0`` or ``pi/2``, found
+    joint by joint along the chain (see the module doc): ``(q, signs)`` pairs, the last joint
+    at 0. Depth first, at most ``max_leaves``."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    n, p = np.asarray(normal, float), np.asarray(point, float)
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def walk(q: np.ndarray, signs: list[int]) -> None:
+        k = len(signs)
+        if len(out) >= max_leaves:
+            return
+        _kinematics(model, data, arm_ids, q)
+        s = _aligned(model, data, arm_ids[k], n, p, axis_atol, pos_atol)
+        if s == 0:
+            return
+        if k == len(arm_ids) - 1:
+            out.append((q.copy(), np.array(signs + [s], dtype=int)))
+            return
+        for v in (0.0, np.pi / 2):
+            q2 = q.copy()
+            q2[k] = v
+            walk(q2, signs + [s])
+
+    if arm_ids:
+        walk(np.zeros(len(arm_ids)), [])
+    return out
+
+
+def _turn_last_to_tool(model, data, arm_ids, q, normal, tool, atol: float) -> float | None:
+    """The last joint's value at which the hand's symmetry normal (one of ``tool[1]``, in the
+    frame of body ``tool[0]``) is the mirror normal, or None when no turn of it gets there."""
+    body, normals = tool
+    _kinematics(model, data, arm_ids, q)
+    r = data.xmat[body].reshape(3, 3)
+    a = r.T @ data.xaxis[arm_ids[-1]]          # the last joint's axis in the hand frame
+    v = r.T @ np.asarray(normal, float)       # the mirror normal in the hand frame
+    best = None
+    for m in normals:
+        m = np.asarray(m, float)
+        if abs(float(a @ v) - float(a @ m)) > atol and abs(float(a @ v) + float(a @ m)) > atol:
+            continue
+        vp, mp = v - (a @ v) * a, m - (a @ m) * a
+        if np.linalg.norm(vp) < 1e-9 or np.linalg.norm(mp) < 1e-9:
+            return float(q[-1])   # the normal is along the last axis: any turn
+        # turning the joint by d turns the hand by d about a, so the normal seen from it by -d
+        d = float(np.arctan2(np.cross(mp, vp) @ a, vp @ mp))
+        if best is None or abs(d) < abs(best):
+            best = d
+    return None if best is None else float(q[-1]) + best
+
+
+def _tool_aligned(model, data, arm_ids, q, normal, tool, atol: float) -> bool:
+    """Whether, at ``q``, the mirror normal seen from the hand is one of its symmetry normals:
+    only then is the twin's hand (its joints mapped) the reflection of the original's, grip site
+    included (a hand pointing along the normal would point the other way in its twin)."""
+    body, normals = tool
+    _kinematics(model, data, arm_ids, q)
+    v = data.xmat[body].reshape(3, 3).T @ np.asarray(normal, float)
+    return any(float(np.linalg.norm(np.cross(v, np.asarray(m, float)))) <= atol for m in normals)
+
+
+def search_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point, *, axis_atol: float,
+                     pos_atol: float, tool: Callable[[], tuple[int, list] | None] | None = None) -> ReferenceFit:
+    """The symmetric reference of the arm: :func:`find_reference` from ``q0`` where that
+    succeeds, else the best of :func:`grid_references`, symmetric to :data:`EXACT` (the twin of
+    ``q0`` farthest inside the joint limits, then nearest ``q0``; the hand's symmetry plane
+    turned onto the mirror plane where ``tool()``, called only when the grid is searched, gives
+    the hand body and its symmetry normals in that body's frame), polished; with none, the
+    local fit (its residual says how far the arm is from one)."""
+    local = find_reference(model, arm_ids, q0, normal, point)
+    if local.ok(axis_atol, pos_atol) or not arm_ids:
+        return local
+    tool = tool() if tool is not None else None
+    q0 = np.asarray(q0, dtype=np.float64)
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    limited = np.array([bool(model.jnt_limited[j]) for j in arm_ids])
+    lo = np.where(limited, [model.jnt_range[j][0] for j in arm_ids], -np.inf)
+    hi = np.where(limited, [model.jnt_range[j][1] for j in arm_ids], np.inf)
+    best = None
+    for q, signs in grid_references(model, arm_ids, normal, point, axis_atol=axis_atol, pos_atol=pos_atol):
+        if tool is not None:
+            if signs[-1] < 0:   # turning an in-plane last joint turns the hand's plane about it
+                last = _turn_last_to_tool(model, data, arm_ids, q, normal, tool, axis_atol)
+                if last is None:
+                    continue
+                q[-1] = last
+            if not _tool_aligned(model, data, arm_ids, q, normal, tool, axis_atol):
+                continue
+        # half turns of an in-plane joint keep the symmetry and move its twin by whole turns:
+        # pick, joint by joint, the twin of q0 farthest inside the limits (a continuous joint's
+        # +-2 pi range included), then nearest q0
+        for i, s in enumerate(signs):
+            if s > 0:
+                continue
+            options = [q[i] + k * np.pi for k in range(-4, 5)]
+            inside = [v for v in options if lo[i] + 1e-3 <= 2 * v - q0[i] <= hi[i] - 1e-3]
+            if not inside:
+                break
+            q[i] = max(inside, key=lambda v: (round(min(2 * v - q0[i] - lo[i], hi[i] - 2 * v + q0[i]), 6),
+                                              -abs(2 * v - 2 * q0[i])))
+        else:
+            fit = find_reference(model, arm_ids, q, normal, point)
+            if not fit.ok(EXACT, EXACT) or np.any(fit.signs != signs):
+                continue
+            gap = float(np.linalg.norm(twin_of(q0, fit.q, fit.signs) - q0))
+            if best is None or gap < best[0] - 1e-9:
+                best = (gap, fit)
+    return local if best is None else best[1]
