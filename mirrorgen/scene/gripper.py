@@ -281,11 +281,8 @@ def gripper_symmetry(model: mujoco.MjModel, data: mujoco.MjData, joint_ids: list
         d.qpos[adr] = model.qpos0[adr]
     mujoco.mj_kinematics(model, d)
     seen = d.xmat[root].reshape(3, 3).T @ np.asarray(normal_world, dtype=np.float64)
-    found, why = _symmetries(model, d, joint_ids, root, pos_atol, axis_atol)
-    if not found:
-        return None, why
-    g = max(found, key=lambda g: abs(float(np.asarray(g.normal) @ seen)))
-    return g, None
+    found, why = _symmetries(model, d, joint_ids, root, pos_atol, axis_atol, nearest=seen)
+    return (found[0], None) if found else (None, why)
 
 
 def gripper_symmetry_normals(model: mujoco.MjModel, joint_ids: list[int], prefix: str) -> tuple[int, list]:
@@ -299,13 +296,19 @@ def gripper_symmetry_normals(model: mujoco.MjModel, joint_ids: list[int], prefix
     return root, [np.asarray(g.normal, dtype=np.float64) for g in found]
 
 
-def _symmetries(model, d, joint_ids, root, pos_atol, axis_atol) -> tuple[list[GripperJoints], str | None]:
+def _symmetries(model, d, joint_ids, root, pos_atol, axis_atol,
+                nearest: np.ndarray | None = None) -> tuple[list[GripperJoints], str | None]:
     """Every joint map of the gripper (candidate normals: the root frame's axes) that keeps its
-    couplings and collision geometry, with ``d`` at the gripper's ``qpos0``; else [] and why."""
+    couplings and collision geometry, with ``d`` at the gripper's ``qpos0``; else [] and why.
+    With ``nearest`` (a direction in the root frame), only the first that holds, the candidates
+    tried nearest it first."""
     anchors, axes, kinds = _local_joints(model, d, joint_ids, root)
     names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids)
     found, failures, why = [], [], None
-    for m in np.eye(3):
+    candidates = np.eye(3)
+    if nearest is not None:   # stable: ties keep the x, y, z order
+        candidates = candidates[np.argsort(-np.abs(candidates @ np.asarray(nearest, float)), kind="stable")]
+    for m in candidates:
         partner, signs = _partners(model, joint_ids, anchors, axes, kinds, m, pos_atol, axis_atol)
         if partner is None:
             failures.append(signs)
@@ -319,6 +322,8 @@ def _symmetries(model, d, joint_ids, root, pos_atol, axis_atol) -> tuple[list[Gr
             why = why or broken
         else:
             found.append(g)
+            if nearest is not None:
+                break
     if found or why:
         return found, why
     worst = min(failures, key=len)

@@ -312,10 +312,16 @@ class _SceneReader:
         if not arm_ids:
             return q_ref, None
         def tool():
+            """The hand and the one normal (its frame) the reference must turn onto the mirror
+            normal: of its symmetry normals (for a hand with none, that becomes its mirror
+            image: of its frame's axes) the one nearest the mirror normal at init_qpos
+            (``self.data``), so that a start pose on the plane is its own twin (another would
+            turn the twin's hand half a turn about its approach axis)."""
             if not grip_ids:
                 return None
             root, normals = gripper_symmetry_normals(self.model, list(grip_ids), self.gripper_prefix)
-            return (root, normals) if normals else None
+            seen = self.data.xmat[root].reshape(3, 3).T @ self.plane.normal
+            return root, [max(normals or list(np.eye(3)), key=lambda m: abs(float(m @ seen)))]
 
         fit = search_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point,
                                axis_atol=self.axis_atol, pos_atol=self.anchor_atol, tool=tool)

@@ -15,7 +15,9 @@ axis and anchor depend only on joints ``0..k-1``, so each joint in turn is set t
 turn (``0`` or ``pi/2``; a half turn more keeps every child's symmetry) and a branch is kept
 only while every axis so far is along the normal or in the plane with its anchor on it. The
 last joint's reference is then turned so that the hand's own symmetry plane is the mirror
-plane (``tool``), each joint's reference moved by half turns to put the twin of ``init_qpos``
+plane (``tool``: of the hand's symmetry planes, the one nearest the mirror plane at
+``init_qpos``, so that a start pose on the plane is its own twin; a hand with two, the
+Robotiq's, would otherwise have its twin turned half a turn about the approach axis), each joint's reference moved by half turns to put the twin of ``init_qpos``
 inside the limits and nearest it, and the result polished by :func:`find_reference`. The
 twin of ``init_qpos`` is then another posture of the same arm (the UR5e's base half a turn
 away), the exact mirror image of the original's, link by link. An arm with no symmetric
@@ -83,9 +85,11 @@ def _branch(model, data, arm_ids, q0, normal) -> np.ndarray:
     return np.array(signs, dtype=int)
 
 
-def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point) -> ReferenceFit:
-    """The configuration nearest ``q0`` (least squares, within the joint limits) where the arm
-    is mirror-symmetric about the plane ``(normal, point)``, with its residuals.
+def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point, *,
+                   bounded: bool = True) -> ReferenceFit:
+    """The configuration nearest ``q0`` (least squares, within the joint limits unless not
+    ``bounded``) where the arm is mirror-symmetric about the plane ``(normal, point)``, with its
+    residuals. (A reference need not be reachable: only the twins it maps to must be.)
 
     The base body does not move with the arm joints, so the plane is fixed while searching.
     Joints already symmetric at ``q0`` stay put (zero residual, zero gradient)."""
@@ -99,8 +103,8 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point)
         ax, an = reference_residuals(model, data, arm_ids, q, signs, n, p)
         return np.concatenate([ax, an, 1e-6 * (q - q0)])
 
-    lo = np.array([model.jnt_range[j][0] if model.jnt_limited[j] else -np.inf for j in arm_ids])
-    hi = np.array([model.jnt_range[j][1] if model.jnt_limited[j] else np.inf for j in arm_ids])
+    lo = np.array([model.jnt_range[j][0] if model.jnt_limited[j] and bounded else -np.inf for j in arm_ids])
+    hi = np.array([model.jnt_range[j][1] if model.jnt_limited[j] and bounded else np.inf for j in arm_ids])
     start = np.clip(q0, lo + 1e-9, hi - 1e-9)
     q = start
     if np.max(np.abs(fun(start)[:-len(q0)])) > 1e-12:
@@ -206,8 +210,9 @@ def _tool_aligned(model, data, arm_ids, q, normal, tool, atol: float) -> bool:
 def search_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point, *, axis_atol: float,
                      pos_atol: float, tool: Callable[[], tuple[int, list] | None] | None = None) -> ReferenceFit:
     """The symmetric reference of the arm: :func:`find_reference` from ``q0`` where that
-    succeeds, else the best of :func:`grid_references`, symmetric to :data:`EXACT` (the twin of
-    ``q0`` farthest inside the joint limits, then nearest ``q0``; the hand's symmetry plane
+    succeeds, else the best of :func:`grid_references`, symmetric to :data:`EXACT` (its links'
+    masses symmetric too where a candidate has them so; the twin of ``q0`` farthest inside the
+    joint limits, then nearest ``q0``; the hand's symmetry plane
     turned onto the mirror plane where ``tool()``, called only when the grid is searched, gives
     the hand body and its symmetry normals in that body's frame), polished; with none, the
     local fit (its residual says how far the arm is from one)."""
@@ -244,10 +249,29 @@ def search_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, poin
             q[i] = max(inside, key=lambda v: (round(min(2 * v - q0[i] - lo[i], hi[i] - 2 * v + q0[i]), 6),
                                               -abs(2 * v - 2 * q0[i])))
         else:
-            fit = find_reference(model, arm_ids, q, normal, point)
+            fit = find_reference(model, arm_ids, q, normal, point, bounded=False)
             if not fit.ok(EXACT, EXACT) or np.any(fit.signs != signs):
                 continue
             gap = float(np.linalg.norm(twin_of(q0, fit.q, fit.signs) - q0))
-            if best is None or gap < best[0] - 1e-9:
-                best = (gap, fit)
+            asym = _inertial_asymmetry(model, data, arm_ids, fit.q, normal, point)
+            key = (asym > EXACT, asym if asym > EXACT else 0.0, gap)
+            if best is None or key < best[0]:
+                best = (key, fit)
     return local if best is None else best[1]
+
+
+def _inertial_asymmetry(model, data, arm_ids, q, normal, point) -> float:
+    """How far the arm's links are from being their own mirror images at ``q`` (m, and kg m^2):
+    each link's centre of mass off the plane, its inertia tensor from its reflection. A
+    symmetric configuration where the links' masses are not (the Jaco with its wrist turned a
+    quarter turn: 5.8 mm) mirrors the arm's kinematics but not its dynamics."""
+    _kinematics(model, data, arm_ids, q)
+    n, p = np.asarray(normal, float), np.asarray(point, float)
+    s = np.eye(3) - 2.0 * np.outer(n, n)
+    worst = 0.0
+    for j in arm_ids:
+        b = int(model.jnt_bodyid[j])
+        r = data.ximat[b].reshape(3, 3)
+        inertia = r @ np.diag(model.body_inertia[b]) @ r.T
+        worst = max(worst, abs(float((data.xipos[b] - p) @ n)), float(np.abs(s @ inertia @ s - inertia).max()))
+    return worst
