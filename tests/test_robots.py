@@ -247,11 +247,14 @@ def test_issue_bounds(fixture):
 
 def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     """The Sawyer, recorded, mirrored and checked in the mujoco 2.3.7 venv (its own process).
-    Its twin is exact as data (IK to 1e-9 mm, every sensor). Open loop it does not replay, and
-    cannot: at init_qpos its grip site is 16 cm left of the mirror plane, so the twin's first OSC
-    goal (relative to the controller's snapshot at init_qpos) is ~30 cm from where it starts, 6x
-    what one action can ask for. Replayed goal-consistently, with the controller holding the twin
-    of init_qpos in its null space (mirrorgen.validators.servo), every twin succeeds."""
+    Its twin is exact as data (IK to 1e-9 mm, every sensor; the Rethink hand a mirror image).
+    Open loop, in its own world, it drifts 71 mm: its IK posture is not the mirror image of the
+    original's (the Sawyer's is not a posture of the Sawyer), and its base joint is held by the
+    contact of its first link with the base, which OSC's model of the arm does not know.
+    robomimic's playback cannot even start it: at init_qpos its grip site is 16 cm left of the
+    mirror plane, so from robosuite's snapshot there the first action would have to move ~30 cm,
+    6x what one action can ask for (``actions[0]`` is clipped, asserted below). Replayed
+    goal-consistently every twin succeeds."""
     proc = subprocess.run([mujoco23_env["python"], str(REPO / "tests" / "robot_checks.py"), "--robot", "Sawyer",
                            "--demos", "2", "--dir", str(tmp_path), "--servo"], capture_output=True, text=True,
                           timeout=900, cwd=REPO / "tests",
@@ -331,9 +334,10 @@ def _with_fingers(states: np.ndarray, scene, seed: int) -> np.ndarray:
 
 def test_jaco_hand_is_its_mirror_image(twins):
     """The Jaco's hand has no joint mirror map, so the twin's scene holds its mirror image: the
-    hand's subtree reflected in ``model_file`` (about its root frame's y axis, the axis the IK's
-    tool flip uses), its six joints, their velocities, ``robot0_gripper_qpos``/``_qvel`` and the
-    gripper action unchanged. Every mesh vertex, box corner, site and joint anchor of the twin's
+    hand's subtree reflected in ``model_file`` (about ``R_root^T n`` at ``q_ref``, the normal for
+    which the arm's joint map puts the hand's root at ``P X C``: its root frame's y axis), its
+    six joints, their velocities, ``robot0_gripper_qpos``/``_qvel`` and the gripper action
+    unchanged. Every mesh vertex, box corner, site and joint anchor of the twin's
     hand at each twin state is the world reflection of the original's (1e-9 m), hinge axes are
     ``-S a``; the twin of the twin has the original hand's geometry back, and its hand points
     are the original's."""
