@@ -29,7 +29,7 @@ from mirrorgen.io.dataset import RECENTRED_KEYS
 from mirrorgen.io.hdf5 import DemoTree, check_links, check_loadable, dataset_paths, json_attr, read_whole
 from mirrorgen.mirror.frames import DemoContext, SceneFrames, frames_at_reference, resolve_plane
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
-from mirrorgen.mirror.rules import centred, flip_width, mirrored_actions
+from mirrorgen.mirror.rules import centred, first_action_in_twin_world, flip_width
 from mirrorgen.scene.centring import camera_from_model, centring_shift
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.mirror.layouts import derivable, resolve_layouts, resolve_two_arm_layout
@@ -466,12 +466,12 @@ class TwinBuilder:
                 raise MirrorgenError(f"boolean values, but the {role} rule needs numbers", file=self.file,
                                      demo=name, key=path, hint=f"--rule {path}=unchanged if they really are flags")
             out[path] = np.asarray(ROLES[role].rule(x, ctx, path)).astype(ds.id.dtype, copy=False)
-            if role == "actions" and ctx.space.delta and ctx.frames.init_site is not None and len(x):
-                first = mirrored_actions(x[:1], ctx, path)[0]
+            if role == "actions":
+                first = first_action_in_twin_world(x, ctx, path)
         if self.reference is not None:
             out.update(self.recentred(out, ctx.frames))
         attrs = dict(grp.attrs)
-        if first is not None:   # the first action in the twin's own world (validators.servo.start_twin)
+        if first is not None:   # the first action in the twin's own world (validators.servo.start_in_twin_world)
             attrs["mirrorgen_first_action"] = np.asarray(first, dtype=np.float64)
         attrs["model_file"] = self._mirror_xml(xml, ctx.frames, name)
         if ctx.frames.scene.arm_mirror == "ik" and ctx.states is not None:

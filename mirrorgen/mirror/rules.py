@@ -330,6 +330,22 @@ def rule_actions(x, ctx, key):
     return first_action_for_stale_snapshot(a, ctx) if ctx.space.delta else a
 
 
+def first_action_in_twin_world(x, ctx, key) -> np.ndarray | None:
+    """The first row of ``rule_actions`` for a replay whose controller starts at the twin of
+    ``init_qpos`` (the demo attribute ``mirrorgen_first_action``,
+    :func:`mirrorgen.validators.servo.start_in_twin_world`), or None where that snapshot is
+    robosuite's own (:func:`_stale_snapshot_differs`)."""
+    if not ctx.space.delta or not _stale_snapshot_differs(ctx) or not len(x):
+        return None
+    return mirrored_actions(x[:1], ctx, key)[0]
+
+
+def _stale_snapshot_differs(ctx: DemoContext) -> bool:
+    """Whether a replay's first-step snapshot at ``init_qpos`` is not the mirror of itself: an
+    IK arm, or a joint map about another ``q_ref`` (the frames then hold the grip site there)."""
+    return ctx.frames.init_site is not None
+
+
 def mirrored_actions(x, ctx, key) -> np.ndarray:
     """The actions mirrored, the first row as a replay whose controller starts at the twin of
     ``init_qpos`` steps it (:func:`first_action_for_stale_snapshot` corrects it for a replay
@@ -364,11 +380,10 @@ def first_action_for_stale_snapshot(a: np.ndarray, ctx: DemoContext) -> np.ndarr
     posture, while the snapshot is taken at ``init_qpos`` (an arm far
     from its own mirror at init_qpos, the Sawyer's 16 cm, jerks in the first step: see
     ``mirrorgen.validators.servo`` for the replay that takes it back)."""
-    init = ctx.frames.init_site
-    if init is None or not len(a) or not ctx.space.output_max:
+    if not _stale_snapshot_differs(ctx) or not len(a) or not ctx.space.output_max:
         return a
     out = a.copy()
-    e, r = init
+    e, r = ctx.frames.init_site
     scale = np.asarray(ctx.space.output_max, dtype=np.float64)
     out[0, :3] += (ctx.plane.reflect_points(e[None])[0] - e) / scale[:3]
     if ctx.space.arm_dims == 6:

@@ -37,12 +37,12 @@ import mujoco
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.geometry.joints import joint_mirror_signs
+from mirrorgen.geometry.joints import joint_mirror_signs, mirror_joint_positions
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.scene.gripper import GripperJoints, gripper_mirror_image, gripper_symmetry, gripper_symmetry_normals
 from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
-from mirrorgen.scene.reference import search_reference, twin_of
+from mirrorgen.scene.reference import search_reference
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
 from mirrorgen.scene.symmetry import (AXES, Geom, axes_str, choose_axis, chiral_reason, geom_set_symmetry_axes, geom_sets_match,
@@ -321,7 +321,7 @@ class _SceneReader:
                 return None
             root, normals = gripper_symmetry_normals(self.model, list(grip_ids), self.gripper_prefix)
             seen = self.data.xmat[root].reshape(3, 3).T @ self.plane.normal
-            return root, [max(normals or list(np.eye(3)), key=lambda m: abs(float(m @ seen)))]
+            return root, max(normals or list(np.eye(3)), key=lambda m: abs(float(m @ seen)))
 
         fit = search_reference(self.model, arm_ids, q_ref, self.plane.normal, self.plane.point,
                                axis_atol=self.axis_atol, pos_atol=self.anchor_atol, tool=tool)
@@ -624,7 +624,7 @@ class SceneModel:
         joint map; None for an arm mirrored by IK)."""
         if self.arm_mirror != "joint_map" or self.init_qpos is None or not self.arm_joints:
             return None
-        return twin_of(self.init_qpos, self.q_ref, self.joint_signs)
+        return mirror_joint_positions(self.init_qpos, self.q_ref, self.joint_signs)
 
     # -- convenience ------------------------------------------------------------------------
     @property
@@ -763,7 +763,7 @@ class SceneModel:
                                  "not from a joint map", key="q_ref")
         q = np.array(qpos, dtype=np.float64)
         adr = [j.qpos_adr for j in self.arm_joints]
-        q[adr] = self.q_ref + self.joint_signs * (q[adr] - self.q_ref)
+        q[adr] = mirror_joint_positions(q[adr], self.q_ref, self.joint_signs)
         if self.gripper is not None:
             adr = list(self.gripper.qpos_adr)
             q[adr] = self.gripper.mirror(np.asarray(qpos, dtype=np.float64)[adr])

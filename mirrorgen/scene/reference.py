@@ -7,8 +7,9 @@ own reflection). robosuite's ``init_qpos`` satisfies this for the Panda and the 
 :func:`find_reference` confirms (or polishes, by least squares from ``init_qpos`` inside the
 joint limits).
 
-Other arms are symmetric far from ``init_qpos``: the UR5e, Kinova3 and Jaco with their base
-joint turned a quarter turn and the arm stretched up, so that every lateral offset between
+Other arms are symmetric far from ``init_qpos``: the UR5e and the Jaco with their base joint
+turned a quarter turn and the arm stretched up (the Kinova3 too, but only to its model's
+decimals: :data:`EXACT`), so that every lateral offset between
 joints lies along an axis *in* the plane. A local search from ``init_qpos`` cannot get there,
 so :func:`search_reference` walks the chain instead (:func:`grid_references`): joint ``k``'s
 axis and anchor depend only on joints ``0..k-1``, so each joint in turn is set to a quarter
@@ -17,8 +18,10 @@ only while every axis so far is along the normal or in the plane with its anchor
 last joint's reference is then turned so that the hand's own symmetry plane is the mirror
 plane (``tool``: of the hand's symmetry planes, the one nearest the mirror plane at
 ``init_qpos``, so that a start pose on the plane is its own twin; a hand with two, the
-Robotiq's, would otherwise have its twin turned half a turn about the approach axis), each joint's reference moved by half turns to put the twin of ``init_qpos``
-inside the limits and nearest it, and the result polished by :func:`find_reference`. The
+Robotiq's, would otherwise have its twin turned half a turn about the approach axis), each
+joint's reference moved by half turns to put the twin of ``init_qpos`` farthest inside the
+limits, the candidate whose links' masses are symmetric too preferred, and the result
+polished by :func:`find_reference`. The
 twin of ``init_qpos`` is then another posture of the same arm (the UR5e's base half a turn
 away), the exact mirror image of the original's, link by link. An arm with no symmetric
 configuration on that grid (the Sawyer: its offsets lie along axes that point along the
@@ -31,8 +34,9 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-__all__ = ["find_reference", "reference_residuals", "ReferenceFit", "grid_references", "search_reference",
-           "twin_of"]
+from mirrorgen.geometry.joints import mirror_joint_positions
+
+__all__ = ["find_reference", "reference_residuals", "ReferenceFit", "grid_references", "search_reference"]
 
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 #: evaluations of the search: where a symmetric configuration exists the residual goes to 0 in
@@ -65,11 +69,18 @@ def reference_residuals(model, data, arm_ids, q, signs, normal, point) -> tuple[
     _kinematics(model, data, arm_ids, q)
     axis, anchor = np.zeros(len(arm_ids)), np.zeros(len(arm_ids))
     for i, (j, s) in enumerate(zip(arm_ids, signs)):
-        u = data.xaxis[j]
-        in_plane = (s < 0) == (int(model.jnt_type[j]) == _HINGE)
-        axis[i] = abs(float(u @ normal)) if in_plane else float(np.linalg.norm(np.cross(u, normal)))
-        if in_plane and int(model.jnt_type[j]) == _HINGE:
-            anchor[i] = abs(float((data.xanchor[j] - point) @ normal))
+        axis[i], anchor[i] = _joint_residual(model, data, j, s, normal, point)
+    return axis, anchor
+
+
+def _joint_residual(model, data, j: int, s: int, normal, point) -> tuple[float, float]:
+    """Joint ``j``'s axis misalignment and anchor distance (:func:`reference_residuals`) for
+    sign ``s``, at the kinematics in ``data``."""
+    u = data.xaxis[j]
+    hinge = int(model.jnt_type[j]) == _HINGE
+    in_plane = (s < 0) == hinge
+    axis = abs(float(u @ normal)) if in_plane else float(np.linalg.norm(np.cross(u, normal)))
+    anchor = abs(float((data.xanchor[j] - point) @ normal)) if in_plane and hinge else 0.0
     return axis, anchor
 
 
@@ -117,12 +128,6 @@ def find_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point,
     return ReferenceFit(q, signs, float(ax.max(initial=0.0)), float(an.max(initial=0.0)), name or "")
 
 
-def twin_of(q, q_ref, signs) -> np.ndarray:
-    """The joint map ``q* = q_ref + s (q - q_ref)`` (rows ``(..., n)``)."""
-    q_ref = np.asarray(q_ref, dtype=np.float64)
-    return q_ref + np.asarray(signs) * (np.asarray(q, dtype=np.float64) - q_ref)
-
-
 #: how exactly (sine, m) a configuration found on the grid must be symmetric. Such a reference
 #: is far from init_qpos, so a small asymmetry there grows with the twin's distance from it: the
 #: Kinova3's model has joint axes 7e-6 rad off its symmetric configuration, which would put its
@@ -134,12 +139,10 @@ EXACT = 1e-9
 def _aligned(model, data, j: int, normal, point, axis_atol: float, pos_atol: float) -> int:
     """Joint ``j``'s case at the kinematics in ``data``: its sign (hinge +1 along the normal, -1
     in the plane with its anchor on it; slides the opposite), or 0 when it is neither."""
-    u = data.xaxis[j]
-    hinge = int(model.jnt_type[j]) == _HINGE
-    if float(np.linalg.norm(np.cross(u, normal))) <= axis_atol:
-        return 1 if hinge else -1
-    if abs(float(u @ normal)) <= axis_atol and (not hinge or abs(float((data.xanchor[j] - point) @ normal)) <= pos_atol):
-        return -1 if hinge else 1
+    for s in (1, -1) if int(model.jnt_type[j]) == _HINGE else (-1, 1):   # along the normal first
+        axis, anchor = _joint_residual(model, data, j, s, normal, point)
+        if axis <= axis_atol and anchor <= pos_atol:
+            return s
     return 0
 
 
@@ -175,47 +178,41 @@ def grid_references(model: mujoco.MjModel, arm_ids: list[int], normal, point, *,
 
 
 def _turn_last_to_tool(model, data, arm_ids, q, normal, tool, atol: float) -> float | None:
-    """The last joint's value at which the hand's symmetry normal (one of ``tool[1]``, in the
-    frame of body ``tool[0]``) is the mirror normal, or None when no turn of it gets there."""
-    body, normals = tool
+    """The last joint's value at which the hand's normal ``tool[1]`` (in the frame of body
+    ``tool[0]``) is the mirror normal, or None when no turn of it gets there."""
+    body, m = tool
     _kinematics(model, data, arm_ids, q)
     r = data.xmat[body].reshape(3, 3)
     a = r.T @ data.xaxis[arm_ids[-1]]          # the last joint's axis in the hand frame
     v = r.T @ np.asarray(normal, float)       # the mirror normal in the hand frame
-    best = None
-    for m in normals:
-        m = np.asarray(m, float)
-        if abs(float(a @ v) - float(a @ m)) > atol and abs(float(a @ v) + float(a @ m)) > atol:
-            continue
-        vp, mp = v - (a @ v) * a, m - (a @ m) * a
-        if np.linalg.norm(vp) < 1e-9 or np.linalg.norm(mp) < 1e-9:
-            return float(q[-1])   # the normal is along the last axis: any turn
-        # turning the joint by d turns the hand by d about a, so the normal seen from it by -d
-        d = float(np.arctan2(np.cross(mp, vp) @ a, vp @ mp))
-        if best is None or abs(d) < abs(best):
-            best = d
-    return None if best is None else float(q[-1]) + best
+    if abs(float(a @ v) - float(a @ m)) > atol and abs(float(a @ v) + float(a @ m)) > atol:
+        return None
+    vp, mp = v - (a @ v) * a, m - (a @ m) * a
+    if np.linalg.norm(vp) < 1e-9 or np.linalg.norm(mp) < 1e-9:
+        return float(q[-1])   # the normal is along the last axis: any turn
+    # turning the joint by d turns the hand by d about a, so the normal seen from it by -d
+    return float(q[-1]) + float(np.arctan2(np.cross(mp, vp) @ a, vp @ mp))
 
 
 def _tool_aligned(model, data, arm_ids, q, normal, tool, atol: float) -> bool:
-    """Whether, at ``q``, the mirror normal seen from the hand is one of its symmetry normals:
-    only then is the twin's hand (its joints mapped) the reflection of the original's, grip site
+    """Whether, at ``q``, the mirror normal seen from the hand is its normal ``tool[1]``: only
+    then is the twin's hand (its joints mapped) the reflection of the original's, grip site
     included (a hand pointing along the normal would point the other way in its twin)."""
-    body, normals = tool
+    body, m = tool
     _kinematics(model, data, arm_ids, q)
     v = data.xmat[body].reshape(3, 3).T @ np.asarray(normal, float)
-    return any(float(np.linalg.norm(np.cross(v, np.asarray(m, float)))) <= atol for m in normals)
+    return float(np.linalg.norm(np.cross(v, m))) <= atol
 
 
 def search_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, point, *, axis_atol: float,
-                     pos_atol: float, tool: Callable[[], tuple[int, list] | None] | None = None) -> ReferenceFit:
+                     pos_atol: float, tool: Callable[[], tuple[int, np.ndarray] | None] | None = None) -> ReferenceFit:
     """The symmetric reference of the arm: :func:`find_reference` from ``q0`` where that
     succeeds, else the best of :func:`grid_references`, symmetric to :data:`EXACT` (its links'
     masses symmetric too where a candidate has them so; the twin of ``q0`` farthest inside the
-    joint limits, then nearest ``q0``; the hand's symmetry plane
-    turned onto the mirror plane where ``tool()``, called only when the grid is searched, gives
-    the hand body and its symmetry normals in that body's frame), polished; with none, the
-    local fit (its residual says how far the arm is from one)."""
+    joint limits, then nearest ``q0``; the hand's normal turned onto the mirror normal where
+    ``tool()``, called only when the grid is searched, gives the hand body and that normal in
+    its frame), polished; with none, the local fit (its residual says how far the arm is from
+    one)."""
     local = find_reference(model, arm_ids, q0, normal, point)
     if local.ok(axis_atol, pos_atol) or not arm_ids:
         return local
@@ -252,7 +249,7 @@ def search_reference(model: mujoco.MjModel, arm_ids: list[int], q0, normal, poin
             fit = find_reference(model, arm_ids, q, normal, point, bounded=False)
             if not fit.ok(EXACT, EXACT) or np.any(fit.signs != signs):
                 continue
-            gap = float(np.linalg.norm(twin_of(q0, fit.q, fit.signs) - q0))
+            gap = float(np.linalg.norm(mirror_joint_positions(q0, fit.q, fit.signs) - q0))
             asym = _inertial_asymmetry(model, data, arm_ids, fit.q, normal, point)
             key = (asym > EXACT, asym if asym > EXACT else 0.0, gap)
             if best is None or key < best[0]:
