@@ -178,6 +178,11 @@ def mirror_settings_options(func: Callable) -> Callable:
         click.option("--drop", "drop", multiple=True, metavar="KEY", help="Leave KEY out of the twin (repeatable)."),
         click.option("--object-layout", type=click.Path(exists=True, dir_okay=False),
                      help="JSON layout of obs/object, used instead of the one derived from model_file + states."),
+        click.option("--arm", type=click.Choice(["auto", "mirror-image"]), default="auto", show_default=True,
+                     callback=lambda ctx, param, v: v.replace("-", "_"),
+                     help="auto: the arm's joint map, or IK where it has none (the twin is the real arm). "
+                          "mirror-image: the twin's model_file holds the mirror image of the whole robot, "
+                          "joint values kept (exact replay and images for every arm; a mirror-image robot)."),
     ]
     for option in reversed(options):
         func = option(func)

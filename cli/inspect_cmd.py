@@ -16,7 +16,7 @@ from mirrorgen.errors import MirrorgenError
 @click.option("--check-all", is_flag=True, help="Dry-run the mirror on every demo, not only the first.")
 @click.option("--strict", is_flag=True, help="Exit 1 if mirror would fail (any problem of severity error).")
 @report_options("Print everything as JSON on stdout.")
-def inspect_command(path, normal, point, camera, rules, drop, object_layout, centre, recentre, check_all, strict,
+def inspect_command(path, normal, point, camera, rules, drop, object_layout, arm, centre, recentre, check_all, strict,
                     as_json, verbose, quiet):
     """Show what is in PATH (robomimic/MimicGen HDF5) and what `mirror` would do with it.
 
@@ -40,7 +40,7 @@ def inspect_command(path, normal, point, camera, rules, drop, object_layout, cen
     setup_logging(verbose, quiet)
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
                             camera=camera, rules=tuple(rules), drop=tuple(drop), object_layout=object_layout,
-                            recentre=recentre, centre=centre)
+                            recentre=recentre, centre=centre, arm=arm)
     info = inspect_dataset(path, options, check_all=check_all, progress=not quiet)
     if as_json:
         emit_json(info)
@@ -150,10 +150,12 @@ def _scene_section(info: dict, verbose: int = 0) -> list[str]:
               if scene.get("two_arm") else []),
             ("camera", cam_text),
             ("robot", f"{robot['name'] or '?'}: {len(robot['arm_joints'])} arm joints, "
-                      + (f"signs {robot['joint_signs']}" if robot.get("arm_mirror") != "ik"
-                         else "twin joints from IK (no joint-space mirror)")
+                      + {"ik": "twin joints from IK (no joint-space mirror)",
+                         "mirror_image": "the twin's robot is its mirror image (--arm mirror-image), joint values kept"
+                         }.get(robot.get("arm_mirror"), f"signs {robot['joint_signs']}")
                       + (f"; gripper {len(robot['gripper'])} joints, " + (
-                          "no joint mirror map: the hand is a mirror image, joints unchanged"
+                          "part of the robot's mirror image, joints unchanged" if robot.get("arm_mirror") == "mirror_image"
+                          else "no joint mirror map: the hand is a mirror image, joints unchanged"
                           if robot.get("gripper_mirror_image") else
                           f"partners {robot['gripper_partners']}, signs {robot['gripper_signs']}")
                          if robot.get("gripper") else "")),

@@ -40,7 +40,7 @@ def parse_vector(text: str | None, what: str):
 @verbosity_options
 @handle_errors
 def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot_settings, normal, point, camera, rules, drop, object_layout,
-                   centre, centred_source, recentre, workers, executor, ray_address, overwrite, as_json, verbose,
+                   arm, centre, centred_source, recentre, workers, executor, ray_address, overwrite, as_json, verbose,
                    quiet):
     """Write the mirrored twin of SOURCE (robomimic/MimicGen HDF5) to OUTPUT, same schema.
 
@@ -63,7 +63,7 @@ def mirror_command(source, output, zarr_path, image_codec, lerobot_path, lerobot
         lerobot_settings.check()
     options = MirrorOptions(normal=parse_vector(normal, "--normal"), point=parse_vector(point, "--point"),
                             camera=camera, rules=tuple(rules), drop=tuple(drop), overwrite=overwrite,
-                            object_layout=object_layout, recentre=recentre, centre=centre)
+                            object_layout=object_layout, recentre=recentre, centre=centre, arm=arm)
     summary = mirror_file(source, output, options, zarr_path=zarr_path, image_codec=image_codec,
                           progress=not quiet, workers=workers, centred_source=centred_source,
                           executor=executor, ray_address=ray_address,

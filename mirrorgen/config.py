@@ -48,7 +48,7 @@ _NOT_CONFIGURABLE = {"help", "version"}
 #: `inspect` shows what `mirror` would do, so it takes the [mirror] table's mirror settings
 #: (unless [inspect] sets them itself)
 INHERITED = {"inspect": ("mirror", ("rules", "drop", "camera", "normal", "point", "object_layout", "centre",
-                                    "recentre"))}
+                                    "recentre", "arm"))}
 
 
 @dataclass

@@ -602,15 +602,17 @@ class _Twins:
         self.made: dict[str, tuple[Path, Path]] = {}
         self.backs: dict[str, Path] = {}
 
-    def twin(self, name: str) -> tuple[Path, Path]:
-        from mirrorgen.commands.twin import mirror_file
+    def twin(self, name: str, arm: str = "auto") -> tuple[Path, Path]:
+        """The recording ``name`` and its twin (``arm``: mirror's ``--arm``)."""
+        from mirrorgen.commands.twin import MirrorOptions, mirror_file
 
-        if name not in self.made:
+        key = name if arm == "auto" else f"{name}:{arm}"
+        if key not in self.made:
             src = self.request.getfixturevalue(name)
             twin = self.tmp.mktemp(f"twin_{name}") / "twin.hdf5"
-            mirror_file(src, twin, progress=False)
-            self.made[name] = (src, twin)
-        return self.made[name]
+            mirror_file(src, twin, MirrorOptions(arm=arm), progress=False)
+            self.made[key] = (src, twin)
+        return self.made[key]
 
     def __call__(self, name: str) -> tuple[Path, Path, Path]:
         from mirrorgen.commands.twin import mirror_file

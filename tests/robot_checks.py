@@ -4,6 +4,7 @@ Used in-process by tests/test_robots.py (main venv, mujoco 3) and run as a scrip
 mujoco 2.3.7 venv for the Sawyer (robosuite 1.4.1 loads its meshes only there)::
 
     python tests/robot_checks.py --robot Sawyer --demos 2 --dir DIR [--task Square_D0]   # one JSON row
+    python tests/robot_checks.py --robot Sawyer --dir DIR --source REC.hdf5 --arm mirror_image
 
 For each demo:
 
@@ -125,7 +126,8 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
         finally:
             env.close()
         attrs = [dict(ft["data"][n].attrs) for n in names]
-        images = [b["kind"] for b in json.loads(ft["data"].attrs["mirrorgen"]).get("mirror_images", [])]
+        prov = json.loads(ft["data"].attrs["mirrorgen"])
+        images = [b["kind"] for b in prov.get("mirror_images", [])]
     worst = max(sensors, key=lambda s: s[0])
     return {
         "robot": env_args["env_kwargs"]["robots"][0], "demos": len(names),
@@ -137,8 +139,8 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
         "servo_success": float(np.mean([t[0] for t in servoed])) if servo else None,
         "servo_pre_contact_vs_reflected_replay_mm": 1000 * max(servo_gaps) if servo else None,
         "sensor_rel_err": worst[0], "sensor_worst_at": worst[1],
-        "arm_mirror": str(attrs[0].get("mirrorgen_arm_joints", "joint_map")),
-        "gripper_mirror": "mirror image" if "gripper" in images else "joint map",
+        "arm_mirror": str(prov.get("arm_mirror", "joint_map")),
+        "gripper_mirror": "mirror image" if {"gripper", "robot"} & set(images) else "joint map",
         "ik_error_mm": max(float(a.get("mirrorgen_ik_error_mm", 0.0)) for a in attrs),
         "ik_error_deg": max(float(a.get("mirrorgen_ik_error_deg", 0.0)) for a in attrs),
         "check_seconds": round(time.perf_counter() - t0, 1),
@@ -153,17 +155,23 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", type=Path, required=True)
     ap.add_argument("--servo", action="store_true", help="also replay the twins goal-consistently")
+    ap.add_argument("--arm", default="auto", choices=["auto", "mirror_image"], help="mirror's --arm")
+    ap.add_argument("--source", type=Path, help="check this recording instead of recording one")
     a = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from mirrorgen.commands.twin import mirror_file
+    from mirrorgen.commands.twin import MirrorOptions, mirror_file
     from mirrorgen.validators.record import record_dataset
 
     stem = f"{a.task.lower()}_{a.robot}"
-    src, twin = a.dir / f"{stem}.hdf5", a.dir / f"{stem}_twin.hdf5"
-    rec = record_dataset(src, a.task, a.demos, side="left" if a.task == "Lift" else "any", seed=a.seed, robot=a.robot,
-                         progress=False, overwrite=True)
+    src, twin = a.dir / f"{stem}.hdf5", a.dir / f"{stem}_{a.arm}_twin.hdf5"
+    rec = {"seconds": 0.0}
+    if a.source is not None:
+        src = a.source
+    else:
+        rec = record_dataset(src, a.task, a.demos, side="left" if a.task == "Lift" else "any", seed=a.seed,
+                             robot=a.robot, progress=False, overwrite=True)
     t0 = time.perf_counter()
-    mirror_file(src, twin, progress=False)
+    mirror_file(src, twin, MirrorOptions(arm=a.arm), progress=False)
     mirror_seconds = time.perf_counter() - t0
     row = check(src, twin, servo=a.servo)
     import mujoco

@@ -15,6 +15,7 @@ import os
 import subprocess
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 import pytest
@@ -22,6 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mirrorgen.errors import MirrorgenError
+from mirrorgen.scene.mjcf import kinematic_model
 from mirrorgen.scene.model import SceneModel
 from mirrorgen.scene.states import mirror_model_xml, mirror_states
 from toy_scene import (IMAGES, MESH, OBJECTS, TOY_QREF, image_states, involution_errors, reflection_errors,
@@ -87,6 +89,25 @@ def test_mirror_images_under_mujoco_2_3(mujoco23_env):
     assert inv["same_images"] and inv["points"] < ATOL and inv["states"] < 1e-12, inv
 
 
+def test_a_fixed_camera_inside_a_mirror_image_sees_the_flipped_image():
+    """A fixed camera inside a mirror image is placed at ``P X C_x`` (``C_x``: its image x-axis
+    reflected): from there the reflected world is the horizontally flipped image it saw."""
+    cam = IMAGES.replace('<site name="cab_handle"', '<camera name="cab_cam" pos="0.01 0.02 0.03" '
+                                                    'quat="0.9 0.1 0.3 0.2"/><site name="cab_handle"')
+    xml = scene_xml(OBJECTS + cam, MESH)
+    sc = SceneModel.from_xml(xml, q_ref=TOY_QREF)
+    m0, m1 = kinematic_model(xml), kinematic_model(mirror_model_xml(xml, sc))
+    d0, d1 = mujoco.MjData(m0), mujoco.MjData(m1)
+    for m, d in ((m0, d0), (m1, d1)):
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+    c = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_CAMERA, "cab_cam")
+    S, off = sc.plane.linear, sc.plane.offset
+    assert np.abs(S @ d0.cam_xpos[c] + off - d1.cam_xpos[c]).max() < 1e-12
+    flipped = S @ d0.cam_xmat[c].reshape(3, 3) @ np.diag([-1.0, 1.0, 1.0])
+    assert np.abs(flipped - d1.cam_xmat[c].reshape(3, 3)).max() < 1e-12
+
+
 def test_what_the_rule_cannot_cover_is_refused_in_one_line():
     ball = IMAGES.replace('name="cab_slide" type="slide" pos="0 0 0" axis="1 0.3 0" range="-0.05 0.05"',
                            'name="cab_ball" type="ball"')
@@ -96,9 +117,10 @@ def test_what_the_rule_cannot_cover_is_refused_in_one_line():
     with pytest.raises(MirrorgenError, match="cab_ball") as exc:
         mirror_states(image_states(sc, 0), sc)
     assert "\n" not in exc.value.one_line()
-    cam = IMAGES.replace('<site name="cab_handle"', '<camera name="cab_cam" pos="0 0 0"/><site name="cab_handle"')
+    cam = IMAGES.replace('<site name="cab_handle"', '<camera name="cab_cam" pos="0 0 0" mode="track"/>'
+                                                    '<site name="cab_handle"')
     xml = scene_xml(OBJECTS + cam, MESH)
-    with pytest.raises(MirrorgenError, match="body 'cabinet': <camera> inside it") as exc:
+    with pytest.raises(MirrorgenError, match="body 'cabinet': camera cab_cam in mode 'track'") as exc:
         mirror_model_xml(xml, SceneModel.from_xml(xml, q_ref=TOY_QREF))
     shared = IMAGES + '<geom name="stand" type="mesh" mesh="wedge" pos="0.3 0.3 0.8"/>'  # a worldbody geom
     xml = scene_xml(OBJECTS + shared, MESH)

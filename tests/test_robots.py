@@ -87,6 +87,8 @@ ISSUE_GAP_MM, ISSUE_RATIO = 2.0, 0.95
 SAWYER_SERVO_BOUND = 30.0
 #: (task, robot) -> the row measured (tests/robot_checks.py) or {"refused": message}
 ROWS: dict[tuple[str, str], dict] = {}
+#: the same with ``mirror --arm mirror-image`` (the twin's robot is its mirror image)
+IMAGE_ROWS: dict[tuple[str, str], dict] = {}
 
 
 def _exact(row: dict) -> None:
@@ -122,6 +124,153 @@ def test_arm_twins_replay_and_match_robosuite(twins, fixture):
         assert scene["robot"]["arm_mirror"] == "ik" and "mirror-image arm" in json.dumps(scene), scene
         with h5py.File(twin, "r") as f:
             assert json.loads(f["data"].attrs["mirrorgen"])["arm_mirror"] == "ik"
+
+
+def _meets_issue_bounds_as_mirror_image(row: dict) -> None:
+    """A mirror-image robot's twin: exact sensors and issue #14's bounds open loop."""
+    _exact(row)
+    assert row["arm_mirror"] == "mirror_image" and row["gripper_mirror"] == "mirror image", row
+    assert row["twin_success"] >= ISSUE_RATIO * row["original_success"], row
+    assert row["pre_contact_vs_reflected_replay_mm"] < ISSUE_GAP_MM, row
+
+
+@pytest.mark.parametrize("fixture", list(CASES))
+def test_mirror_image_robot_twins_replay_open_loop(twins, fixture):
+    """``mirror --arm mirror-image``: the twin's model_file holds the mirror image of the whole
+    robot and its joint values are the original's, so its physics is the mirror of the
+    original's link by link (inertias, contacts, the OSC's own model of the arm). Every arm's
+    twins replay open loop within the issue's bounds; measured 1e-9 mm before contact for these
+    (the IK Kinova3: 4.7 mm, the IIWA with its joint map: 2.0 mm, in the default mode)."""
+    case = CASES[fixture]
+    if case["task"] != "Lift":
+        require_mimicgen()
+    src, twin = twins.twin(fixture, arm="mirror_image")
+    row = robot_checks.check(src, twin, demos=2)
+    IMAGE_ROWS[case["task"], case["robot"]] = row
+    print(f"\n{case['task']} {case['robot']} (mirror image): {json.dumps(row)}")
+    _meets_issue_bounds_as_mirror_image(row)
+    with h5py.File(twin, "r") as f:
+        prov = json.loads(f["data"].attrs["mirrorgen"])
+        assert "mirrorgen_first_action" not in f["data/demo_0"].attrs   # its init_qpos is its own twin's
+    assert prov["arm_mirror"] == "mirror_image" and [b["kind"] for b in prov["mirror_images"]] == ["robot"], prov
+
+
+@pytest.mark.parametrize("fixture", ["lift_lowdim", "lift_iiwa", "lift_kinova3", "lift_ur5e", "lift_jaco"])
+def test_mirror_image_robot_is_the_reflection_of_the_robot(request, fixture):
+    """The twin's model_file at the twin's states: every body, geom, site and camera of the robot
+    (mount included) lies at the reflection of the original's (1e-12 m); each geom's frame is the
+    reflected one turned by a reflection of one of its own axes (which maps its shape onto
+    itself); the hand frame is ``P X C`` for the tool flip ``eef_quat`` uses, the grip site's for
+    the one ``eef_pos`` and the actions use; the eye-in-hand camera is ``P X C_x``, so it sees
+    the horizontally flipped image. Joint values are kept. The twin of the twin is the robot
+    again: the mark gone, every model array back within 1e-12."""
+    import mujoco
+
+    from mirrorgen.mirror.frames import frames_at_reference
+    from mirrorgen.scene.mirror_image import has_image_mark, reflection
+    from mirrorgen.scene.mjcf import kinematic_model
+    from mirrorgen.scene.model import SceneModel
+    from mirrorgen.scene.states import mirror_model_xml, mirror_states
+
+    with h5py.File(request.getfixturevalue(fixture), "r") as f:
+        xml, states = f["data/demo_0"].attrs["model_file"], f["data/demo_0/states"][()]
+    scene = SceneModel.from_xml(xml, arm="mirror_image")
+    assert scene.arm_mirror == "mirror_image" and scene.gripper_image is None and not scene.uncovered
+    assert scene.twin_init_qpos is not None and np.array_equal(scene.twin_init_qpos, scene.init_qpos)
+    twin_xml = mirror_model_xml(xml, scene)
+    assert has_image_mark(twin_xml, "robot0_") and not has_image_mark(xml, "robot0_")
+    frames = frames_at_reference(scene, scene.plane, "agentview", xml)
+    m0, m1 = kinematic_model(xml), kinematic_model(twin_xml)
+    d0, d1 = mujoco.MjData(m0), mujoco.MjData(m1)
+    S, off = scene.plane.linear, scene.plane.offset
+    robot = sorted(scene.robot_body_ids)
+    geoms = [g for g in range(m0.ngeom) if m0.geom_bodyid[g] in robot]
+    sites = [i for i in range(m0.nsite) if m0.site_bodyid[i] in robot]
+    cams = [c for c in range(m0.ncam) if m0.cam_bodyid[c] in robot]
+    hand = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, "robot0_right_hand")
+    grip = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, "gripper0_grip_site")
+    eye = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_CAMERA, "robot0_eye_in_hand")
+    assert len(geoms) > 10 and eye in cams, (len(geoms), cams)
+    x = mirror_states(states, scene)
+    robot_q = [j.qpos_adr for j in scene.arm_joints] + list(scene.gripper.qpos_adr)
+    assert np.array_equal(x[:, 1 + np.array(robot_q)], states[:, 1 + np.array(robot_q)])
+    for t in range(0, len(states), 6):
+        d0.qpos[:], d1.qpos[:] = states[t, 1:1 + m0.nq], x[t, 1:1 + m1.nq]
+        for m, d in ((m0, d0), (m1, d1)):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+        for a, b in ((d0.xpos[robot], d1.xpos[robot]), (d0.geom_xpos[geoms], d1.geom_xpos[geoms]),
+                     (d0.site_xpos[sites], d1.site_xpos[sites]), (d0.cam_xpos[cams], d1.cam_xpos[cams])):
+            assert np.abs(a @ S.T + off - b).max() < 1e-12
+        turn = np.einsum("gji,gjk->gik", S @ d0.geom_xmat[geoms].reshape(-1, 3, 3), d1.geom_xmat[geoms].reshape(-1, 3, 3))
+        assert np.allclose(np.abs(turn), np.eye(3), atol=1e-9) and np.allclose(np.linalg.det(turn), -1.0)
+        assert np.allclose(d1.xmat[hand].reshape(3, 3), S @ d0.xmat[hand].reshape(3, 3) @ reflection(frames.hand_normal),
+                           atol=1e-12)
+        assert np.allclose(d1.site_xmat[grip].reshape(3, 3),
+                           S @ d0.site_xmat[grip].reshape(3, 3) @ frames.site_flip, atol=1e-12)
+        assert np.allclose(d1.cam_xmat[eye].reshape(3, 3), S @ d0.cam_xmat[eye].reshape(3, 3) @ np.diag([-1.0, 1, 1]),
+                           atol=1e-12)
+    back_scene = SceneModel.from_xml(twin_xml)   # the mark: mirrored back as a mirror image, whatever --arm says
+    assert back_scene.arm_mirror == "mirror_image"
+    back = mirror_model_xml(twin_xml, back_scene)
+    assert not has_image_mark(back, "robot0_")
+    m2 = kinematic_model(back)
+    for name in ("body_pos", "body_quat", "body_ipos", "body_iquat", "body_mass", "body_inertia", "jnt_pos", "jnt_axis",
+                 "geom_pos", "geom_quat", "geom_size", "site_pos", "site_quat", "cam_pos", "cam_quat"):
+        assert np.abs(getattr(m2, name) - getattr(m0, name)).max() < 1e-12, name
+
+
+def test_mirror_image_robot_and_ik_twins_agree_on_the_tool(twins):
+    """The Kinova3's two twins, by IK and as a mirror image, put the tool at the same pose ``P X C``
+    (the same ``C``, the hand's own symmetry): ``eef_pos``, ``eef_quat`` (signs too) and the object
+    are equal, the actions too but for the IK twin's first row (corrected for robosuite's
+    snapshot at ``init_qpos``, which the mirror image's ``init_qpos`` needs no correction for);
+    only the arm's and the hand's joints differ (another posture; a hand mapped by its joints)."""
+    src, ik = twins.twin("lift_kinova3")
+    _, image = twins.twin("lift_kinova3", arm="mirror_image")
+    with h5py.File(ik, "r") as a, h5py.File(image, "r") as b:
+        for name in a["data"]:
+            ga, gb = a["data"][name], b["data"][name]
+            for key in ("robot0_eef_pos", "robot0_eef_quat", "object"):
+                assert np.array_equal(ga[f"obs/{key}"][()], gb[f"obs/{key}"][()]), (name, key)
+            assert np.array_equal(ga["actions"][1:], gb["actions"][1:]), name
+            assert np.abs(ga["obs/robot0_joint_pos"][()] - gb["obs/robot0_joint_pos"][()]).max() > 0.1, name
+            assert "mirrorgen_first_action" in ga.attrs and "mirrorgen_first_action" not in gb.attrs
+
+
+def test_mirror_image_robot_from_the_command_line(twins, tmp_path):
+    """``inspect --arm mirror-image`` says what the twin's robot is; ``mirror`` of that twin with the
+    default ``--arm`` (its model_file is marked) gives the original back, states and model; ``validate
+    --source`` re-makes the twin as its provenance says; ``validate --replay`` keeps every twin and
+    reports the arm."""
+    from mirrorgen.scene.mjcf import kinematic_model
+
+    src, twin = twins.twin("lift_iiwa", arm="mirror_image")
+    text = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(src), "--arm", "mirror-image"],
+                          capture_output=True, text=True, timeout=300).stdout
+    assert "the twin's robot is its mirror image (--arm mirror-image), joint values kept" in text, text
+    assert "robot0_base (robot, the whole robot, by --arm mirror-image)" in text, text
+    back = tmp_path / "back.hdf5"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(twin), str(back), "-q"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with h5py.File(src, "r") as fs, h5py.File(back, "r") as fb:
+        for name in fs["data"]:
+            assert np.abs(fb["data"][name]["states"][()] - fs["data"][name]["states"][()]).max() < 1e-12
+            m0, m2 = (kinematic_model(f["data"][name].attrs["model_file"]) for f in (fs, fb))
+            for field in ("body_pos", "body_quat", "jnt_axis", "geom_pos", "geom_quat", "cam_quat"):
+                assert np.abs(getattr(m2, field) - getattr(m0, field)).max() < 1e-12, field
+        assert json.loads(fb["data"].attrs["mirrorgen"])["arm_mirror"] == "mirror_image"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", str(twin), "--source", str(src)],
+                       capture_output=True, text=True, timeout=600)   # re-made from the source as its provenance says
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    report = tmp_path / "replay.json"
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "validate", "--replay", str(twin), "--report", str(report)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads(report.read_text())
+    assert rep["environment"]["arm_mirror"] == "mirror_image" and rep["environment"]["mirror_images"] == ["robot0_base"]
+    assert rep["kept"] == rep["total"] == 2 and rep["success_rate"] == 1.0, rep["demos"]
 
 
 #: recording -> whether its gripper keeps a joint map (the reason a mirror image is used otherwise)
@@ -268,9 +417,28 @@ def test_sawyer_under_mujoco_2_3(mujoco23_env, tmp_path):
     _exact(row)
     assert row["servo_success"] >= 0.95 * row["original_success"], row
     assert row["servo_pre_contact_vs_reflected_replay_mm"] < SAWYER_SERVO_BOUND, row
-    with h5py.File(tmp_path / "lift_Sawyer_twin.hdf5", "r") as f:   # why open loop fails, measured
+    with h5py.File(tmp_path / "lift_Sawyer_auto_twin.hdf5", "r") as f:   # why open loop fails, measured
         first = np.stack([f["data"][n]["actions"][0, :3] for n in f["data"]])
     assert np.abs(first).max() == 1.0, first   # the first goal clipped: beyond one action's reach
+    image = _sawyer_as_mirror_image(mujoco23_env, tmp_path, "Lift")
+    IMAGE_ROWS["Lift", "Sawyer"] = image
+    _meets_issue_bounds_as_mirror_image(image)
+
+
+def _sawyer_as_mirror_image(mujoco23_env, tmp_path: Path, task: str, env: dict | None = None) -> dict:
+    """The Sawyer recording in ``tmp_path`` mirrored with ``--arm mirror-image`` and checked, in
+    the mujoco 2.3.7 venv: its twins replay open loop (measured 0.2 mm before contact on Lift,
+    0.06 mm on Square_D0, every twin succeeding), where its IK twins drift by centimetres."""
+    src = tmp_path / f"{task.lower()}_Sawyer.hdf5"
+    proc = subprocess.run([mujoco23_env["python"], str(REPO / "tests" / "robot_checks.py"), "--robot", "Sawyer",
+                           "--task", task, "--dir", str(tmp_path), "--source", str(src), "--arm", "mirror_image"],
+                          capture_output=True, text=True, timeout=900, cwd=REPO / "tests",
+                          env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(f"\nSawyer {task} (mirror image): {json.dumps(row)}")
+    assert row["mujoco"] == "2.3.7"
+    return row
 
 
 #: the Sawyer's Square_D0, measured (open loop 50 mm, --servo 34 mm before the grasp, no twin
@@ -300,6 +468,9 @@ def test_sawyer_square_d0_under_mujoco_2_3(mujoco23_env, tmp_path):
     _exact(row)
     assert row["pre_contact_vs_reflected_replay_mm"] < SAWYER_SQUARE_BOUNDS["open_mm"], row
     assert row["servo_pre_contact_vs_reflected_replay_mm"] < SAWYER_SQUARE_BOUNDS["servo_mm"], row
+    image = _sawyer_as_mirror_image(mujoco23_env, tmp_path, "Square_D0", {"PYTHONPATH": str(MIMICGEN_WHEEL)})
+    IMAGE_ROWS["Square_D0", "Sawyer"] = image
+    _meets_issue_bounds_as_mirror_image(image)
 
 
 HAND = "gripper0_right_gripper"   # the Jaco hand's root body (below the arm's robot0_right_hand)
@@ -451,8 +622,8 @@ def test_mirror_image_hand_on_an_arm_with_a_joint_map():
 #: replaced, by what, what the error says)
 UNREFLECTABLE_HANDS = {
     "camera": ('<body name="gripper0_palm" quat="0 -1 0 0">',
-               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0"/>',
-               "<camera> inside it"),
+               '<body name="gripper0_palm" quat="0 -1 0 0"><camera name="palm_cam" pos="0 0 0" mode="trackcom"/>',
+               "camera palm_cam in mode 'trackcom' (only fixed cameras)"),
     "shared_mesh": ("<worldbody>", '<worldbody><geom name="stand" type="mesh" mesh="gripper0_hand_3finger" '
                     'pos="0.3 0.3 0.8" contype="0" conaffinity="0"/>',
                     "mesh 'gripper0_hand_3finger' is used by 1 geom(s) outside"),
@@ -462,7 +633,7 @@ UNREFLECTABLE_HANDS = {
 @pytest.mark.parametrize("edit", sorted(UNREFLECTABLE_HANDS))
 def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, tmp_path, edit):
     """A hand with no joint mirror map whose subtree the mirror-image rule does not cover (a
-    camera inside it, a mesh it shares with a geom outside it) stops mirror with one line naming
+    tracking camera inside it, a mesh it shares with a geom outside it) stops mirror with one line naming
     the hand and why, and no output."""
     import shutil
 
@@ -480,6 +651,27 @@ def test_hand_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_jaco, 
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
     assert f"gripper {HAND!r}" in lines[0] and "no partner for gripper0_joint_thumb" in lines[0], lines[0]
     assert says in lines[0], lines[0]
+    assert not (tmp_path / "t.hdf5").exists()
+
+
+def test_robot_that_cannot_be_its_mirror_image_is_refused_in_one_line(lift_lowdim, tmp_path):
+    """``--arm mirror-image`` on a robot whose subtree holds what the rule does not cover (a light)
+    stops mirror with one line naming the robot and why, and no output."""
+    import shutil
+
+    src = tmp_path / "lamp.hdf5"
+    shutil.copyfile(lift_lowdim, src)
+    with h5py.File(src, "r+") as f:
+        for demo in f["data"]:
+            xml = f["data"][demo].attrs["model_file"]
+            f["data"][demo].attrs["model_file"] = re.sub(r'(<body name="robot0_base"[^>]*>)',
+                                                         r'\1<light name="lamp" pos="0 0 1"/>', xml, count=1)
+    r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(src), str(tmp_path / "t.hdf5"), "--arm",
+                        "mirror-image"], capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert r.returncode == 1 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert "the robot's mirror image cannot be written" in lines[0] and "<light> inside it" in lines[0], lines[0]
+    assert "--arm auto" in r.stderr, r.stderr
     assert not (tmp_path / "t.hdf5").exists()
 
 
@@ -561,8 +753,9 @@ def _row_line(task: str, robot: str, r: dict) -> str:
                 "mujoco 3.3.7 (robosuite 1.4.1) |")
     if "unmeasured" in r:
         return f"| {name} | {r['unmeasured']} | - | - | - | - | - | - |"
-    joints = "joint map" if r["arm_mirror"] == "joint_map" else "IK (residual < 1e-6 mm)"
-    joints += f"; hand: {r['gripper_mirror']}" if "gripper_mirror" in r else ""
+    joints = {"joint_map": "joint map", "ik": "IK (residual < 1e-6 mm)",
+              "mirror_image": "kept: the robot's mirror image"}[r["arm_mirror"]]
+    joints += f"; hand: {r['gripper_mirror']}" if "gripper_mirror" in r and r["arm_mirror"] != "mirror_image" else ""
     servo = "-" if r.get("servo_pre_contact_vs_reflected_replay_mm") is None else \
         f"{r['servo_pre_contact_vs_reflected_replay_mm']:.1f} mm, {r['servo_success']:.0%} replayed"
     stack = "mujoco 2.3.7 (robosuite 1.4.1)" if robot == "Sawyer" else "mujoco 3.3.7 (robosuite 1.4.1)"
@@ -585,17 +778,21 @@ def render_table(rows: dict[tuple[str, str], dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-_MARK = re.compile(r"(<!-- robots-table: .*? -->\n)(.*?)(<!-- /robots-table -->)", re.S)
+def _mark(name: str) -> re.Pattern:
+    return re.compile(rf"(<!-- {name}: .*? -->\n)(.*?)(<!-- /{name} -->)", re.S)
 
 
-def test_supported_robots_table():
-    """The docs table from the rows measured above (run with the tests above)."""
-    if len(ROWS) < 2:
+@pytest.mark.parametrize("name", ["robots-table", "robots-image-table"])
+def test_supported_robots_table(name):
+    """The docs tables (the default --arm, and --arm mirror-image) from the rows measured above
+    (run with the tests above)."""
+    rows = ROWS if name == "robots-table" else IMAGE_ROWS
+    if len(rows) < 2:
         pytest.skip("needs the robot tests above in the same run")
-    table = render_table(ROWS)
+    table = render_table(rows)
     text = DOC.read_text()
-    m = _MARK.search(text)
-    assert m, "docs/tasks.md has no robots-table markers"
+    m = _mark(name).search(text)
+    assert m, f"docs/tasks.md has no {name} markers"
     if os.environ.get("MIRRORGEN_UPDATE_DOCS") == "1":
         DOC.write_text(text[:m.start(2)] + table + text[m.end(2):])
         return

@@ -441,7 +441,8 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
     facts["layouts"] = _layouts(planner) if planned else {}
     settings = {"camera": options.camera, "normal": options.normal, "point": options.point,
                 "rules": list(options.rules), "drop": list(options.drop), "recentre": options.recentre,
-                "centre": options.centre, "object_layout": options.object_layout}
+                "centre": options.centre, "object_layout": options.object_layout,
+                "arm": options.arm}
     return {"file": file, "size_bytes": size, **facts, "settings": settings, "scene": scene_info,
             "recentre_reference": reference, "dry_run": dry,
             "would_mirror": not any(p["severity"] == ERROR for p in problems), "problems": list(problems)}

@@ -250,7 +250,8 @@ def _options_from_provenance(prov: dict[str, Any]):
                          camera=(prov.get("camera_check") or {}).get("camera", "agentview"),
                          rules=tuple(prov.get("rules") or ()), drop=tuple(prov.get("dropped") or ()),
                          recentre=bool(prov.get("recentre")),
-                         centre=centre.get("camera") if isinstance(centre, dict) else None)
+                         centre=centre.get("camera") if isinstance(centre, dict) else None,
+                         arm="mirror_image" if prov.get("arm_mirror") == "mirror_image" else "auto")
 
 
 def _compare_with_source(twin: h5py.File, src_path: Path, prov: dict[str, Any], names: list[str],

@@ -50,6 +50,18 @@ class MirrorOptions:
     object_layout: str | None = None
     recentre: bool = False
     centre: str | None = None  # camera whose images are rolled so the initial TCP is centred
+    arm: str = "auto"  # mirrorgen.scene.model.ARM_MODES: joint map / IK, or the robot's mirror image
+
+
+def _arm_mirror_note(scene: SceneModel) -> str | None:
+    """What the provenance says about how the twin's arm was made (None for a joint map)."""
+    if scene.arm_mirror == "mirror_image":
+        return ("the twin's model_file holds the mirror image of the whole robot (marked in its XML), joint values "
+                "kept: states, observations and flipped images agree exactly; the twin's robot is a mirror image")
+    if scene.ik_reason is None:
+        return None
+    return (f"{scene.ik_reason}; arm joints from IK of the mirrored grip-site pose (demo attrs "
+            "mirrorgen_ik_error_mm / _deg); the flipped images show a mirror-image arm its states do not hold")
 
 
 def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFrames) -> np.ndarray:
@@ -199,7 +211,8 @@ class TwinBuilder:
         opts = self.options
         used = [flag for flag, on in (("--normal/--point", opts.normal is not None or opts.point is not None),
                                       ("--recentre", opts.recentre), ("--centre", bool(opts.centre)),
-                                      ("--object-layout", bool(opts.object_layout))) if on]
+                                      ("--object-layout", bool(opts.object_layout)),
+                                      ("--arm mirror-image", opts.arm != "auto")) if on]
         if used:
             raise MirrorgenError(f"{', '.join(used)} not supported for two-arm files yet", file=self.file,
                                  key="env_args")
@@ -309,7 +322,7 @@ class TwinBuilder:
         key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
         if key not in self._scenes:
             try:
-                scene = SceneModel.from_xml(xml)
+                scene = SceneModel.from_xml(xml, arm=self.options.arm)
                 plane = resolve_plane(scene, self.options.normal, self.options.point)
                 self._scenes[key] = frames_at_reference(scene, plane, self.options.camera, xml)
             except MirrorgenError as exc:
@@ -334,9 +347,7 @@ class TwinBuilder:
             "tool_normals": {"grip_site": first.site_normal.tolist(), "hand": first.hand_normal.tolist()},
             "joint_signs": first.scene.joint_signs.tolist(),
             "arm_mirror": first.scene.arm_mirror,
-            "arm_mirror_note": None if first.scene.ik_reason is None else (
-                f"{first.scene.ik_reason}; arm joints from IK of the mirrored grip-site pose (demo attrs "
-                "mirrorgen_ik_error_mm / _deg); the flipped images show a mirror-image arm its states do not hold"),
+            "arm_mirror_note": _arm_mirror_note(first.scene),
             "q_ref": np.asarray(first.scene.q_ref).tolist(),
             "action_space": self.space.name,
             "rules": list(opts.rules), "dropped": list(opts.drop),

@@ -121,7 +121,8 @@ def frames_at_reference(scene: SceneModel, plane: Plane, camera: str, xml: str) 
     (``xml``: the scene's ``model_file``)."""
     m, d = scene.model, _kinematics_at_reference(scene)
     hid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
-    flip = scene.flip_normal_world if scene.arm_mirror == "ik" else plane.normal  # IK: the gripper's own
+    # IK and a mirror-image robot: the gripper's own symmetry normal
+    flip = scene.flip_normal_world if scene.arm_mirror in ("ik", "mirror_image") else plane.normal
     hand = d.xmat[hid].reshape(3, 3).T @ flip if hid >= 0 else None
     site = scene.tool_normal
     if site is None or hand is None:

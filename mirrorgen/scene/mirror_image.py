@@ -23,12 +23,18 @@ written as ``C_B y``. Per element, ``p`` and ``R`` its position and orientation 
   unchanged), ``fullinertia`` ``C I C``; without one MuJoCo recomputes it from the geoms;
 * hinge joint: anchor ``C p``, axis ``-C a`` (``M R(a, θ) M = R(-M a, θ)`` for a reflection
   ``M``); slide joint: anchor ``C p``, axis ``C a``. Ranges, values and velocities are
-  unchanged, so a task's checks on joint values (Door: hinge > 0.3) hold in the twin.
+  unchanged, so a task's checks on joint values (Door: hinge > 0.3) hold in the twin;
+* camera (fixed mode): pos ``C p``, orientation ``C R C_x``, ``C_x`` the reflection of its image
+  x-axis: a camera has no reflected frame, and from ``P X C_x`` it sees the reflected world as
+  the horizontally flipped image of what it saw (a robot's eye-in-hand camera);
+* a body whose normal is chosen (``chosen``, e.g. a robot's hand, whose frame must be
+  ``P X C`` for the tool flip ``C`` its observations use): orientation ``C R C_B`` for its own
+  ``C_B``, since ``P X C (C R C_B) = P X R C_B``; its children follow from it.
 
 Names are kept (robosuite reads bodies, sites and joints by name); only start tags inside the
 subtree and the reflected meshes' ``scale`` change, the rest of the text stays byte for byte.
-Anything else inside the subtree (ball joints, cameras, lights, default classes, Euler angles)
-is refused in one line naming the body.
+Anything else inside the subtree (ball joints, tracking cameras, lights, default classes, Euler
+angles) is refused in one line naming the body.
 """
 from __future__ import annotations
 
@@ -40,10 +46,11 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from mirrorgen.scene.xml_edit import TAG, fmt, get_attr, has_attr, set_attr, vector_attr
 
-__all__ = ["MeshReflections", "reflect_subtree", "reflect_meshes", "reflection", "refuse_frame_constraints"]
+__all__ = ["MeshReflections", "reflect_subtree", "reflect_meshes", "reflection", "refuse_frame_constraints",
+           "has_image_mark", "toggle_image_mark"]
 
 _OTHER_ORIENTATIONS = ("euler", "axisangle", "xyaxes", "zaxis")
-_ALLOWED = {"body", "geom", "site", "inertial", "joint", "freejoint"}
+_ALLOWED = {"body", "geom", "site", "inertial", "joint", "freejoint", "camera"}
 _HINT = "mirror only scenes whose objects are bodies, geoms, sites and hinge/slide joints with quat orientations"
 
 
@@ -84,8 +91,10 @@ def _nearest_axis(u: np.ndarray) -> int:
 class _Walker:
     """One subtree's start tags rewritten, body by body (the body frames' normals on a stack)."""
 
-    def __init__(self, top: str, m_top: np.ndarray, free_top: bool, meshes: MeshReflections):
+    def __init__(self, top: str, m_top: np.ndarray, free_top: bool, meshes: MeshReflections,
+                 chosen: dict[str, np.ndarray] | None = None):
         self.top, self.free_top, self.meshes = top, free_top, meshes
+        self.chosen = {k: np.asarray(v, dtype=np.float64) for k, v in (chosen or {}).items()}
         self.normals: dict[str, np.ndarray] = {top: np.asarray(m_top, dtype=np.float64)}
         self.joints: list[str] = []
 
@@ -111,9 +120,19 @@ class _Walker:
             ft = vector_attr(tag, "fromto", [0] * 6).reshape(2, 3)
             out = set_attr(out, "fromto", fmt(ft @ c.T))
         if name == "body":
-            child = _rot(_wxyz(tag)).T @ m
-            self.normals[get_attr(tag, "name") or f"<unnamed body in {self.top}>"] = child
+            body = get_attr(tag, "name") or f"<unnamed body in {self.top}>"
+            if body in self.chosen:
+                child = self.chosen[body]
+                out = self._turned(out, tag, c @ _rot(_wxyz(tag)) @ reflection(child))
+            else:
+                child = _rot(_wxyz(tag)).T @ m
+            self.normals[body] = child
             return out, child
+        if name == "camera":
+            mode = get_attr(tag, "mode") or "fixed"
+            if mode != "fixed" or has_attr(tag, "target"):
+                raise self.refuse(f"camera {get_attr(tag, 'name') or '?'} in mode {mode!r} (only fixed cameras)")
+            return self._turned(out, tag, c @ _rot(_wxyz(tag)) @ reflection(np.eye(3)[0])), None
         if name == "geom":
             return self.geom(out, tag, c, m), None
         if name == "inertial":
@@ -123,10 +142,13 @@ class _Walker:
         return out, None  # site: orientation kept
 
     def _oriented(self, out: str, tag: str, c: np.ndarray, k: int) -> str:
+        return self._turned(out, tag, c @ _rot(_wxyz(tag)) @ reflection(np.eye(3)[k]))
+
+    @staticmethod
+    def _turned(out: str, tag: str, new: np.ndarray) -> str:
+        """``out`` with orientation ``new`` (its quat written only where it changes)."""
         q0 = _wxyz(tag)
-        r = _rot(q0)
-        new = c @ r @ reflection(np.eye(3)[k])
-        if np.allclose(new, r, rtol=0, atol=1e-12):
+        if np.allclose(new, _rot(q0), rtol=0, atol=1e-12):
             return out
         return set_attr(out, "quat", fmt(_quat_like(new, q0)))
 
@@ -176,19 +198,21 @@ def _body_start(xml: str, body: str):
     return hits[0]
 
 
-def reflect_subtree(xml: str, body: str, m_top, meshes: MeshReflections, *,
-                    free_top: bool) -> tuple[str, dict[str, np.ndarray], tuple[str, ...]]:
+def reflect_subtree(xml: str, body: str, m_top, meshes: MeshReflections, *, free_top: bool,
+                    chosen: dict[str, np.ndarray] | None = None) -> tuple[str, dict[str, np.ndarray], tuple[str, ...]]:
     """The XML with the contents of ``body`` replaced by their mirror image under
     ``C = I - 2 m m^T`` (``m_top``, body frame); the body's own tag (its pose) is not touched.
 
     Returns the new XML, each body of the subtree with its normal ``m_B`` (body frame), and the
     reflected hinge/slide joints. ``free_top``: the body's own free joint is allowed (left as
     is). Mesh geoms are recorded in ``meshes``; :func:`reflect_meshes` scales the assets.
+    ``chosen``: bodies of the subtree whose normal is given (their orientation rewritten to
+    match) instead of following from their parent's.
     """
     start = _body_start(xml, body)
     if start.group(4):
         return xml, {body: np.asarray(m_top, float)}, ()
-    walker = _Walker(body, m_top, free_top, meshes)
+    walker = _Walker(body, m_top, free_top, meshes, chosen)
     if has_attr(start.group(0), "childclass"):  # defaults its contents would take, unseen here
         raise walker.refuse("<body childclass=...> (only quat orientations, no default classes)")
     stack: list[np.ndarray | None] = [walker.normals[body]]  # open elements (None: not a body)
@@ -266,3 +290,30 @@ def refuse_frame_constraints(xml: str, bodies: set[str], sites: set[str]) -> Non
             raise MirrorgenError(f"<{name}> equality constraint on {sorted(hit)[0]!r}, part of an object replaced "
                                  "by its mirror image: its anchor is not reflected", key="model_file",
                                  hint="remove the constraint, or mirror only scenes without one on such objects")
+
+
+def _image_mark(robot_prefix: str) -> str:
+    return (f'<custom><text name="mirrorgen_{robot_prefix}mirror_image" data="this robot is the mirror image '
+            'of its model (mirrorgen mirror --arm mirror-image)"/></custom>')
+
+
+def has_image_mark(xml: str, robot_prefix: str) -> bool:
+    """Whether ``xml``'s robot is marked as a mirror image (:func:`toggle_image_mark`)."""
+    return f'name="mirrorgen_{robot_prefix}mirror_image"' in xml
+
+
+def toggle_image_mark(xml: str, robot_prefix: str) -> str:
+    """``xml`` marked as holding the mirror image of the robot, or unmarked if it was marked:
+    the twin of a twin is the original robot. The mark is a ``<custom><text>`` element, which
+    MuJoCo keeps and ignores, so that the twin's ``model_file`` itself says how its robot is
+    mirrored back (``SceneModel.from_xml`` reads it)."""
+    mark = _image_mark(robot_prefix)
+    if has_image_mark(xml, robot_prefix):
+        if mark not in xml:
+            raise MirrorgenError(f"the mirror-image mark of {robot_prefix!r} was edited; cannot unmark it",
+                                 key="model_file", hint="restore the <custom> element mirrorgen wrote")
+        return xml.replace(mark, "", 1)
+    end = xml.rfind("</mujoco>")
+    if end < 0:
+        raise MirrorgenError("model XML has no </mujoco>", key="model_file")
+    return xml[:end] + mark + xml[end:]

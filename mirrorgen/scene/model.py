@@ -21,6 +21,9 @@ asset files, no robosuite import; the core runs without the simulator extra).
   with a hinged lid: an *articulated free object*), are *mirror images*
   (:attr:`MovedBody.mirror_normal`): the twin's ``model_file`` holds their reflection
   (:mod:`mirrorgen.scene.mirror_image`), their joints keep their values;
+* with ``arm="mirror_image"`` the whole robot is a mirror image (:class:`RobotImage`), its
+  joints keep their values: exact in images and physics for every arm, at the price of a twin
+  robot that is the mirror image of the real one;
 * a gripper with no joint mirror map (the Jaco's three-finger hand) is a mirror image too
   (:class:`GripperImage`): its subtree is reflected in ``model_file`` about the normal the tool
   flip uses, its joints keep their values (:func:`mirrorgen.scene.gripper.gripper_mirror_image`);
@@ -41,7 +44,7 @@ from mirrorgen.geometry.joints import joint_mirror_signs, mirror_joint_positions
 from mirrorgen.geometry.reflection import Plane, angle_between_planes_deg
 from mirrorgen.geometry.rotations import quat_xyzw_to_matrix
 from mirrorgen.scene.gripper import GripperJoints, gripper_mirror_image, gripper_symmetry, gripper_symmetry_normals
-from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree
+from mirrorgen.scene.mirror_image import MeshReflections, has_image_mark, reflect_meshes, reflect_subtree
 from mirrorgen.scene.reference import search_reference
 from mirrorgen.scene.mjcf import (GEOM_TYPE_NAMES, PLACEHOLDER, kinematic_model, mesh_names_by_geom, mj_name,
                                   robot_name_from_meshes)
@@ -56,6 +59,8 @@ __all__ = [
     "FixedBody",
     "MovedBody",
     "GripperImage",
+    "RobotImage",
+    "ARM_MODES",
     "SceneModel",
     "quat_wxyz_to_rotation",
 ]
@@ -72,6 +77,14 @@ KNOWN_INIT_QPOS: dict[str, tuple[float, ...]] = {
     "Kinova3": (0.0, 0.650, 0.0, 1.890, 0.0, 0.600, -np.pi / 2.0),
     "UR5e": (-0.470, -1.735, 2.480, -2.275, -1.590, -1.991),
 }
+
+
+#: How the twin's arm is made (``SceneModel.from_xml(arm=...)``): ``"auto"``, the arm's own
+#: joint map where it has one, else IK of the mirrored grip-site pose (the twin is the real arm);
+#: ``"mirror_image"``, the twin's ``model_file`` holds the mirror image of the whole robot, its
+#: joint values kept (exact for every arm, in images and physics; the twin's arm is then a
+#: mirror-image robot, which no real robot is)
+ARM_MODES = ("auto", "mirror_image")
 
 
 # ---------------------------------------------------------------------------------------
@@ -174,6 +187,18 @@ class GripperImage(MovedBody):
     ``model_file``: ``body`` is its root body (its start tag, the attachment to the arm, is kept),
     ``mirror_normal`` the reflection's normal in that frame (``GripperJoints.normal``), ``joints``
     the gripper joints (values and velocities unchanged)."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class RobotImage(MovedBody):
+    """The whole robot (arm, hand, mount) replaced by its mirror image in the twin's
+    ``model_file`` (``SceneModel.from_xml(arm="mirror_image")``): ``body`` is its base, whose
+    start tag is kept (it lies on the mirror plane, its frame is its own reflection),
+    ``mirror_normal`` the base frame's normal, ``hand`` the hand body whose normal is chosen
+    (``body_normals[hand]``: the tool flip its ``eef_quat`` uses), ``joints`` the arm and gripper
+    joints (values and velocities unchanged)."""
+
+    hand: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,15 +367,17 @@ class _SceneReader:
                              "gripper and objects are exact; validate --replay --render gives the true images)")
         return q_ref, why
 
-    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray, ik: bool = False) -> tuple[ArmJoint, ...]:
+    def arm_joints(self, arm_ids: list[int], q_ref: np.ndarray, ik: bool = False,
+                   image: bool = False) -> tuple[ArmJoint, ...]:
         """The arm joints with their mirror signs (hinges by the axis rule; slides the opposite);
-        sign 0 and the range as its own image for arms mirrored by IK."""
+        sign 0 and the range as its own image for arms mirrored by IK; sign +1 (values kept) for
+        a robot that becomes its mirror image."""
         if not arm_ids:
             return ()
         m, data = self.model, self.data
-        if ik:
+        if ik or image:
             return tuple(ArmJoint(mj_name(m, _J, j), _JOINT_KIND[int(m.jnt_type[j])], int(j), int(m.jnt_qposadr[j]),
-                                  int(m.jnt_dofadr[j]), _ro(data.xaxis[j]), _ro(data.xanchor[j]), 0,
+                                  int(m.jnt_dofadr[j]), _ro(data.xaxis[j]), _ro(data.xanchor[j]), int(image),
                                   *([(float(m.jnt_range[j][0]), float(m.jnt_range[j][1]))] * 2 if m.jnt_limited[j]
                                     else [None, None]))
                          for j in arm_ids)
@@ -397,6 +424,34 @@ class _SceneReader:
                                    f"and its mirror image cannot be written either: {exc.message}") for j in grip_ids)
             return None
         return g
+
+    def robot_image(self, arm_ids: list[int], grip_ids: list[int]
+                    ) -> tuple[GripperJoints | None, np.ndarray, RobotImage]:
+        """The robot as its own mirror image: the hand's identity map, the tool flip's world
+        normal (the hand's own symmetry normal, as for an arm mirrored by IK, so that the twin's
+        ``eef_quat`` is ``P X C`` for the same ``C``) and the record; refused in one line when
+        the robot's subtree cannot be written reflected."""
+        g = self.gripper(grip_ids, ik=True)
+        flip = self.flip_normal(g, True) if g is not None else self.plane.normal
+        if g is not None:
+            g = gripper_mirror_image(self.model, self.data, list(grip_ids), self.gripper_prefix, flip,
+                                     "part of the robot's mirror image", exact=True)
+        base = self.data.xmat[self.root_id].reshape(3, 3).T @ self.plane.normal
+        hand = f"{self.robot_prefix}right_hand"
+        hid = mujoco.mj_name2id(self.model, _B, hand)
+        chosen = {hid: self.data.xmat[hid].reshape(3, 3).T @ flip} if hid >= 0 else {}
+        try:
+            meshes = MeshReflections()
+            reflect_meshes(reflect_subtree(self.xml, self.root_name, base, meshes, free_top=False,
+                                           chosen={hand: v for v in chosen.values()})[0], meshes)
+        except MirrorgenError as exc:
+            raise MirrorgenError(f"the robot's mirror image cannot be written: {exc.message}", key="model_file",
+                                 hint="mirror this robot with --arm auto") from None
+        joints = tuple(mj_name(self.model, _J, j) for j in list(arm_ids) + list(grip_ids))
+        return g, _ro(flip), RobotImage(
+            body=self.root_name, body_id=self.root_id, geoms=(), symmetry_axes=(), preferred_axes=(),
+            chiral_reason="the whole robot, by --arm mirror-image", mirror_normal=_ro(base),
+            body_normals=self.subtree_normals(self.root_id, base, chosen), joints=joints, hand=hand)
 
     def gripper_image(self, g: GripperJoints | None) -> GripperImage | None:
         """The record of a gripper that is its own mirror image (None for a mapped gripper)."""
@@ -496,17 +551,19 @@ class _SceneReader:
                                   **self.joint_fields(joints)))
         return tuple(out)
 
-    def subtree_normals(self, top: int, m_top: np.ndarray | None) -> dict[str, np.ndarray]:
+    def subtree_normals(self, top: int, m_top: np.ndarray | None,
+                        chosen: dict[int, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Each body below ``top`` with its mirror-image normal ``m_B = R_B^T m_parent`` (its
-        orientation in its parent kept, :mod:`mirrorgen.scene.mirror_image`); {} without one."""
+        orientation in its parent kept, :mod:`mirrorgen.scene.mirror_image`), or the one
+        ``chosen`` for it; {} without one."""
         if m_top is None:
             return {}
-        m = self.model
+        m, chosen = self.model, chosen or {}
         normals = {top: np.asarray(m_top, dtype=np.float64)}
         for b in range(top + 1, m.nbody):  # MuJoCo numbers a parent before its children
             p = int(self.parent[b])
             if p in normals:
-                normals[b] = quat_wxyz_to_rotation(m.body_quat[b]).T @ normals[p]
+                normals[b] = chosen[b] if b in chosen else quat_wxyz_to_rotation(m.body_quat[b]).T @ normals[p]
         return {mj_name(m, _B, b) or f"<body {b}>": _ro(v) for b, v in normals.items()}
 
     def _in_place(self, b: int, local: list[Geom]) -> bool:
@@ -597,14 +654,17 @@ class SceneModel:
     tool_normal: np.ndarray | None
     warnings: tuple[str, ...]
     robot_body_ids: tuple[int, ...] = field(repr=False)
-    #: "joint_map" (``q* = q_ref + s (q - q_ref)``) or "ik" (no joint-space mirror: the twin's
-    #: arm joints are solved by :mod:`mirrorgen.scene.ik`); ``ik_reason`` says why
+    #: "joint_map" (``q* = q_ref + s (q - q_ref)``), "ik" (no joint-space mirror: the twin's
+    #: arm joints are solved by :mod:`mirrorgen.scene.ik`; ``ik_reason`` says why) or
+    #: "mirror_image" (the twin's robot is its mirror image, joint values kept: ``robot_image``)
     arm_mirror: str = "joint_map"
     ik_reason: str | None = None
     #: world normal of the tool flip ``C`` at ``q_ref`` (the plane's normal for a joint map)
     flip_normal_world: np.ndarray | None = None
     #: a gripper without a joint mirror map, replaced by its mirror image (``gripper.mirror_image``)
     gripper_image: GripperImage | None = None
+    #: the whole robot replaced by its mirror image (``arm_mirror == "mirror_image"``)
+    robot_image: RobotImage | None = None
     #: the arm's start configuration (robosuite's ``init_qpos``, or the ``q_ref`` given): the
     #: configuration a replay's OSC controller snapshots and holds in its null space. It differs
     #: from ``q_ref`` where the symmetric reference lies elsewhere (the UR5e: base a quarter turn
@@ -621,8 +681,8 @@ class SceneModel:
     @property
     def twin_init_qpos(self) -> np.ndarray | None:
         """The twin of ``init_qpos``: the mirror image of the original's start posture (for a
-        joint map; None for an arm mirrored by IK)."""
-        if self.arm_mirror != "joint_map" or self.init_qpos is None or not self.arm_joints:
+        joint map, ``init_qpos`` itself for a mirror-image robot; None for an arm mirrored by IK)."""
+        if self.arm_mirror == "ik" or self.init_qpos is None or not self.arm_joints:
             return None
         return mirror_joint_positions(self.init_qpos, self.q_ref, self.joint_signs)
 
@@ -670,8 +730,8 @@ class SceneModel:
         """Free objects, fixed bodies and a gripper whose twin is their mirror image, written into
         ``model_file`` (chiral and articulated ones, a gripper without a joint mirror map:
         :mod:`mirrorgen.scene.mirror_image`)."""
-        hand = (self.gripper_image,) if self.gripper_image is not None else ()
-        return tuple(b for b in self.free_objects + self.fixed_bodies if b.mirror_image) + hand
+        robot = tuple(b for b in (self.gripper_image, self.robot_image) if b is not None)
+        return tuple(b for b in self.free_objects + self.fixed_bodies if b.mirror_image) + robot
 
     @property
     def mirror_image_normals(self) -> dict[str, np.ndarray]:
@@ -686,9 +746,9 @@ class SceneModel:
         out = []
         for b in self.mirror_images:
             joints = list(b.joints)
-            kind = ("gripper" if isinstance(b, GripperImage) else "free object" if isinstance(b, FreeObject)
-                    else "fixed body")
-            why = (b.chiral_reason if kind == "gripper" else f"articulated ({', '.join(joints)})" if joints
+            kind = ("gripper" if isinstance(b, GripperImage) else "robot" if isinstance(b, RobotImage)
+                    else "free object" if isinstance(b, FreeObject) else "fixed body")
+            why = (b.chiral_reason if kind in ("gripper", "robot") else f"articulated ({', '.join(joints)})" if joints
                    else b.chiral_reason or "no mirror symmetry")
             out.append({"body": b.body, "kind": kind, "reason": why, "normal": np.round(b.mirror_normal, 9).tolist(),
                         "joints": joints})
@@ -724,13 +784,18 @@ class SceneModel:
     def from_xml(cls, xml_string: str, *, robot_prefix: str = "robot0_", gripper_prefix: str = "gripper0_",
                  mount_prefix: str = "mount0_", q_ref=None, robot_name: str | None = None,
                  axis_atol: float = 1e-3, sym_atol: float = 1e-5,
-                 symmetry_geoms: str = "all") -> "SceneModel":
+                 symmetry_geoms: str = "all", arm: str = "auto") -> "SceneModel":
         """Analyse an MJCF string (robomimic ``model_file`` / ``env.sim.model.get_xml()``).
 
         ``q_ref`` defaults to :data:`KNOWN_INIT_QPOS` of the robot model found in the XML
         (from its mesh paths, or ``robot_name``). ``symmetry_geoms`` is ``"all"`` (visual geoms
-        must be symmetric too) or ``"collision"`` (only what physics sees).
+        must be symmetric too) or ``"collision"`` (only what physics sees). ``arm`` is one of
+        :data:`ARM_MODES`; a ``model_file`` whose robot is already a mirror image (a twin made
+        with ``"mirror_image"``, marked in the XML) is always mirrored that way, back to the robot.
         """
+        if arm not in ARM_MODES:
+            raise MirrorgenError(f"arm must be one of {', '.join(ARM_MODES)}, got {arm!r}", key="arm")
+        image = arm == "mirror_image" or has_image_mark(xml_string, robot_prefix)
         r = _SceneReader(xml_string, robot_prefix, gripper_prefix, mount_prefix, axis_atol, sym_atol,
                          symmetry_geoms)
         if robot_name is None:
@@ -738,10 +803,16 @@ class SceneModel:
         arm_ids, grip_ids, free_ids = r.classify_joints()
         init_qpos = q_ref = r.resolve_q_ref(q_ref, robot_name, arm_ids)
         plane = r.at_reference(q_ref, arm_ids)
-        q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name, grip_ids)
-        arm_joints = r.arm_joints(arm_ids, q_ref, ik=ik_reason is not None)
-        gripper = r.gripper(grip_ids, ik=ik_reason is not None)
-        flip = r.flip_normal(gripper, ik_reason is not None)
+        robot_image = None
+        if image:
+            ik_reason = None
+            arm_joints = r.arm_joints(arm_ids, q_ref, image=True)
+            gripper, flip, robot_image = r.robot_image(arm_ids, grip_ids)
+        else:
+            q_ref, ik_reason = r.symmetric_reference(q_ref, arm_ids, robot_name, grip_ids)
+            arm_joints = r.arm_joints(arm_ids, q_ref, ik=ik_reason is not None)
+            gripper = r.gripper(grip_ids, ik=ik_reason is not None)
+            flip = r.flip_normal(gripper, ik_reason is not None)
         grip_site, tool_normal = r.tool(flip)
         free_objects = r.free_objects(free_ids)
         fixed, symmetric = r.fixed_bodies()
@@ -751,8 +822,10 @@ class SceneModel:
                    arm_joints=arm_joints, gripper=gripper, free_objects=free_objects,
                    fixed_bodies=fixed, symmetric_bodies=symmetric, uncovered=tuple(r.uncovered),
                    plane=plane, grip_site=grip_site, tool_normal=tool_normal, warnings=tuple(r.warnings),
-                   robot_body_ids=tuple(sorted(r.robot_ids)), arm_mirror="ik" if ik_reason else "joint_map",
-                   ik_reason=ik_reason, flip_normal_world=flip, gripper_image=r.gripper_image(gripper),
+                   robot_body_ids=tuple(sorted(r.robot_ids)),
+                   arm_mirror="mirror_image" if image else "ik" if ik_reason else "joint_map",
+                   ik_reason=ik_reason, flip_normal_world=flip,
+                   gripper_image=None if image else r.gripper_image(gripper), robot_image=robot_image,
                    init_qpos=init_qpos)
 
     # -- checks -------------------------------------------------------------------------------

@@ -48,7 +48,8 @@ from mirrorgen.geometry.reflection import Plane
 from mirrorgen.geometry.rotations import quat_xyzw_multiply
 from mirrorgen.scene.ik import solve_mirrored_arm
 from mirrorgen.scene.model import SceneModel
-from mirrorgen.scene.mirror_image import MeshReflections, reflect_meshes, reflect_subtree, refuse_frame_constraints
+from mirrorgen.scene.mirror_image import (MeshReflections, reflect_meshes, reflect_subtree, refuse_frame_constraints,
+                                          toggle_image_mark)
 from mirrorgen.scene.mjcf import mj_name
 from mirrorgen.scene.symmetry import choose_axis
 from mirrorgen.scene.xml_edit import set_body_pose
@@ -432,7 +433,10 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     ``scale``); free objects keep their start tag (the state places them). A gripper with no
     joint mirror map (:attr:`~mirrorgen.scene.model.SceneModel.gripper_image`) has its subtree
     rewritten the same way about its normal, its root's start tag (the attachment) kept: the twin's
-    arm puts that frame at ``P X C`` (joint map or IK). The rest of the string, asset paths
+    arm puts that frame at ``P X C`` (joint map or IK). A robot that is its own mirror image
+    (:attr:`~mirrorgen.scene.model.SceneModel.robot_image`) has its whole subtree rewritten about
+    its base's normal, the hand's frame turned to the tool flip, and the XML marked (or
+    unmarked: the twin of such a twin is the robot itself). The rest of the string, asset paths
     included, is kept byte for byte; the rest of the robot is symmetric or mirrored by its joints.
     """
     plane = scene.check_plane(plane)
@@ -454,6 +458,12 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     if scene.gripper_image is not None:
         out = reflect_subtree(out, scene.gripper_image.body, scene.gripper_image.mirror_normal, meshes,
                               free_top=False)[0]
+    if scene.robot_image is not None:
+        image = scene.robot_image
+        out = reflect_subtree(out, image.body, image.mirror_normal, meshes, free_top=False,
+                              chosen={image.hand: image.body_normals[image.hand]} if image.hand in image.body_normals
+                              else None)[0]
+        out = toggle_image_mark(out, scene.robot_prefix)
     bodies = set(scene.mirror_image_normals)
     if bodies:
         m = scene.model
