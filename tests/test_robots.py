@@ -250,6 +250,9 @@ def test_mirror_image_robot_from_the_command_line(twins, tmp_path):
                           capture_output=True, text=True, timeout=300).stdout
     assert "the twin's robot is its mirror image (--arm mirror-image), joint values kept" in text, text
     assert "robot0_base (robot, the whole robot, by --arm mirror-image)" in text, text
+    text = subprocess.run([sys.executable, "-m", "mirrorgen", "inspect", str(twin)], capture_output=True, text=True,
+                          timeout=300).stdout   # the twin's mark: mirrored back, whatever --arm says
+    assert "its twin is the robot itself, whatever --arm says" in text, text
     back = tmp_path / "back.hdf5"
     r = subprocess.run([sys.executable, "-m", "mirrorgen", "mirror", str(twin), str(back), "-q"], capture_output=True,
                        text=True, timeout=300)

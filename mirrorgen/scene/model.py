@@ -806,6 +806,9 @@ class SceneModel:
         robot_image = None
         if image:
             ik_reason = None
+            if has_image_mark(xml_string, robot_prefix):
+                r.warnings.append("the robot in model_file is a mirror image (a twin made with --arm mirror-image): "
+                                  "its twin is the robot itself, whatever --arm says")
             arm_joints = r.arm_joints(arm_ids, q_ref, image=True)
             gripper, flip, robot_image = r.robot_image(arm_ids, grip_ids)
         else:
