@@ -166,6 +166,7 @@ def test_mirror_image_robot_is_the_reflection_of_the_robot(request, fixture):
     again: the mark gone, every model array back within 1e-12."""
     import mujoco
 
+    from mirrorgen.errors import MirrorgenError
     from mirrorgen.mirror.frames import frames_at_reference
     from mirrorgen.scene.mirror_image import has_image_mark, reflection
     from mirrorgen.scene.mjcf import kinematic_model
@@ -177,6 +178,8 @@ def test_mirror_image_robot_is_the_reflection_of_the_robot(request, fixture):
     scene = SceneModel.from_xml(xml, arm="mirror_image")
     assert scene.arm_mirror == "mirror_image" and scene.gripper_image is None and not scene.uncovered
     assert scene.twin_init_qpos is not None and np.array_equal(scene.twin_init_qpos, scene.init_qpos)
+    with pytest.raises(MirrorgenError, match="no joint map to check"):
+        scene.check_robot_symmetry()
     twin_xml = mirror_model_xml(xml, scene)
     assert has_image_mark(twin_xml, "robot0_") and not has_image_mark(xml, "robot0_")
     frames = frames_at_reference(scene, scene.plane, "agentview", xml)

@@ -851,8 +851,12 @@ class SceneModel:
         and the grip site pose ``P(p)``, ``S R C_tool`` (``C_tool`` from :attr:`tool_normal`).
 
         Small numbers (~1e-7 m) mean the joint map is the robot's true mirror; a robot that
-        is not symmetric at ``q_ref`` shows errors of centimetres.
+        is not symmetric at ``q_ref`` shows errors of centimetres. A robot that becomes its
+        mirror image has no joint map to check (its twin is reflected in ``model_file``).
         """
+        if self.robot_image is not None:
+            raise MirrorgenError("the robot becomes its mirror image (arm='mirror_image'): there is no joint map to "
+                                 "check; compare the twin's model_file instead", key="arm")
         m = self.model
         d = mujoco.MjData(m)
         rng = np.random.default_rng(seed)
