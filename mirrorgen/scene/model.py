@@ -195,10 +195,15 @@ class RobotImage(MovedBody):
     ``model_file`` (``SceneModel.from_xml(arm="mirror_image")``): ``body`` is its base, whose
     start tag is kept (it lies on the mirror plane, its frame is its own reflection),
     ``mirror_normal`` the base frame's normal, ``hand`` the hand body whose normal is chosen
-    (``body_normals[hand]``: the tool flip its ``eef_quat`` uses), ``joints`` the arm and gripper
-    joints (values and velocities unchanged)."""
+    (``body_normals[hand]``: the tool flip its ``eef_quat`` uses; "" for a robot without one),
+    ``joints`` the arm and gripper joints (values and velocities unchanged)."""
 
     hand: str = ""
+
+    @property
+    def chosen_normals(self) -> dict[str, np.ndarray]:
+        """The normals :func:`mirrorgen.scene.mirror_image.reflect_subtree` is given (``chosen``)."""
+        return {self.hand: self.body_normals[self.hand]} if self.hand else {}
 
 
 @dataclass(frozen=True, eq=False)
@@ -432,18 +437,18 @@ class _SceneReader:
         ``eef_quat`` is ``P X C`` for the same ``C``) and the record; refused in one line when
         the robot's subtree cannot be written reflected."""
         g = self.gripper(grip_ids, ik=True)
-        flip = self.flip_normal(g, True) if g is not None else self.plane.normal
+        flip = self.flip_normal(g, True)
         if g is not None:
             g = gripper_mirror_image(self.model, self.data, list(grip_ids), self.gripper_prefix, flip,
                                      "part of the robot's mirror image", exact=True)
         base = self.data.xmat[self.root_id].reshape(3, 3).T @ self.plane.normal
         hand = f"{self.robot_prefix}right_hand"
         hid = mujoco.mj_name2id(self.model, _B, hand)
-        chosen = {hid: self.data.xmat[hid].reshape(3, 3).T @ flip} if hid >= 0 else {}
-        try:
+        chosen = {hand: self.data.xmat[hid].reshape(3, 3).T @ flip} if hid >= 0 else {}
+        try:  # a dry run of what mirror_model_xml will write, which also gives every body's normal
             meshes = MeshReflections()
-            reflect_meshes(reflect_subtree(self.xml, self.root_name, base, meshes, free_top=False,
-                                           chosen={hand: v for v in chosen.values()})[0], meshes)
+            xml, normals, _ = reflect_subtree(self.xml, self.root_name, base, meshes, free_top=False, chosen=chosen)
+            reflect_meshes(xml, meshes)
         except MirrorgenError as exc:
             raise MirrorgenError(f"the robot's mirror image cannot be written: {exc.message}", key="model_file",
                                  hint="mirror this robot with --arm auto") from None
@@ -451,7 +456,7 @@ class _SceneReader:
         return g, _ro(flip), RobotImage(
             body=self.root_name, body_id=self.root_id, geoms=(), symmetry_axes=(), preferred_axes=(),
             chiral_reason="the whole robot, by --arm mirror-image", mirror_normal=_ro(base),
-            body_normals=self.subtree_normals(self.root_id, base, chosen), joints=joints, hand=hand)
+            body_normals={name: _ro(m) for name, m in normals.items()}, joints=joints, hand=hand if chosen else "")
 
     def gripper_image(self, g: GripperJoints | None) -> GripperImage | None:
         """The record of a gripper that is its own mirror image (None for a mapped gripper)."""
@@ -551,19 +556,17 @@ class _SceneReader:
                                   **self.joint_fields(joints)))
         return tuple(out)
 
-    def subtree_normals(self, top: int, m_top: np.ndarray | None,
-                        chosen: dict[int, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    def subtree_normals(self, top: int, m_top: np.ndarray | None) -> dict[str, np.ndarray]:
         """Each body below ``top`` with its mirror-image normal ``m_B = R_B^T m_parent`` (its
-        orientation in its parent kept, :mod:`mirrorgen.scene.mirror_image`), or the one
-        ``chosen`` for it; {} without one."""
+        orientation in its parent kept, :mod:`mirrorgen.scene.mirror_image`); {} without one."""
         if m_top is None:
             return {}
-        m, chosen = self.model, chosen or {}
+        m = self.model
         normals = {top: np.asarray(m_top, dtype=np.float64)}
         for b in range(top + 1, m.nbody):  # MuJoCo numbers a parent before its children
             p = int(self.parent[b])
             if p in normals:
-                normals[b] = chosen[b] if b in chosen else quat_wxyz_to_rotation(m.body_quat[b]).T @ normals[p]
+                normals[b] = quat_wxyz_to_rotation(m.body_quat[b]).T @ normals[p]
         return {mj_name(m, _B, b) or f"<body {b}>": _ro(v) for b, v in normals.items()}
 
     def _in_place(self, b: int, local: list[Geom]) -> bool:
@@ -795,7 +798,8 @@ class SceneModel:
         """
         if arm not in ARM_MODES:
             raise MirrorgenError(f"arm must be one of {', '.join(ARM_MODES)}, got {arm!r}", key="arm")
-        image = arm == "mirror_image" or has_image_mark(xml_string, robot_prefix)
+        marked = has_image_mark(xml_string, robot_prefix)
+        image = arm == "mirror_image" or marked
         r = _SceneReader(xml_string, robot_prefix, gripper_prefix, mount_prefix, axis_atol, sym_atol,
                          symmetry_geoms)
         if robot_name is None:
@@ -806,7 +810,7 @@ class SceneModel:
         robot_image = None
         if image:
             ik_reason = None
-            if has_image_mark(xml_string, robot_prefix):
+            if marked:
                 r.warnings.append("the robot in model_file is a mirror image (a twin made with --arm mirror-image): "
                                   "its twin is the robot itself, whatever --arm says")
             arm_joints = r.arm_joints(arm_ids, q_ref, image=True)

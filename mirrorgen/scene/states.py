@@ -461,8 +461,7 @@ def mirror_model_xml(xml_string: str, scene: SceneModel, plane: Plane | None = N
     if scene.robot_image is not None:
         image = scene.robot_image
         out = reflect_subtree(out, image.body, image.mirror_normal, meshes, free_top=False,
-                              chosen={image.hand: image.body_normals[image.hand]} if image.hand in image.body_normals
-                              else None)[0]
+                              chosen=image.chosen_normals)[0]
         out = toggle_image_mark(out, scene.robot_prefix)
     bodies = set(scene.mirror_image_normals)
     if bodies:
