@@ -85,8 +85,9 @@ class _Outputs:
                 store.set_provenance(provenance)
 
     def add(self, name: str, payload, attrs_or_arrays, original, digest, tree) -> int:
-        """Write one demo as the workers delivered it; its number of steps."""
-        src_grp = self.f["data"][name]
+        """Write one demo as the workers delivered it; its number of steps. ``tree``: the source
+        demo's walk when this process mirrored it (its group and datasets already open)."""
+        src_grp = tree.grp if tree is not None else self.f["data"][name]
         self.digests.append((name, digest))
         if self.packed:
             copy_image_groups(payload, {"twin": self.data, "centred": self.centred}, name)
@@ -104,7 +105,8 @@ class _Outputs:
             self.lerobot.add_episode(original, model_file=src_grp.attrs.get("model_file"), mirrored=False, source=name)
             self.lerobot.add_episode(arrays, model_file=self.data[name].attrs.get("model_file"), mirrored=True,
                                      source=name)
-        return int(src_grp["actions"].shape[0])
+        actions = tree.datasets.get("actions") if tree is not None else None
+        return int((actions if actions is not None else src_grp["actions"]).shape[0])
 
 
 def _open_outputs(stack, f, src: Path, dst: Path, options: MirrorOptions, provenance, zarr_path,

@@ -67,7 +67,7 @@ def joint_mirror_signs(axes_world, normal, atol: float = 0.05) -> np.ndarray:
 
 def _as_signs(s, joints: int | None = None) -> np.ndarray:
     s = np.asarray(s)
-    if s.ndim != 1 or not np.all(np.isin(s, (-1, 1))):
+    if s.ndim != 1 or not ((s == 1) | (s == -1)).all():
         raise MirrorgenError("joint signs must be a (J,) array of +1/-1 (see joint_mirror_signs)",
                              key="signs")
     if joints is not None and s.shape[0] != joints:

@@ -47,10 +47,12 @@ __all__ = [
 # one-line MirrorgenError naming the argument.
 # --------------------------------------------------------------------------------------
 
-def as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) -> np.ndarray:
-    """Float64 copy of ``x`` whose trailing dimensions must equal ``tail``; finite values only."""
+def as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0, copy: bool = True) -> np.ndarray:
+    """Float64 copy of ``x`` whose trailing dimensions must equal ``tail``; finite values only.
+    ``copy=False``: ``x`` itself when it already is a float64 array (for callers that only
+    read it)."""
     try:
-        a = np.array(x, dtype=np.float64)
+        a = np.array(x, dtype=np.float64) if copy else np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MirrorgenError(f"{name} must be a numeric array ({exc})", key=name) from None
     nt = len(tail)
@@ -58,7 +60,7 @@ def as_array(x, tail: tuple[int, ...], name: str, *, min_batch_ndim: int = 0) ->
         lead = ["N"] * min_batch_ndim if min_batch_ndim else ["..."]
         want = "(" + ", ".join(lead + [str(t) for t in tail]) + ")"
         raise MirrorgenError(f"{name} must have shape {want}, got {tuple(a.shape)}", key=name)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MirrorgenError(f"{name} contains non-finite values (nan or inf)", key=name)
     return a
 
@@ -235,16 +237,16 @@ def quat_xyzw_multiply(a_xyzw, b_xyzw) -> np.ndarray:
     canonicalisation touches the result: mirroring relies on the exact algebraic product.
     The rotation of ``a ⊗ b`` is ``R(a) @ R(b)``.
     """
-    a = as_array(a_xyzw, (4,), "a_xyzw")
-    b = as_array(b_xyzw, (4,), "b_xyzw")
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
+    a = as_array(a_xyzw, (4,), "a_xyzw", copy=False)
+    b = as_array(b_xyzw, (4,), "b_xyzw", copy=False)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
 
 
 # --------------------------------------------------------------------------------------

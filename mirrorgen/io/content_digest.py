@@ -98,7 +98,7 @@ def freeze(tree: DemoTree, arrays: Mapping[str, np.ndarray] | None = None) -> tu
         else:
             x = arrays.get(path)
             members.append((path, _read_attrs(obj), x if x is not None else obj[()]))
-    return _read_attrs(tree.grp), members
+    return dict(tree.attrs), members
 
 
 def hash_frozen(frozen: tuple) -> bytes:

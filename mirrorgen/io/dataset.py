@@ -84,7 +84,8 @@ def require_demos(f: h5py.File, file: str | None = None) -> list[str]:
 def model_xml(grp: h5py.Group, *, file: str | None = None, demo: str | None = None,
               required: bool = True) -> str | None:
     """The demo's ``model_file`` attribute (its MJCF) as text. Missing or empty: a one-line
-    error naming the demo, or None with ``required=False``."""
+    error naming the demo, or None with ``required=False``. ``grp``: the demo's group, or its
+    :class:`~mirrorgen.io.hdf5.DemoTree` (attributes read once)."""
     xml = grp.attrs.get("model_file")
     if isinstance(xml, bytes):
         xml = xml.decode("utf-8", "replace")
@@ -238,7 +239,8 @@ def describe_demo(f: h5py.File, name: str) -> list[KeyInfo]:
 
 
 def int_attr(grp: h5py.Group, attr: str, *, file: str | None = None, demo: str | None = None) -> int:
-    """An integer attribute (e.g. ``num_samples``), or a one-line error naming it."""
+    """An integer attribute (e.g. ``num_samples``) of a group (or a
+    :class:`~mirrorgen.io.hdf5.DemoTree`), or a one-line error naming it."""
     raw = grp.attrs[attr]
     try:
         arr = np.asarray(raw)

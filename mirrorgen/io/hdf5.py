@@ -95,6 +95,13 @@ class DemoTree:
         """The member at ``path`` (a dataset from the walk, anything else looked up)."""
         return self.datasets.get(path) or self.grp.get(path)
 
+    @functools.cached_property
+    def attrs(self) -> dict[str, Any]:
+        """The demo group's attributes, read once (``model_file`` is the largest value of a
+        demo after its arrays, and the mirror, the writer and the digest all need them); a
+        tree stands in for its group wherever only ``.attrs`` is read."""
+        return dict(self.grp.attrs)
+
 
 def _open(grp: h5py.Group, name: bytes) -> h5py.Group | h5py.Dataset:
     oid = h5py.h5o.open(grp.id, name)
@@ -206,9 +213,9 @@ def _memory_bytes() -> int:
         return 1 << 36
 
 
-def check_loadable(ds: h5py.Dataset, file: str, demo: str, key: str) -> None:
-    """A key is loaded whole: refuse declared sizes no machine can hold (hostile or corrupt files)."""
-    shape, dtype = ds.id.shape, ds.id.dtype
+def check_loadable(shape: tuple[int, ...], dtype: np.dtype, file: str, demo: str, key: str) -> None:
+    """A key of this ``shape`` and ``dtype`` is loaded whole: refuse declared sizes no machine
+    can hold (hostile or corrupt files)."""
     nbytes = math.prod(shape) * dtype.itemsize if shape else dtype.itemsize
     if nbytes > _memory_bytes() // 2:
         raise MirrorgenError(f"declares {shape} {dtype} = {nbytes / 2**30:.1f} GiB, more than half this "
@@ -276,16 +283,15 @@ def create_like(dst: h5py.Group, key: str, src: h5py.Dataset, arr: np.ndarray,
     that ``behind`` can write them on its thread and the file is the same either way.
     Anything else (another shape, a virtual or external layout) goes through
     :func:`creation_kwargs`."""
-    dcpl = src.id.get_create_plist()
-    space = src.id.get_space()
+    dcpl = src.id.get_create_plist()  # a copy of the source's: ours to change
     layout = dcpl.get_layout()
-    if (space.shape != arr.shape or arr.dtype != src.dtype or layout not in _PLAIN_LAYOUTS
+    if (src.shape != arr.shape or arr.dtype != src.id.dtype or layout not in _PLAIN_LAYOUTS
             or dcpl.get_external_count()):
         return dst.create_dataset(key, data=arr, **creation_kwargs(src)).id
     contiguous = layout == h5py.h5d.CONTIGUOUS
     if contiguous:
         dcpl = contiguous_plist(dcpl)
-    dsid = h5py.h5d.create(dst.id, key.encode(), src.id.get_type(), space, dcpl=dcpl)
+    dsid = h5py.h5d.create(dst.id, key.encode(), src.id.get_type(), src.id.get_space(), dcpl=dcpl)
     if arr.size and not (contiguous and behind is not None and behind.write(dsid, arr)):
         dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(arr))
     return dsid

@@ -48,7 +48,7 @@ def raw_span(ds: h5py.Dataset | h5py.h5d.DatasetID) -> tuple[int, tuple[int, ...
     offset = dsid.get_offset()
     if offset is None:
         return None
-    shape = dsid.shape
+    shape = ds.shape if isinstance(ds, h5py.Dataset) else dsid.shape  # a read-only Dataset caches it
     nbytes = math.prod(shape) * dtype.itemsize
     if not nbytes or dsid.get_storage_size() != nbytes:
         return None
@@ -69,11 +69,11 @@ def raw_offset(dsid: h5py.h5d.DatasetID, arr: np.ndarray) -> int | None:
 
 
 def contiguous_plist(dcpl: h5py.h5p.PropDCID) -> h5py.h5p.PropDCID:
-    """A copy of a contiguous dataset's creation properties with its space allocated when it
-    is created and never filled: its offset is known at once, and nothing but its own write
-    ever touches those bytes. Values read back are the same as with the source's allocation
-    and fill times, because every element is written."""
-    dcpl = dcpl.copy()
+    """A contiguous dataset's creation properties (``dcpl``, the caller's own copy, as
+    ``get_create_plist`` returns one: changed in place) with its space allocated when it is
+    created and never filled: its offset is known at once, and nothing but its own write ever
+    touches those bytes. Values read back are the same as with the source's allocation and
+    fill times, because every element is written."""
     dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
     dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)
     return dcpl

@@ -143,13 +143,15 @@ class DemoReader:
         ds = self.tree.get(path)
         if not isinstance(ds, h5py.Dataset):
             raise self._error(path, "needed by its sibling key but missing")
-        dtype, shape = ds.id.dtype, ds.id.shape  # the low-level ID's: h5py's properties cost more
+        # the ID's dtype (h5py's own property costs more); the Dataset's shape, which a read-only
+        # file caches (the read-ahead asked it already)
+        dtype, shape = ds.id.dtype, ds.shape
         if dtype.kind not in "fiub":
             raise self._error(path, f"unsupported dtype {dtype} (expected numbers)")
         if per_step and (not shape or shape[0] != self.T):
             raise self._error(path, f"has {shape[0] if shape else 0} rows but actions has {self.T}",
                               hint="lengths of a demo's keys must agree")
-        check_loadable(ds, self.file, self.demo, path)
+        check_loadable(shape, dtype, self.file, self.demo, path)
         return ds
 
     def _load(self, path: str, per_step: bool = True) -> np.ndarray:
@@ -163,7 +165,7 @@ class DemoReader:
         return self._finite(path, x)
 
     def _finite(self, path: str, x: np.ndarray) -> np.ndarray:
-        if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+        if x.dtype.kind == "f" and not np.isfinite(x).all():
             step = int(np.argwhere(~np.isfinite(x))[0][0])
             raise self._error(path, f"non-finite value (NaN/Inf) at step {step}")
         return x
@@ -434,8 +436,8 @@ class TwinBuilder:
         actions = tree.datasets.get("actions")
         T = (int(actions.shape[0]) if actions is not None and actions.ndim
              else dataset.actions_rows(grp, file=self.file, demo=name))
-        if "num_samples" in grp.attrs and (n := dataset.int_attr(grp, "num_samples", file=self.file,
-                                                                 demo=name)) != T:
+        if "num_samples" in tree.attrs and (n := dataset.int_attr(tree, "num_samples", file=self.file,
+                                                                  demo=name)) != T:
             raise MirrorgenError(f"num_samples = {n} but actions has {T} rows", file=self.file, demo=name,
                                  key="num_samples")
         return T
@@ -461,7 +463,7 @@ class TwinBuilder:
                 preread: dict[str, Future] | None = None, image_steps: int | None = None):
         tree = tree or DemoTree(grp)
         read = DemoReader(grp, self.file, name, self._demo_length(grp, name, tree), tree, preread)
-        xml = dataset.model_xml(grp, file=self.file, demo=name)
+        xml = dataset.model_xml(read.tree, file=self.file, demo=name)
         if self.two_arm:
             return self._mirror_two_arm(grp, name, xml, read, image_steps)
         ctx = self._context(grp, name, xml, read)
@@ -481,7 +483,7 @@ class TwinBuilder:
                 first = first_action_in_twin_world(x, ctx, path)
         if self.reference is not None:
             out.update(self.recentred(out, ctx.frames))
-        attrs = dict(grp.attrs)
+        attrs = dict(read.tree.attrs)
         if first is not None:   # the first action in the twin's own world (validators.servo.start_in_twin_world)
             attrs["mirrorgen_first_action"] = np.asarray(first, dtype=np.float64)
         attrs["model_file"] = self._mirror_xml(xml, ctx.frames, name)
@@ -515,7 +517,7 @@ class TwinBuilder:
             raise exc.at(file=self.file, demo=name) from None
         out = {p: np.asarray(v).astype(dtypes[p], copy=False) for p, v in out.items() if p in dtypes}
         out.update(kept)
-        attrs = dict(grp.attrs)
+        attrs = dict(read.tree.attrs)
         attrs["model_file"] = scene.twin_xml(xml)
         return out, attrs, None, read
 

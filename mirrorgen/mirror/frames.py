@@ -44,6 +44,7 @@ class SceneFrames:
     #: the scene's ``model_file`` (its twin's kinematic model is compiled from it when needed)
     xml: str = field(default="", repr=False)
     _twin_model: Any = field(default=None, repr=False)
+    _body_data: Any = field(default=None, repr=False)
 
     def twin_model(self) -> mujoco.MjModel:
         """The kinematic model of the twin's ``model_file`` (compiled once), in which the twin's
@@ -61,6 +62,13 @@ class SceneFrames:
         if not scene.fixed_bodies and not any(b.joints for b in scene.mirror_images):
             return scene.model
         return self.twin_model()
+
+    def body_data(self) -> mujoco.MjData:
+        """Scratch ``MjData`` of :meth:`body_model`, made once and reused by every demo of the
+        scene (each overwrites its ``qpos``)."""
+        if self._body_data is None:
+            self._body_data = mujoco.MjData(self.body_model())
+        return self._body_data
 
     @property
     def site_flip(self) -> np.ndarray:
@@ -209,7 +217,8 @@ class DemoContext:
             bodies = {HAND_BODY, body, *(o.body for o in scene.free_objects)}
             try:
                 self._xquat.update(body_quats_xyzw(self.mirrored_states(), scene, sorted(bodies),
-                                                   model=self.frames.body_model()))
+                                                   model=self.frames.body_model(),
+                                                   data=self.frames.body_data()))
             except MirrorgenError as exc:
                 raise self.place(exc, key) from None
         q = self._xquat[body]

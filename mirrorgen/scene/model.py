@@ -895,7 +895,7 @@ class SceneModel:
 
     def check_plane(self, plane: Plane, atol: float = 1e-6) -> Plane:
         """Raise unless ``plane`` is this scene's robot plane (the joint map only mirrors across it)."""
-        if plane is None:
+        if plane is None or plane is self.plane:  # the scene's own plane (every demo of a run)
             return self.plane
         if not isinstance(plane, Plane):
             raise MirrorgenError(f"plane must be a mirrorgen.geometry.reflection.Plane, got {type(plane).__name__}",

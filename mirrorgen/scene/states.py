@@ -359,11 +359,14 @@ def frame_rotations(model: mujoco.MjModel, states, frames, *, substep_before: bo
     return out
 
 
-def body_quats_xyzw(states, scene: SceneModel, bodies, *, model: mujoco.MjModel | None = None) -> dict[str, np.ndarray]:
+def body_quats_xyzw(states, scene: SceneModel, bodies, *, model: mujoco.MjModel | None = None,
+                    data: mujoco.MjData | None = None) -> dict[str, np.ndarray]:
     """What MuJoCo's forward kinematics reports as each body's ``xquat`` for each state,
     as xyzw ``(T, 4)`` per body name (robosuite's ``convert_quat(body_xquat, to="xyzw")``).
     ``model``: the compiled model the states belong to (a twin's states: the twin's model,
     :meth:`mirrorgen.mirror.frames.SceneFrames.twin_model`); default ``scene.model``.
+    ``data``: scratch ``MjData`` of that model to reuse (its ``qpos`` and kinematics are
+    overwritten; a new one costs more than a demo's kinematics).
 
     This is the sign a sensor reading ``xquat`` shows: a product of the bodies' and joints'
     quaternions along the tree (free joints: the qpos quaternion, normalised), continuous in
@@ -380,13 +383,14 @@ def body_quats_xyzw(states, scene: SceneModel, bodies, *, model: mujoco.MjModel 
         if bid < 0:
             raise MirrorgenError(f"model_file has no body {name!r}", key="model_file")
         ids[name] = bid
-    data = mujoco.MjData(model)
+    data = mujoco.MjData(model) if data is None else data
     rows = np.fromiter(ids.values(), dtype=np.intp, count=len(ids))
     wxyz = np.empty((len(x), len(ids), 4))
-    for t, qpos in enumerate(x[:, 1:1 + scene.nq]):
-        data.qpos[:] = qpos
+    qpos, xquat = data.qpos, data.xquat  # views of data's own arrays, bound once (a property each)
+    for t, row in enumerate(x[:, 1:1 + scene.nq]):
+        qpos[:] = row
         mujoco.mj_kinematics(model, data)
-        wxyz[t] = data.xquat[rows]
+        np.take(xquat, rows, axis=0, out=wxyz[t])
     xyzw = np.roll(wxyz, -1, axis=-1)
     return {name: np.ascontiguousarray(xyzw[:, i]) for i, name in enumerate(ids)}
 
