@@ -113,20 +113,23 @@ def warm(path: Path, block: int = 1 << 24) -> bool:
 
 def alternate(cases: dict, work: Path, repeats: int, log, src: Path | None = None) -> dict:
     """Each case ``name -> argv(out, store)`` run in turn, ``repeats`` rounds (so load drift on
-    a shared machine hits every case alike); per case the median and peak memory. The input
-    ``src`` is read into the page cache first (:func:`warm`), and before each case the last
-    one's output is deleted and the disk's queue flushed (``sync``), so no case pays for another's
-    writes."""
+    a shared machine hits every case alike), each round starting one case further on (so no
+    case always runs in the same place of a round: a place had a bias of its own, measured as
+    a one-process run 10% slower when it always ran third); per case the median and peak
+    memory. The input ``src`` is read into the page cache first (:func:`warm`), and before
+    each case the last one's output is deleted and the disk's queue flushed (``sync``), so no
+    case pays for another's writes."""
     runs: dict[str, list[dict]] = {k: [] for k in cases}
     out, store = work / "out.hdf5", work / "out.zarr"
     if src is not None and warm(src):
         log(f" input read into the page cache first ({src.stat().st_size / 1e9:.2f} GB)")
+    names = list(cases)
     for i in range(repeats):
         log(f" round {i + 1}/{repeats}")
-        for name, cmd in cases.items():
+        for name in names[i % len(names):] + names[:i % len(names)]:
             _clean(out, store)
             os.sync()
-            runs[name].append(_timed(name, cmd(out, store), log))
+            runs[name].append(_timed(name, cases[name](out, store), log))
     _clean(out, store)
     return {k: _summary(v) for k, v in runs.items()}
 
@@ -287,7 +290,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--demos", type=int, default=50, help="demos of the small inputs (both kinds)")
     parser.add_argument("--large", type=int, default=500, help="demos of the large inputs (both kinds)")
     parser.add_argument("--workers-demos", type=int, default=200, help="gzip demos of the workers curve")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds of the small mirror cases (median)")
+    parser.add_argument("--repeats", type=int, default=5, help="rounds of the small mirror cases (median)")
     parser.add_argument("--large-repeats", type=int, default=2, help="rounds of the large and workers cases")
     parser.add_argument("--startup-repeats", type=int, default=7, help="rounds of the start-up cases (minimum)")
     parser.add_argument("--replay-demos", type=int, default=24,
