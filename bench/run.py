@@ -246,7 +246,13 @@ def bench_replay(twin: Path, work: Path, n: int, n_render: int, log, repeats: in
 
 
 def _ratio(m: dict | None, tool: str, floor: str) -> float | None:
-    return m[tool]["seconds_median"] / m[floor]["seconds_median"] if m and tool in m and floor in m else None
+    """The median of the rounds' own ratios: each round's ``tool`` run against the ``floor`` run
+    beside it (:func:`alternate`), so that the machine's drift over a run, which moves its speed
+    by more than the targets' margins between minutes, cancels within each pair instead of
+    mixing slow rounds of one case with fast rounds of the other."""
+    if not (m and tool in m and floor in m):
+        return None
+    return statistics.median(t / f for t, f in zip(m[tool]["seconds"], m[floor]["seconds"]))
 
 
 def _ratios(r: dict) -> dict:
@@ -263,7 +269,7 @@ def _ratios(r: dict) -> dict:
     w = r.get("workers")
     if w:
         out["workers_gzip"] = _ratio(w, "workers1", "workers2")
-        out["workers_curve"] = {k: round(w["workers1"]["seconds_median"] / v["seconds_median"], 3) for k, v in w.items()}
+        out["workers_curve"] = {k: round(_ratio(w, "workers1", k), 3) for k in w}
     if st:
         out["startup_inspect_s"] = st["inspect"]["seconds_min"]
         out["startup_mirror"] = st["mirror"]["seconds_min"] / st["copy_floor"]["seconds_min"]
@@ -440,6 +446,8 @@ def markdown(r: dict) -> str:
         lines.append(f"- Start-up: `inspect` of the shipped sample {ratios['startup_inspect_s']:.2f} s (<= 0.4); "
                      f"`mirror` of a small low-dim file {st['mirror']['seconds_min']:.2f} s, "
                      f"{ratios['startup_mirror']:.2f}x its copy floor (<= 2).")
+    lines.append("- Times are medians of the rounds; a ratio is the median of each round's own ratio (the tool "
+                 "against the floor run beside it).")
     lines.append(f"- Run: commit {r['commit']}, {r['created']}, load {r['loadavg']['before'][0]:.1f} -> "
                  f"{r['loadavg']['after'][0]:.1f}, {r['seconds'] / 60:.0f} min.")
     return "\n".join(lines)
@@ -455,6 +463,7 @@ def print_table(r: dict, log) -> None:
     log(f"mirrorgen {r['version']} ({r['commit']}), {r['cpus']} cpus, load {r['loadavg']['before'][0]:.1f} -> "
         f"{r['loadavg']['after'][0]:.1f}")
     log(f"{'case':<44}{'tool s':>9}{'floor s':>9}{'ratio':>8}{'target':>9}  ok")
+    log("(times: medians of the rounds; ratio: the median of each round's tool time over the floor beside it)")
     ratios = r["ratios"]
 
     def row(name, tool, floor, key):
