@@ -297,7 +297,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--large", type=int, default=500, help="demos of the large inputs (both kinds)")
     parser.add_argument("--workers-demos", type=int, default=200, help="gzip demos of the workers curve")
     parser.add_argument("--repeats", type=int, default=5, help="rounds of the small mirror cases (median)")
-    parser.add_argument("--large-repeats", type=int, default=2, help="rounds of the large and workers cases")
+    parser.add_argument("--large-repeats", type=int, default=2, help="rounds of the large cases")
+    parser.add_argument("--workers-repeats", type=int, default=3,
+                        help="rounds of the workers curve (two CPU-bound processes feel the host's other load "
+                             "more than one: its rounds scatter most)")
     parser.add_argument("--startup-repeats", type=int, default=7, help="rounds of the start-up cases (minimum)")
     parser.add_argument("--replay-demos", type=int, default=24,
                         help="demos of the replay cases (setup, ~3 s a process, is amortised over them)")
@@ -361,8 +364,8 @@ def _run_parts(args, parts: set[str], inputs: dict[str, Path], work: Path, log) 
             log(f"mirror, {kind} input, large ({args.large_repeats} rounds)")
             results[f"mirror_{kind}_large"] = bench_mirror(inputs[f"{kind}_large"], work, args.large_repeats, log)
     if "workers" in parts:
-        log(f"workers curve, {args.workers_demos} gzip demos ({args.large_repeats} rounds)")
-        results["workers"] = bench_workers(inputs["workers"], work, args.large_repeats, log)
+        log(f"workers curve, {args.workers_demos} gzip demos ({args.workers_repeats} rounds)")
+        results["workers"] = bench_workers(inputs["workers"], work, args.workers_repeats, log)
     if "replay" in parts:
         twin = work / "twin.hdf5"
         _clean(twin)
@@ -382,6 +385,7 @@ def main(argv=None) -> int:
         return 0
     if args.quick:
         args.demos, args.large, args.workers_demos, args.repeats, args.large_repeats = 8, 16, 16, 1, 1
+        args.workers_repeats = 1
         args.startup_repeats, args.replay_demos, args.render_demos, args.replay_repeats = 3, 2, 1, 1
     parts = set(args.only.split(","))
     stream = sys.stderr if args.json else sys.stdout
