@@ -105,8 +105,7 @@ class _Outputs:
             self.lerobot.add_episode(original, model_file=src_grp.attrs.get("model_file"), mirrored=False, source=name)
             self.lerobot.add_episode(arrays, model_file=self.data[name].attrs.get("model_file"), mirrored=True,
                                      source=name)
-        actions = tree.datasets.get("actions") if tree is not None else None
-        return int((actions if actions is not None else src_grp["actions"]).shape[0])
+        return int((tree.get("actions") if tree is not None else src_grp["actions"]).shape[0])
 
 
 def _open_outputs(stack, f, src: Path, dst: Path, options: MirrorOptions, provenance, zarr_path,
