@@ -10,6 +10,7 @@ import importlib
 import click
 
 from mirrorgen import __version__
+from mirrorgen.threads import single_blas_thread_defaults
 
 # command name -> "module:attribute" of its click command
 COMMANDS = {
@@ -66,6 +67,8 @@ def run() -> None:
     collector (``gc.freeze``), so the interpreter's final collection does not walk the
     hundreds of thousands of objects numpy, h5py and mujoco bring (about 35 ms of a small
     command's 0.4 s here). Nothing is left to collect that matters by then: every file the
-    command wrote is closed, and HDF5 closes any other open handle in its own exit hook."""
+    command wrote is closed, and HDF5 closes any other open handle in its own exit hook.
+    BLAS runs on one thread unless the environment says otherwise (:mod:`mirrorgen.threads`)."""
+    single_blas_thread_defaults()  # before any command loads numpy (mirrorgen.threads)
     atexit.register(gc.freeze)
     main()

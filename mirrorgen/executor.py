@@ -29,6 +29,8 @@ from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
+from mirrorgen.threads import single_blas_thread_defaults
+
 EXECUTORS = ("local", "ray")
 MAX_CHUNK = 16  #: demos per Ray task at most (results of one chunk travel together)
 
@@ -103,19 +105,13 @@ def ordered_map(init: Callable, init_args: tuple, task: Callable, items: Iterabl
 
 _END = object()
 
-#: read by numpy's OpenBLAS / OpenMP / MKL when a spawned worker imports numpy
-_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
 
 @contextlib.contextmanager
 def _one_blas_thread_per_worker():
-    """Workers inherit single-threaded BLAS (unless the user set it): each worker already has
-    a core, and OpenBLAS's spinning threads in every worker made 2 replay workers slower per
-    demo (docs/performance.md). Workers are spawned lazily, so the
-    variables stay set while the pool lives."""
-    set_here = [k for k in _BLAS_THREADS if k not in os.environ]
-    for k in set_here:
-        os.environ[k] = "1"
+    """Workers inherit single-threaded BLAS (unless the user set it: :mod:`mirrorgen.threads`);
+    each worker already has a core. Workers are spawned lazily, so the variables stay set while
+    the pool lives."""
+    set_here = single_blas_thread_defaults()
     try:
         yield
     finally:

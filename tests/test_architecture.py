@@ -3,7 +3,7 @@ short functions, and the doctests of the core geometry.
 
 The layers, lowest first (a module may import its own layer and the ones below, never above):
 
-    base        mirrorgen/{errors, progress, config, executor, samples, _version}.py
+    base        mirrorgen/{errors, progress, config, executor, threads, samples, _version}.py
     geometry    mirrorgen/geometry/   pure numpy: reflection, rotations, poses, actions, joints, ...
     scene       mirrorgen/scene/      model_file: kinematic model, symmetry, states, object layouts
     io          mirrorgen/io/         reading datasets, HDF5/zarr writing, atomic outputs, checkpoints
@@ -54,7 +54,7 @@ def layer_of(module: str) -> str | None:
     parts = module.split(".")
     if parts[0] != "mirrorgen":
         return None
-    if len(parts) == 1 or parts[1] in ("errors", "progress", "config", "executor", "samples", "_version", "data"):
+    if len(parts) == 1 or parts[1] in ("errors", "progress", "config", "executor", "threads", "samples", "_version", "data"):
         return "base"
     if parts[1] == "__main__":
         return "cli"

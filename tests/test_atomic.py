@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from mirrorgen.io.atomic import TMP_MARK, atomic_output
+from mirrorgen.io.atomic import SCRATCH_MARK, TMP_MARK, atomic_output, scratch_directory
 from mirrorgen.errors import MirrorgenError
 
 
@@ -89,13 +89,57 @@ def test_sigkill_leaves_no_output_and_next_run_cleans_up(tmp_path):
             print("writing", flush=True)
             time.sleep(60)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "writing"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _kill(_writing(code))
     assert not target.exists()
     leftovers = list(tmp_path.iterdir())
     assert len(leftovers) == 1 and TMP_MARK in leftovers[0].name  # hidden, recognisable
     with atomic_output(target) as tmp:
         tmp.write_bytes(b"complete")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5"]
+
+
+def test_a_scratch_directory_goes_when_its_run_ends_however_it_ends(tmp_path):
+    with scratch_directory(tmp_path) as scratch:
+        assert scratch.parent == tmp_path and scratch.name.startswith(f"{SCRATCH_MARK}{os.getpid()}-")
+        (scratch / "part.hdf5").write_bytes(b"x")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(RuntimeError), scratch_directory(tmp_path) as scratch:
+        (scratch / "part.hdf5").write_bytes(b"x")
+        raise RuntimeError("the run failed")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_killed_runs_scratch_directory_goes_with_the_next_run_and_a_live_ones_stays(tmp_path):
+    """A SIGKILLed run leaves its scratch directory; the next run's removes it (its process is
+    gone), but never one whose process still runs."""
+    code = textwrap.dedent(f"""
+        import time
+        from mirrorgen.io.atomic import scratch_directory
+        with scratch_directory({str(tmp_path)!r}) as scratch:
+            (scratch / "part.hdf5").write_bytes(b"partial")
+            print("writing", flush=True)
+            time.sleep(60)
+    """)
+    killed = _kill(_writing(code))
+    assert [p.name.split("-")[2] for p in tmp_path.iterdir()] == [str(killed.pid)]
+    live = _writing(code)
+    try:
+        assert [p.name.split("-")[2] for p in tmp_path.iterdir()] == [str(live.pid)]  # the killed run's: gone
+        with scratch_directory(tmp_path) as mine:
+            assert sorted(p.name.split("-")[2] for p in tmp_path.iterdir()) == sorted([str(live.pid), str(os.getpid())])
+            assert mine.exists()
+    finally:
+        _kill(live)
+
+
+def _writing(code: str) -> subprocess.Popen:
+    """A Python process running ``code``, once it has printed ``writing``."""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "writing"
+    return proc
+
+
+def _kill(proc: subprocess.Popen) -> subprocess.Popen:
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    return proc

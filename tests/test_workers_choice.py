@@ -38,3 +38,39 @@ def test_compressed_input_keeps_its_workers_and_the_same_twin(tmp_path):
         for p in paths:
             assert a[p].compression == b[p].compression and a[p].chunks == b[p].chunks, p
             np.testing.assert_array_equal(a[p][()], b[p][()], err_msg=p)
+
+
+def test_workers_hand_over_demos_in_a_scratch_directory_that_goes_with_the_run(tmp_path, monkeypatch):
+    """Local workers write each demo's file into a scratch directory in TMPDIR, and the parent
+    removes each once copied; the directory goes when the run ends, however it ends."""
+    import tempfile
+
+    from mirrorgen.errors import MirrorgenError
+    from mirrorgen.io import hdf5
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    seen: list[tuple[Path, list[str]]] = []
+    copy = hdf5.copy_image_groups
+
+    def watched(image, targets, name):
+        seen.append((image, sorted(p.name for p in image.parent.iterdir())))
+        copy(image, targets, name)
+        assert not image.exists()  # removed once copied
+    monkeypatch.setattr("mirrorgen.commands.twin.copy_image_groups", watched)
+    mirror_file(SAMPLE, tmp_path / "two.hdf5", progress=False, workers=2)
+    with h5py.File(SAMPLE, "r") as f:
+        names = list(f["data"])
+    assert [image.name for image, _ in seen] == [f"{n}.hdf5" for n in names]
+    assert all(image.parent.parent == scratch and image.name in there for image, there in seen)
+    assert list(scratch.iterdir()) == []
+
+    def fails(image, targets, name):
+        raise MirrorgenError("the output's disk failed", file=str(tmp_path / "three.hdf5"))
+    monkeypatch.setattr("mirrorgen.commands.twin.copy_image_groups", fails)
+    import pytest
+
+    with pytest.raises(MirrorgenError, match="disk failed"):
+        mirror_file(SAMPLE, tmp_path / "three.hdf5", progress=False, workers=2)
+    assert list(scratch.iterdir()) == [] and not (tmp_path / "three.hdf5").exists()

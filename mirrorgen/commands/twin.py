@@ -20,7 +20,7 @@ import h5py
 
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.io import dataset
-from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
+from mirrorgen.io.atomic import atomic_output, refuse_input_as_output, scratch_directory
 from mirrorgen.io.content_digest import combine, header_digest, resolved
 from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, write_demo
 from mirrorgen.io.write_behind import WriteBehind
@@ -157,9 +157,13 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         provenance = builder.provenance(f)
         outputs = _open_outputs(stack, f, src, dst, options, provenance, zarr_path, image_codec,
                                 centred_source, packed, lerobot_path, lerobot_settings)
-        packing = Packing(centred=outputs.centred is not None, arrays=outputs.want_arrays) if packed else None
-        demos = mirrored_demos(builder, f, workers, want_original=outputs.want_original, executor=executor,
-                               ray_address=ray_address, packing=packing)
+        packing = None
+        if packed:  # local workers hand over each demo as a file in a scratch directory
+            parts = str(stack.enter_context(scratch_directory())) if executor == "local" else None
+            packing = Packing(centred=outputs.centred is not None, arrays=outputs.want_arrays, parts=parts)
+        demos = stack.enter_context(contextlib.closing(mirrored_demos(
+            builder, f, workers, want_original=outputs.want_original, executor=executor, ray_address=ray_address,
+            packing=packing)))  # closed first: no worker still writes when the scratch directory goes
         for demo in progress_bar(demos, desc="mirror", total=len(builder.names), enabled=progress):
             steps += outputs.add(*demo)
         provenance["source_digest"] = outputs.source_digest()

@@ -41,6 +41,29 @@ def clean_stale_temporaries(target: Path) -> None:
             _remove(entry)
 
 
+#: the name of a :func:`scratch_directory` starts with this, then the owning process's ID
+SCRATCH_MARK = "mirrorgen-scratch-"
+
+
+@contextlib.contextmanager
+def scratch_directory(parent: str | os.PathLike | None = None) -> Iterator[Path]:
+    """A new private directory for a run's intermediate files (in ``parent``, by default the
+    system's temporary directory, ``TMPDIR``), removed with everything in it when the run ends,
+    however it ends. Those of killed runs are removed by the next run's call."""
+    parent = Path(parent) if parent is not None else Path(tempfile.gettempdir())
+    with contextlib.suppress(OSError):
+        for entry in parent.iterdir():
+            if entry.name.startswith(SCRATCH_MARK):
+                pid = entry.name[len(SCRATCH_MARK):].split("-")[0]
+                if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                    _remove(entry)
+    path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_MARK}{os.getpid()}-", dir=parent))
+    try:
+        yield path
+    finally:
+        _remove(path)
+
+
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return False

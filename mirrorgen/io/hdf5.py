@@ -2,9 +2,9 @@
 
 An output keeps its input's schema, so datasets are created with the source's own creation
 properties (:func:`creation_kwargs`) and attributes are copied as stored (:func:`copy_attrs`).
-Workers write a demo into an HDF5 file that lives only in memory (:func:`demo_image`); the
-parent copies it into the output with HDF5's object copy (:func:`copy_image_groups`), which
-moves compressed chunks as stored.
+Workers write a demo into an HDF5 file of its own, in memory or in a scratch directory
+(:func:`demo_image`); the parent copies it into the output with HDF5's object copy
+(:func:`copy_image_groups`), which moves compressed chunks as stored.
 """
 from __future__ import annotations
 
@@ -302,20 +302,24 @@ def _image_name() -> str:
 
 
 def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],
-               tree: DemoTree | None = None) -> bytes:
+               tree: DemoTree | None = None, path: Path | None = None) -> bytes | Path:
     """The bytes of an HDF5 file that lives only in memory (core driver, nothing on disk)
     holding one group per entry of ``groups`` (name -> (arrays, attrs)), each written exactly
-    as :func:`write_demo` writes it into an output.
+    as :func:`write_demo` writes it into an output. With ``path``, the same file is written
+    there instead, in one write as it closes, and ``path`` is returned: a local worker hands
+    the parent a file, not megabytes through a pipe (which cost the parent a third of its time).
 
     The image grows in blocks of :func:`image_block_size` bytes: the core driver reallocates
     (and copies) its whole buffer at every block, so h5py's default 64 KiB blocks made a
     2.5 MB demo's image cost a fifth of its gzip again."""
     tree = tree or DemoTree(src_grp)
     block = image_block_size(tree, len(groups))
-    with h5py.File(_image_name(), "w", driver="core", backing_store=False, track_order=True,
-                   block_size=block) as f:
-        for name, (arrays, attrs) in groups.items():
-            write_demo(f, src_grp, name, arrays, attrs, tree)
+    name, backing = (str(path), True) if path is not None else (_image_name(), False)
+    with h5py.File(name, "w", driver="core", backing_store=backing, track_order=True, block_size=block) as f:
+        for group, (arrays, attrs) in groups.items():
+            write_demo(f, src_grp, group, arrays, attrs, tree)
+        if path is not None:
+            return Path(path)
         f.flush()
         return f.id.get_file_image()
 
@@ -329,8 +333,11 @@ def image_block_size(tree: DemoTree, copies: int = 1, slack: int = 1 << 20, cap:
     return min(cap, stored * copies + slack)
 
 
-def open_image(image: bytes) -> h5py.File:
-    """A read-only h5py file over an in-memory file image (HDF5's core driver; no disk)."""
+def open_image(image: bytes | Path) -> h5py.File:
+    """A read-only h5py file over a :func:`demo_image`: bytes in memory (HDF5's core driver; no
+    disk), or the file at a path."""
+    if isinstance(image, Path):
+        return h5py.File(image, "r")
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     fapl.set_fapl_core(backing_store=False)
     fapl.set_file_image(image)
@@ -338,12 +345,15 @@ def open_image(image: bytes) -> h5py.File:
     return h5py.File(fid)
 
 
-def copy_image_groups(image: bytes, targets: dict[str, h5py.Group | None], name: str) -> None:
+def copy_image_groups(image: bytes | Path, targets: dict[str, h5py.Group | None], name: str) -> None:
     """Copy each group of a :func:`demo_image` into its target group (``targets``: group in the
     image -> output group, None to skip) as ``name``, with HDF5's object copy (H5Ocopy): chunks
     are copied as stored, never decompressed or recompressed, and dtypes, chunking, filters,
-    attributes and the groups' creation order come along unchanged."""
+    attributes and the groups' creation order come along unchanged. An image at a path is
+    removed once copied."""
     with open_image(image) as f:
         for group, target in targets.items():
             if target is not None:
                 target.copy(f[group], name)
+    if isinstance(image, Path):
+        image.unlink()

@@ -1,14 +1,16 @@
 """Demos mirrored in worker processes or Ray tasks (:func:`mirrorgen.executor.ordered_map`).
 
 Each worker opens the input itself and mirrors whole demos. With ``workers >= 2`` (or Ray)
-it also writes each demo, compressed, into an in-memory HDF5 file image that the parent copies
-into the output as stored (:mod:`mirrorgen.io.hdf5`), so the gzip of the images (most of the
-work) runs in the workers, not in the parent.
+it also writes each demo, compressed, into an HDF5 file of its own that the parent copies into
+the output as stored (:mod:`mirrorgen.io.hdf5`), so the gzip of the images (most of the work)
+runs in the workers, not in the parent. Local workers write that file into a scratch directory
+and send back its path; Ray tasks, which may run on other machines, send back its bytes.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Iterator
 
 import h5py
@@ -31,6 +33,9 @@ class Packing:
 
     centred: bool = False
     arrays: bool = False
+    #: a directory on this machine: local workers write each demo's image there as a file and
+    #: send back its path (:func:`~mirrorgen.io.hdf5.demo_image`); None (Ray): the bytes travel
+    parts: str | None = None
 
 
 def worker_init(src: str, options: MirrorOptions, reference, want_original: bool,
@@ -91,7 +96,8 @@ def worker_pack(state: dict[str, Any], name: str):
     groups: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {"twin": (demo.arrays, demo.attrs)}
     if packing.centred:
         groups["centred"] = (demo.original, centred_attrs(grp, demo.attrs))
-    image = demo_image(grp, groups, demo.tree)
+    part = Path(packing.parts) / f"{name}.hdf5" if packing.parts is not None else None
+    image = demo_image(grp, groups, demo.tree, part)
     if packing.arrays:
         return name, image, demo.arrays, demo.original, digest, None
     return name, image, None, None, digest, None
