@@ -107,6 +107,9 @@ def test_a_scratch_directory_goes_when_its_run_ends_however_it_ends(tmp_path):
         (scratch / "part.hdf5").write_bytes(b"x")
         raise RuntimeError("the run failed")
     assert list(tmp_path.iterdir()) == []
+    with pytest.raises(MirrorgenError, match=f"cannot create a scratch directory in {tmp_path / 'none'}"):
+        with scratch_directory(tmp_path / "none"):
+            pass
 
 
 def test_a_killed_runs_scratch_directory_goes_with_the_next_run_and_a_live_ones_stays(tmp_path):

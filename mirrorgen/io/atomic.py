@@ -57,7 +57,11 @@ def scratch_directory(parent: str | os.PathLike | None = None) -> Iterator[Path]
                 pid = entry.name[len(SCRATCH_MARK):].split("-")[0]
                 if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
                     _remove(entry)
-    path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_MARK}{os.getpid()}-", dir=parent))
+    try:
+        path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_MARK}{os.getpid()}-", dir=parent))
+    except OSError as exc:
+        raise MirrorgenError(f"cannot create a scratch directory in {parent}: {exc.strerror or exc}",
+                             hint="set TMPDIR to a writable directory") from None
     try:
         yield path
     finally:
