@@ -10,7 +10,7 @@ from mirrorgen.errors import MirrorgenError
 #: alike): robosuite's, and MimicGen's (those need the mimicgen package)
 TASKS = ("Lift", "Stack", "NutAssemblySquare", "NutAssemblyRound", "PickPlaceCan", "PickPlace", "Door", "TwoArmLift",
          "Stack_D0", "Stack_D1", "StackThree_D0", "StackThree_D1", "Square_D0", "Square_D1", "Square_D2",
-         "NutAssembly_D0", "PickPlace_D0")
+         "NutAssembly_D0", "PickPlace_D0", "Threading_D0")
 #: robosuite 1.4.1's single-arm robots, each with its default gripper (docs/tasks.md says which
 #: of them mirror; the Sawyer loads only under mujoco 2.3)
 ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")

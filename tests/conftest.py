@@ -64,6 +64,8 @@ FIXTURE_SPECS = {
     "square_d0_iiwa": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="IIWA"),
     "square_d0_ur5e": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="UR5e"),
     "square_d0_kinova3": dict(task="Square_D0", n_demos=2, side="any", seed=0, robot="Kinova3"),
+    # the Jaco's: Threading_D0 (its three-finger hand cannot hold Square_D0's nut: docs/tasks.md)
+    "threading_d0_jaco": dict(task="Threading_D0", n_demos=2, side="any", seed=0, robot="Jaco"),
     "stackthree_d1": dict(task="StackThree_D1", n_demos=2, side="any", seed=0),
     "stackthree_d0": dict(task="StackThree_D0", n_demos=2, side="any", seed=0),
     "stack_d0": dict(task="Stack_D0", n_demos=2, side="any", seed=0),
@@ -116,14 +118,14 @@ FIXTURE_SPECS = {
 #: recordings of MimicGen tasks: they need the mimicgen package (``make install`` puts in the
 #: wheel from ../shared/vendor/ when it is there)
 MIMICGEN_FIXTURES = {"stackthree_d1", "stackthree_d0", "stack_d0", "stack_d1", "square_d0", "square_d1", "square_d2",
-                     "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "coffee_d0_push",
+                     "nutassembly_d0", "square_d0_iiwa", "square_d0_ur5e", "square_d0_kinova3", "threading_d0_jaco", "coffee_d0_push",
                      "coffee_d1_push", "coffee_d2_push", "threading_d0_push", "threading_d1_push",
                      "threepiece_d1_push", "threepiece_d0_push", "coffeeprep_d0_push", "mugcleanup_d0_push",
                      "pickplace_d0"}
 # longest first, so two workers finish at about the same time
 _SUBMIT_ORDER = ("twoarmtransport_push", "square_lowdim", "pickplace", "pickplace_d0", "nutassembly_d0", "pickplacecan", "nutassemblyround", "stackthree_d1",
                  "stackthree_d0", "square_d2", "square_d1", "square_d0", "square_d0_iiwa", "square_d0_ur5e",
-                 "square_d0_kinova3", "stack_d1", "stack_d0", "twoarmlift", "twoarmtransport_motion", "stack_images", "stack_lowdim", "lift_ur5e",
+                 "square_d0_kinova3", "threading_d0_jaco", "stack_d1", "stack_d0", "twoarmlift", "twoarmtransport_motion", "stack_images", "stack_lowdim", "lift_ur5e",
                  "lift_kinova3", "lift_iiwa", "lift_lowdim", "door", "coffee_d0_push", "coffee_d2_push",
                  "threading_d0_push", "threading_d1_push", "coffee_d1_push", "toolhang_push", "lift_jaco",
                  "threepiece_d1_push", "threepiece_d0_push", "coffeeprep_d0_push",
@@ -439,6 +441,12 @@ def square_d0_ur5e(request, tmp_path_factory) -> Path:
 def square_d0_kinova3(request, tmp_path_factory) -> Path:
     """2 MimicGen Square_D0 demos (scripted) with the Kinova3 and its Robotiq 2F-85."""
     return _recording(request, tmp_path_factory, "square_d0_kinova3")
+
+
+@pytest.fixture(scope="session")
+def threading_d0_jaco(request, tmp_path_factory) -> Path:
+    """2 MimicGen Threading_D0 demos (scripted) with the Jaco and its three-finger hand."""
+    return _recording(request, tmp_path_factory, "threading_d0_jaco")
 
 
 @pytest.fixture(scope="session")

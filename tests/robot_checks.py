@@ -32,12 +32,24 @@ FLOAT64_TOL = 1e-9
 FLOAT32_TOL = 2e-6
 
 
-def tolerances(env_name: str, key: str, width: int) -> np.ndarray:
-    from mirrorgen.scene.object_state import load_object_layout
+def planned_layouts(src) -> dict:
+    """The ``obs/`` layouts ``mirror`` resolves for ``src`` (the shipped table's, or derived from
+    its first demo where the table has none, as for Threading_D0): which ``obs/object``
+    components robosuite computes in float32."""
+    from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 
+    builder = TwinBuilder(src, MirrorOptions())
+    with h5py.File(src, "r") as f:
+        builder.plan(f)
+    return builder.layouts
+
+
+def tolerances(layouts: dict, key: str, width: int) -> np.ndarray:
+    """1e-9 for every column of ``obs/<key>``, 2e-6 for the components its layout marks float32."""
     tol = np.full(width, FLOAT64_TOL)
-    if key == "object":
-        for c in load_object_layout(env_name).components:
+    lay = layouts.get(f"obs/{key}")
+    if lay is not None:
+        for c in lay.components:
             if c.precision == "float32":
                 tol[c.slice] = FLOAT32_TOL
     return tol
@@ -86,9 +98,9 @@ def reflected_gap(plane, orig_path: np.ndarray, twin_path: np.ndarray, close: in
     return float(np.linalg.norm(plane.reflect_points(orig_path[:close + 1]) - twin_path[:close + 1], axis=1).max())
 
 
-def sensor_error(env, grp, env_name: str) -> tuple[float, str]:
+def sensor_error(env, grp, layouts: dict) -> tuple[float, str]:
     """Worst |twin - robosuite| over every low-dim key, relative to its tolerance (<= 1 passes),
-    and the key and row where it is."""
+    and the key and row where it is (``layouts``: :func:`planned_layouts` of the source)."""
     from mirrorgen.validators.record import load_model_xml, observation_at
 
     load_model_xml(env, grp.attrs["model_file"])
@@ -96,7 +108,7 @@ def sensor_error(env, grp, env_name: str) -> tuple[float, str]:
     worst, where = 0.0, ""
     for key in rows[0]:
         want = np.stack([r[key] for r in rows])
-        tol = tolerances(env_name, key, want.shape[1])
+        tol = tolerances(layouts, key, want.shape[1])
         for part, got, ref in (("obs", grp[f"obs/{key}"][()], want), ("next_obs", grp[f"next_obs/{key}"][:-1], want[1:])):
             rel = np.abs(got - ref) / tol
             if rel.size and float(rel.max()) > worst:
@@ -122,7 +134,8 @@ def check(src: Path, twin: Path, demos: int | None = None, servo: bool = False) 
             plane = scene_of(fs["data"][names[0]].attrs["model_file"]).plane
             gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, twins)]
             servo_gaps = [reflected_gap(plane, o[3], t[3], o[4]) for o, t in zip(orig, servoed)]
-            sensors = [sensor_error(env, ft["data"][n], env_args["env_name"]) for n in names]
+            layouts = planned_layouts(src)
+            sensors = [sensor_error(env, ft["data"][n], layouts) for n in names]
         finally:
             env.close()
         attrs = [dict(ft["data"][n].attrs) for n in names]

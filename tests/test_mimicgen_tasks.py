@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import robot_checks
 from conftest import RESULTS, require_mimicgen
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
@@ -73,7 +74,6 @@ MIN_STEPS_BEFORE_CONTACT = {"door": 40, **{name: 40 for name in PUSH}}
 PRE_CONTACT_TOL = 1e-3
 POST_CONTACT_TOL = 5e-3
 POST_CONTACT_STEPS = 20
-FLOAT64_TOL, FLOAT32_TOL = 1e-9, 2e-6
 
 
 def _require(name: str) -> None:
@@ -311,16 +311,6 @@ def test_twins_succeed_like_their_sources(replays, name):
     assert rs > 0 and rt >= 0.95 * rs, (rs, rt)
 
 
-def _tolerances(layouts: dict, key: str, width: int) -> np.ndarray:
-    tol = np.full(width, FLOAT64_TOL)
-    lay = layouts.get(f"obs/{key}")
-    if lay is not None:
-        for c in lay.components:
-            if c.precision == "float32":
-                tol[c.slice] = FLOAT32_TOL
-    return tol
-
-
 @pytest.mark.parametrize("name", list(TASKS))
 def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_env, name):
     _require(name)
@@ -342,7 +332,7 @@ def test_every_low_dim_key_is_what_robosuite_reports_for_the_twin(twins, replay_
             for key in rows[0]:
                 want = np.stack([r[key] for r in rows])
                 got = grp[f"obs/{key}"][()]
-                tol = _tolerances(builder.layouts, key, want.shape[1])
+                tol = robot_checks.tolerances(builder.layouts, key, want.shape[1])
                 bad = np.argwhere(np.abs(got - want) > tol)
                 assert not bad.size, (f"{demo} obs/{key}[{bad[0][0]}, {bad[0][1]}] = {got[tuple(bad[0])]!r}, "
                                       f"robosuite reports {want[tuple(bad[0])]!r} for the twin's state")

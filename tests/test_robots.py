@@ -1,8 +1,10 @@
 """Every robosuite arm (issue #14): scripted demos, mirrored with default settings, of two tasks:
-one-sided Lift, and MimicGen's robot-transfer task Square_D0 (the square nut onto its peg).
+one-sided Lift, and a MimicGen robot-transfer task: Square_D0 (the square nut onto its peg), and
+for the Jaco, whose three-finger hand cannot hold the nut, Threading_D0 (the needle through the
+tripod's ring).
 
-Recorded once per run (session fixtures ``lift_<robot>`` and ``square_d0_<robot>`` in
-conftest.py; the Panda's are ``lift_lowdim`` and ``square_d0``), 2 demos each, the Sawyer's Lift
+Recorded once per run (session fixtures ``lift_<robot>``, ``square_d0_<robot>`` and
+``threading_d0_jaco`` in conftest.py; the Panda's are ``lift_lowdim`` and ``square_d0``), 2 demos each, the Sawyer's Lift
 in the mujoco 2.3.7 venv (robosuite 1.4.1 loads its meshes only under mujoco 2.3). For each task
 and arm (tests/robot_checks.py, :data:`CASES`):
 
@@ -76,6 +78,9 @@ CASES = {
     "square_d0_iiwa": dict(task="Square_D0", robot="IIWA", open_mm=2.5, open_ratio=0.5, servo_mm=2.0),
     "square_d0_kinova3": dict(task="Square_D0", robot="Kinova3", open_mm=4.0, open_ratio=0.5, servo_mm=2.0),
     "square_d0_ur5e": dict(task="Square_D0", robot="UR5e", open_mm=2.0),
+    # the Jaco's robot-transfer task is Threading_D0: its hand cannot hold Square_D0's nut
+    # (test_jaco_square_d0_arm_motion_mirrors_exactly; docs/tasks.md). Measured: exact open loop
+    "threading_d0_jaco": dict(task="Threading_D0", robot="Jaco", open_mm=2.0),
 }
 #: cases where neither replay meets issue #14's bounds (2 mm before contact, 95% of the
 #: originals' success): test_issue_bounds fails for them, as expected, until they do
@@ -704,7 +709,7 @@ def test_jaco_square_d0_arm_motion_mirrors_exactly(tmp_path):
         env = make_env(env_args, render_cameras=False)
         try:
             g0, g1 = fs["data/demo_0"], ft["data/demo_0"]
-            sensor, where = robot_checks.sensor_error(env, g1, env_args["env_name"])
+            sensor, where = robot_checks.sensor_error(env, g1, robot_checks.planned_layouts(src))
             orig, mirrored = robot_checks.replay(env, g0), robot_checks.replay(env, g1)
         finally:
             env.close()
@@ -746,7 +751,7 @@ def test_inspect_provenance_and_replay_list_the_hand(twins, tmp_path):
 
 GRIPPERS = {"Panda": "Panda", "Sawyer": "Rethink", "IIWA": "Robotiq 2F-140", "UR5e": "Robotiq 2F-85",
             "Kinova3": "Robotiq 2F-85", "Jaco": "Jaco three-finger"}
-TASKS = ("Lift", "Square_D0")
+TASKS = ("Lift", "Square_D0", "Threading_D0")
 #: rows no test measures, and why
 UNMEASURED: dict[tuple[str, str], str] = {}
 

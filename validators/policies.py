@@ -1331,6 +1331,158 @@ class TwoArmLiftPolicy(ScriptedPolicy):
         return np.concatenate([a.servo(t + [0.0, 0.0, rise], y, CLOSE) for a, (t, y) in zip(arms, self._held)])
 
 
+class ThreadingPolicy(ScriptedPolicy, _PickMixin):
+    """MimicGen's Threading: grasp the needle by its handle, turn it level with its tip
+    towards the ring (world -y), line it up with the tripod's ring and push it through.
+
+    The needle (a 1 cm square shaft, 12 cm long, with a 4 cm cube handle at one end) lies
+    on the table; the ring's 16 mm square hole faces along world y at ~0.984 m. The gripper
+    points down onto the handle, its grip site 4 mm above the handle's centre (lower, the
+    Jaco's curling fingers press on the table). The Jaco closes along the needle's axis: its
+    thumb on the handle's end face, its two fingers on the front face either side of the
+    shaft, which keeps the handle from sliding sideways in the hand. Closed across the axis
+    (thumb on one side face, the fingers on the other) it also threads the needle (30 of 30
+    seeds), but the handle shifts 1-2 cm in that grip while the needle is turned, and
+    rounding decides where it ends up: the mirrored twins replayed 3 of 4 (twice). The
+    Panda's parallel fingers close across the axis (closed along it, the Panda threads the
+    needle but its mirrored twins replay 0 of 4, 77 mm off their path; not analysed).
+
+    The grasp leaves the needle tilted and off-centre in the hand, so from the lift on the
+    policy servos the *needle*, not the gripper: the gripper's rotation turns the needle's
+    frame onto the world's (axis along +y, level) and its translation moves the needle's
+    centre to the goal (closed loop on the needle's sim pose, so the pose in the hand is
+    compensated wherever it ends up). It carries the needle to 7.5 cm in front of the ring,
+    then advances 2 mm per step along the ring's axis while the point of the needle's axis
+    in the ring's plane is within 0.5 mm of the ring's centre (lower gains there: the needle
+    sits 8 cm from the grip site, and at the carry gains the two loops oscillate by +-5 mm),
+    until the needle's centre is at the ring's centre (success: within 12 mm), and holds it
+    there. The tripod is a free body: a needle that hits the ring pushes it over.
+
+    For the Panda only the needle's axis is servoed, its roll about its own axis left free
+    (levelling the roll too runs the Panda's wrist into its joint-5 limit; the square needle
+    clears the ring at a small roll). The Jaco's three-finger grip needs the roll held as
+    well: left free, the hand rolls about the needle and drops it (measured with the grip
+    across the axis: 4 of 10 seeds threaded).
+    """
+
+    task = "Threading_D0"
+    approach_height = 0.08
+    #: the Jaco's gripper action moves its fingers' targets by 0.005 per control call: 10
+    #: steps leave them half closed, 25 close them (docs/tasks.md, Square_D0 with the Jaco)
+    grasp_steps = 30
+    grasp_dz = 0.004       # grip site above the handle's centre (m)
+    carry_z = 1.05         # needle centre height while lifting (the ring is at ~0.984)
+    pre_insert = 0.075     # needle centre this far (+y) from the ring before pushing in (tip 1.5 cm)
+    half_length = 0.06     # the needle's shaft: its centre to its tip
+    insert_step = 0.002    # m per step along the ring's axis while lined up
+    insert_tol = 0.0005    # lateral error (m) of the needle at the ring's plane to advance
+    insert_depth = 0.0     # final needle centre relative to the ring's centre along y
+    insert_kp_pos = 5.0
+    insert_kp_rot = 1.0
+    #: gripper yaw minus the needle's yaw at the grasp: 0 closes along the needle's axis (the
+    #: Jaco's thumb on the handle's end face, its two fingers either side of the shaft on the
+    #: front face), pi/2 across it
+    grasp_yaw_offset = 0.0
+    grasp_yaw_offset_for = {"PandaGripper": math.pi / 2}
+    #: grippers for which the needle's roll about its own axis is left free (see the class doc)
+    free_roll_grippers = ("PandaGripper",)
+
+    def reset(self) -> None:
+        super().reset()
+        m = self.sim.model
+        self.needle_gid = m.geom_name2id(self.env.needle.name + "_needle")
+        self.handle_gid = m.geom_name2id(self.env.needle.name + "_handle")
+        self.ring_gids = [m.geom_name2id(f"{self.env.tripod.name}_ring_{i}")
+                          for i in range(self.env.tripod.num_ring_geoms)]
+        gripper = type(self.robot.gripper).__name__
+        self.free_roll = gripper in self.free_roll_grippers
+        self.grasp_yaw_offset = self.grasp_yaw_offset_for.get(gripper, type(self).grasp_yaw_offset)
+        self._yaw = None
+
+    def needle(self):
+        """The needle shaft's centre and orientation (its local y: from the tip to the handle)."""
+        d = self.sim.data
+        return np.array(d.geom_xpos[self.needle_gid]), np.array(d.geom_xmat[self.needle_gid]).reshape(3, 3)
+
+    def ring(self) -> np.ndarray:
+        """The ring's centre (the mean of its geoms, as the task's success check computes it)."""
+        return np.mean([self.sim.data.geom_xpos[g] for g in self.ring_gids], axis=0)
+
+    def holding(self) -> bool:
+        """The handle is still in the hand (within 5 cm of the grip site: robosuite's
+        ``_check_grasp`` flickers on the Jaco's three-finger grip)."""
+        handle = self.sim.data.geom_xpos[self.handle_gid]
+        return float(np.linalg.norm(handle - self.eef_pos())) < 0.05
+
+    def servo_needle(self, goal, gripper: float, *, kp_pos: float | None = None,
+                     kp_rot: float | None = None) -> np.ndarray:
+        """Action moving the needle's centre towards ``goal`` and its frame onto the world's
+        (axis along +y, tip towards -y, level; its roll free for :attr:`free_roll_grippers`)."""
+        p, R = self.needle()
+        dpos = (self.kp_pos if kp_pos is None else kp_pos) * (np.asarray(goal, dtype=float) - p) / POS_SCALE
+        norm = np.linalg.norm(dpos)
+        if norm > self.max_pos_action:
+            dpos *= self.max_pos_action / norm
+        if self.free_roll:  # the shortest rotation of the needle's axis onto +y
+            c = np.cross(R[:, 1], [0.0, 1.0, 0.0])
+            sn = float(np.linalg.norm(c))
+            rot_err = c / sn * math.atan2(sn, float(R[1, 1])) if sn > 1e-9 else np.zeros(3)
+        else:  # the rotation of the needle's frame onto the world's
+            rot_err = axis_angle(R.T)
+        drot = np.clip((self.kp_rot if kp_rot is None else kp_rot) * rot_err / ROT_SCALE,
+                       -self.max_rot_action, self.max_rot_action)
+        action = np.concatenate([dpos, drot, [gripper]])
+        if self.noise > 0 and self.rng is not None:
+            action[:6] += self.rng.normal(scale=self.noise, size=6)
+        action[:6] = np.clip(action[:6], -1.0, 1.0)
+        return action
+
+    def _act(self):
+        p, R = self.needle()
+        ring = self.ring()
+        self.check_regrasp(("lift", "carry", "insert"))
+        if self.phase == "reopen":
+            self._yaw = None
+        action = self.reopen_action()
+        if action is not None:
+            return action
+        if self.phase in ("approach", "descend", "grasp"):
+            if self._yaw is None:  # chosen once per grasp (see grasp_yaw_offset); across the axis,
+                # of the two yaws the one with the smaller turn to the end (needle onto +y)
+                self._yaw = wrap(body_yaw(R) + self.grasp_yaw_offset)
+            if self.phase != "grasp":
+                self._grasp = np.array(self.sim.data.geom_xpos[self.handle_gid]) + [0.0, 0.0, self.grasp_dz]
+            action = self.pick_phases(self._grasp, self._yaw)
+            if action is not None:
+                return action
+        if self.phase == "lift":
+            if p[2] > self.carry_z - 0.02 or self.phase_steps > 60:
+                self.goto("carry")
+            else:
+                return self.servo_needle([p[0], p[1], self.carry_z], CLOSE)
+        if self.phase == "carry":
+            goal = ring + [0.0, self.pre_insert, 0.0]
+            if np.linalg.norm(p[:2] - goal[:2]) > 0.02:  # stay at the carry height until over it
+                goal[2] = max(goal[2], p[2])
+            lined_up = (np.linalg.norm(goal - p) < 0.0015
+                        and math.acos(float(np.clip(R[1, 1], -1.0, 1.0))) < 0.02)
+            if lined_up or self.phase_steps > 150:
+                self.goto("insert")
+                self._insert_y = p[1]
+            else:
+                return self.servo_needle(goal, CLOSE)
+        if self.phase == "insert":
+            # line up the point of the needle's axis in the ring's plane (the tip until it has
+            # entered) with the ring's centre; advance along the ring's axis while lined up
+            s = float(np.clip((ring[1] - p[1]) / R[1, 1], -self.half_length, self.half_length))
+            lateral = (ring - (p + R[:, 1] * s))[[0, 2]]
+            if float(np.linalg.norm(lateral)) < self.insert_tol:
+                self._insert_y = max(ring[1] + self.insert_depth, self._insert_y - self.insert_step)
+            goal = np.array([p[0] + lateral[0], self._insert_y, p[2] + lateral[1]])
+            return self.servo_needle(goal, CLOSE, kp_pos=self.insert_kp_pos, kp_rot=self.insert_kp_rot)
+        return self.servo_needle(p, CLOSE)
+
+
 POLICIES = {
     "TwoArmLift": TwoArmLiftPolicy,
     "PickPlaceCan": PickPlaceCanPolicy,
@@ -1349,6 +1501,7 @@ POLICIES = {
     "Square_D2": NutAssemblySquarePolicy,
     "NutAssembly_D0": NutAssemblyPolicy,
     "NutAssemblyRound": NutAssemblyRoundPolicy,
+    "Threading_D0": ThreadingPolicy,
 }
 
 

@@ -76,7 +76,7 @@ SIDES = ("any", "left", "right")
 MAX_STEPS = {"Lift": 200, "Stack": 300, "NutAssemblySquare": 400, "StackThree_D1": 600, "StackThree_D0": 600,
              "Stack_D0": 300, "Stack_D1": 300, "Square_D0": 400, "Square_D1": 400, "Square_D2": 400,
              "NutAssembly_D0": 700, "NutAssemblyRound": 400, "PickPlace": 1200, "PickPlace_D0": 1200, "PickPlaceCan": 400, "Door": 130,
-             "TwoArmLift": 250}
+             "TwoArmLift": 250, "Threading_D0": 500}
 
 #: y ranges (relative to the table centre, world y = 0 in these tasks) of each placement
 #: sampler, per side. "any" keeps robosuite's defaults. The robot base is at y = 0 facing
