@@ -3,9 +3,9 @@
 numpy and scipy each bring an OpenBLAS that starts one thread per core when it loads, and
 keeps them spinning between calls. mirrorgen's matrices are 3x3 to 7x7 (poses, Jacobians of
 one arm), far below where BLAS threads pay, so its processes run them with one: the command
-line (where loading OpenBLAS's threads was 40-70 ms of ``inspect``'s 0.4 s) and every worker
-(where spinning threads made two replay workers slower per demo; docs/performance.md). A
-value the user set in the environment always wins.
+line, whose start-up then skips starting them, and every worker, where spinning threads slow
+the other workers' cores (both measured in docs/performance.md). A value the user set in the
+environment always wins.
 """
 from __future__ import annotations
 

@@ -307,7 +307,7 @@ def demo_image(src_grp: h5py.Group, groups: dict[str, tuple[dict[str, np.ndarray
     holding one group per entry of ``groups`` (name -> (arrays, attrs)), each written exactly
     as :func:`write_demo` writes it into an output. With ``path``, the same file is written
     there instead, in one write as it closes, and ``path`` is returned: a local worker hands
-    the parent a file, not megabytes through a pipe (which cost the parent a third of its time).
+    the parent a file, so no megabytes travel through the process pool's pipe.
 
     The image grows in blocks of :func:`image_block_size` bytes: the core driver reallocates
     (and copies) its whole buffer at every block, so h5py's default 64 KiB blocks made a
