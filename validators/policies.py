@@ -1336,33 +1336,28 @@ class ThreadingPolicy(ScriptedPolicy, _PickMixin):
     towards the ring (world -y), line it up with the tripod's ring and push it through.
 
     The needle (a 1 cm square shaft, 12 cm long, with a 4 cm cube handle at one end) lies
-    on the table; the ring's 16 mm square hole faces along world y at ~0.984 m. The gripper
-    points down onto the handle, its grip site 4 mm above the handle's centre (lower, the
-    Jaco's curling fingers press on the table). The Jaco closes along the needle's axis: its
-    thumb on the handle's end face, its two fingers on the front face either side of the
-    shaft, which keeps the handle from sliding sideways in the hand. Closed across the axis
-    (thumb on one side face, the fingers on the other) it also threads the needle (30 of 30
-    seeds), but the handle shifts 1-2 cm in that grip while the needle is turned, and
-    rounding decides where it ends up: the mirrored twins replayed 3 of 4 (twice). The
-    Panda's parallel fingers close across the axis (closed along it, the Panda threads the
-    needle but its mirrored twins replay 0 of 4, 77 mm off their path; not analysed).
+    on the table; the ring's 16 mm square hole faces along world y. The gripper points down
+    onto the handle, its grip site 4 mm above the handle's centre (lower, the Jaco's curling
+    fingers press on the table). The Jaco closes along the needle's axis: its thumb on the
+    handle's end face, its two fingers on the front face either side of the shaft, which
+    keeps the handle from sliding sideways in the hand (closed across the axis, where it ends
+    up in the hand is decided by rounding). The Panda's parallel fingers close across the
+    axis.
 
     The grasp leaves the needle tilted and off-centre in the hand, so from the lift on the
     policy servos the *needle*, not the gripper: the gripper's rotation turns the needle's
     frame onto the world's (axis along +y, level) and its translation moves the needle's
-    centre to the goal (closed loop on the needle's sim pose, so the pose in the hand is
-    compensated wherever it ends up). It carries the needle to 7.5 cm in front of the ring,
-    then advances 2 mm per step along the ring's axis while the point of the needle's axis
-    in the ring's plane is within 0.5 mm of the ring's centre (lower gains there: the needle
-    sits 8 cm from the grip site, and at the carry gains the two loops oscillate by +-5 mm),
-    until the needle's centre is at the ring's centre (success: within 12 mm), and holds it
-    there. The tripod is a free body: a needle that hits the ring pushes it over.
+    centre to the goal, closed loop on the needle's sim pose, wherever it sits in the hand.
+    It carries the needle to just in front of the ring, then advances along the ring's axis
+    only while the point of the needle's axis in the ring's plane is within 0.5 mm of the
+    ring's centre, with lower gains (the needle sits 8 cm from the grip site, and at the
+    carry gains the two loops oscillate), until the needle's centre is at the ring's centre,
+    and holds it there. The tripod is a free body: a needle that hits the ring shifts it.
 
     For the Panda only the needle's axis is servoed, its roll about its own axis left free
-    (levelling the roll too runs the Panda's wrist into its joint-5 limit; the square needle
-    clears the ring at a small roll). The Jaco's three-finger grip needs the roll held as
-    well: left free, the hand rolls about the needle and drops it (measured with the grip
-    across the axis: 4 of 10 seeds threaded).
+    (levelling the roll too runs its wrist into its joint-5 limit; the square needle clears
+    the ring at a small roll). The Jaco's three-finger grip needs the roll held as well:
+    left free, the hand rolls about the needle and drops it. Measured: docs/tasks.md.
     """
 
     task = "Threading_D0"
