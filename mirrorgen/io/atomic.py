@@ -33,11 +33,17 @@ def clean_stale_temporaries(target: Path) -> None:
     prefix = f".{target.name}{TMP_MARK}"
     if not parent.is_dir():
         return
+    _remove_dead_runs(parent, prefix)
+
+
+def _remove_dead_runs(parent: Path, prefix: str, spare_own: bool = False) -> None:
+    """Remove the entries of ``parent`` named ``prefix`` + a process ID + ..., unless that process
+    still runs (with ``spare_own``, this one included: another of its runs may be using it)."""
     for entry in parent.iterdir():
         if entry.name.startswith(prefix):
             pid = entry.name[len(prefix):].split("-")[0]
-            if pid.isdigit() and _pid_alive(int(pid)):
-                continue  # another live run is writing it
+            if pid.isdigit() and (_pid_alive(int(pid)) or (spare_own and int(pid) == os.getpid())):
+                continue  # a live run is writing it
             _remove(entry)
 
 
@@ -52,11 +58,7 @@ def scratch_directory(parent: str | os.PathLike | None = None) -> Iterator[Path]
     however it ends. Those of killed runs are removed by the next run's call."""
     parent = Path(parent) if parent is not None else Path(tempfile.gettempdir())
     with contextlib.suppress(OSError):
-        for entry in parent.iterdir():
-            if entry.name.startswith(SCRATCH_MARK):
-                pid = entry.name[len(SCRATCH_MARK):].split("-")[0]
-                if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-                    _remove(entry)
+        _remove_dead_runs(parent, SCRATCH_MARK, spare_own=True)
     try:
         path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_MARK}{os.getpid()}-", dir=parent))
     except OSError as exc:
