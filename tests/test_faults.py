@@ -24,7 +24,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from mirrorgen.io.atomic import TMP_MARK
+from mirrorgen.io.atomic import PAUSE_VARIABLE, TMP_MARK
 
 pytestmark = pytest.mark.sim
 
@@ -118,18 +118,24 @@ def test_sigkill_at_random_moments(big_images, tmp_path, with_zarr):
 
 
 def test_next_run_cleans_stale_temporaries(big_images, tmp_path):
-    """A killed run's hidden temporaries are removed by the next run, even one that fails."""
-    out = tmp_path / "twin.hdf5"
+    """A killed run's hidden temporaries are removed by the next run, even one that fails. The run
+    is killed at a known point (its temporary written, not yet renamed: atomic.PAUSE_VARIABLE), so a
+    loaded machine cannot let it finish first."""
+    out, mark = tmp_path / "twin.hdf5", tmp_path.parent / f"{tmp_path.name}.paused"
+    env = {**os.environ, PAUSE_VARIABLE: str(mark)}
     proc = subprocess.Popen(cli("mirror", big_images, out, "-q"), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while not temporaries(tmp_path) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+                            stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.time() + 300
+        while not mark.exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert mark.exists(), f"the run never reached its pause point (exit code {proc.poll()})"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
     left = temporaries(tmp_path)
-    assert left and not out.exists()
-    r = subprocess.run(cli("mirror", big_images, out, "-q"), capture_output=True, text=True, timeout=120)
+    assert [p.name for p in left] == [Path(mark.read_text()).name] and not out.exists()
+    r = subprocess.run(cli("mirror", big_images, out, "-q"), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert temporaries(tmp_path) == [] and demo_count(out) == demo_count(big_images)
 

@@ -359,7 +359,7 @@ def playback(env, model_file: str, states: np.ndarray, actions: np.ndarray, *,
 _MODEL_SEED_SLOT = 1 << 30  # SeedSequence slot for env/model construction (attempts use 0, 1, ...)
 
 
-def _attempt_seed(seed: int, attempt: int) -> int:
+def attempt_seed(seed: int, attempt: int) -> int:
     """Seed of attempt ``attempt`` (robosuite samples placements/noise from global np.random)."""
     return int(np.random.SeedSequence([int(seed), int(attempt)]).generate_state(1)[0])
 
@@ -428,7 +428,7 @@ def _check_record_args(out_path: Path, task: str, side: str, n_demos: int, overw
         raise MirrorgenError("output already exists", file=str(out_path), hint="pass --overwrite to replace it")
 
 
-def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int, robot: str = "Panda"):
+def recording_env(task: str, side: str, seed: int, cameras: list[str], image_size: int, robot: str = "Panda"):
     """The env demos are recorded in (seeded, one-sided, cameras off), its env_args, its own
     saved MJCF and the placement ranges."""
     config = TWO_ARM_TASKS.get(task)  # a two-arm task: ``robot`` drives both arms, in the configuration mirrored
@@ -436,7 +436,7 @@ def _recording_env(task: str, side: str, seed: int, cameras: list[str], image_si
     env_args = env_args_for(task, cameras, image_size, robots=(robot,) * (2 if config else 1), **extra)
     # model construction draws from np.random too (e.g. Lift's cube size is sampled in
     # [0.020, 0.022] when the MJCF is built), so seed before building the env
-    np.random.seed(_attempt_seed(seed, _MODEL_SEED_SLOT))
+    np.random.seed(attempt_seed(seed, _MODEL_SEED_SLOT))
     random.seed(int(seed))
     # hard_reset=False: same model every episode, no per-episode model rebuild / GL context
     env = make_env(env_args, render_cameras=bool(cameras), hard_reset=False)
@@ -490,7 +490,7 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
     cameras = [c for c in (cameras or ()) if c]
     max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 10
     import_robosuite()
-    env, env_args, model_xml, ranges = _recording_env(task, side, seed, cameras, image_size, robot)
+    env, env_args, model_xml, ranges = recording_env(task, side, seed, cameras, image_size, robot)
     record_meta = {
         "task": task, "robot": robot, "seed": int(seed), "side": side, "policy": POLICIES[task].__name__,
         "policy_version": POLICY_VERSION, "mirrorgen_version": MIRRORGEN_VERSION,
@@ -506,7 +506,7 @@ def record_dataset(out_path, task: str, n_demos: int, *, side: str = "any", seed
                     raise MirrorgenError(
                         f"only {len(writer.demo_names)} of {n_demos} {task} demos succeeded in {attempts} attempts",
                         file=str(out_path), hint="raise max_attempts")
-                a_seed = _attempt_seed(seed, attempts)
+                a_seed = attempt_seed(seed, attempts)
                 attempts += 1
                 demo = _attempt(env, task, a_seed, post_success_steps, cameras, model_xml)
                 if demo is None:
@@ -576,7 +576,7 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
     max_attempts = int(max_attempts) if max_attempts is not None else 2 * n_demos + 4
     cameras = [c for c in cameras if c]
     import_robosuite()
-    env, env_args, model_xml, _ = _recording_env(task, "any", seed, cameras, image_size, robot)
+    env, env_args, model_xml, _ = recording_env(task, "any", seed, cameras, image_size, robot)
     attempts = steps = 0
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
@@ -584,7 +584,7 @@ def record_push(out_path, task: str, n_demos: int, *, seed: int = 0, overwrite: 
                 if attempts >= max_attempts:
                     raise MirrorgenError(f"only {len(writer.demo_names)} of {n_demos} {task} push demos moved every "
                                          f"free body 2 cm in {attempts} attempts", file=str(out_path))
-                np.random.seed(_attempt_seed(seed, attempts))
+                np.random.seed(attempt_seed(seed, attempts))
                 attempts += 1
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
@@ -616,12 +616,12 @@ def record_motion(out_path, task: str, n_demos: int, *, steps: int = 60, seed: i
     out_path = Path(out_path)
     cameras = [c for c in cameras if c]
     import_robosuite()
-    env, env_args, model_xml, _ = _recording_env(task, "any", seed, cameras, image_size, robot)
+    env, env_args, model_xml, _ = recording_env(task, "any", seed, cameras, image_size, robot)
     rng = np.random.default_rng(seed)
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
             for i in range(int(n_demos)):
-                np.random.seed(_attempt_seed(seed, i))
+                np.random.seed(attempt_seed(seed, i))
                 env.reset()
                 xml = demo_model_xml(env, model_xml)
                 align_controller_with_xml_reset(env)

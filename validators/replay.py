@@ -49,7 +49,9 @@ SUCCESS_AT = ("any", "end")
 
 #: what is known about environments' Python-side state, by env-name prefix
 KNOWN_NOTES = {
-    "PickPlace": "not mirrored: success check uses bin2_pos constant (Python-side, computed at construction)",
+    "PickPlace": ("not mirrored: the twin's env_args hold bin1_pos/bin2_pos at the bins' reflections, but the "
+                  "success check (not_in_bin) gives each object the quadrant of bin2 its id says, which the mirror "
+                  "maps onto another"),
     "NutAssembly": "fine: peg positions are read from the sim",
     "Stack": "fine: success is read from the sim",
     "Lift": "fine: success is read from the sim",
@@ -142,9 +144,13 @@ def environment_notes(env, env_args: dict, scene=None, plane=None) -> dict[str, 
     moved = [c["name"] for c in consts if c["mirror_invariant"] is not True]
     known = next((v for k, v in KNOWN_NOTES.items() if name.startswith(k)), None)
     if moved:  # judged at each twin state's reflection (reflected_success)
+        from mirrorgen.scene.reset_placements import placements_for, success_note
+
+        placed = {p.kwarg for p in placements_for(name)} & set(moved)
+        why = (f"{', '.join(sorted(placed))} at the reflection in the twin's env_args, but {success_note(name)}"
+               if placed and success_note(name) else "which the twin's model_file cannot move")
         notes["success_check"] = (f"judged at the reflection of each twin state: the success check reads "
-                                  f"{', '.join(moved)} (Python-side constants off the mirror plane, which the "
-                                  "twin's model_file cannot move)")
+                                  f"{', '.join(moved)} (Python-side constants off the mirror plane; {why})")
         notes["success_reflected"] = moved
     elif known and known.startswith("not mirrored"):
         notes["success_check"] = known
@@ -217,12 +223,32 @@ def _mujoco_warning(message: str) -> None:
     log.debug("MuJoCo warning: %s", message.strip())
 
 
+def sync_reset_placements(env, plane=None) -> dict[str, np.ndarray]:
+    """Set the env's Python-side reset placements (PickPlace's ``bin1_pos``/``bin2_pos``,
+    :mod:`mirrorgen.scene.reset_placements`) to where its model has their bodies now (with
+    ``plane``: to their reflections), as an env built from that scene's own ``env_args`` has
+    them; return the values they had. A replay loads each file's ``model_file`` into one env,
+    built from the twin's ``env_args``: the source's demos (``--baseline``) are judged against
+    the source's bins, a twin's reflected states against the reflection of its own."""
+    from mirrorgen.scene.reset_placements import placements_for
+
+    old = {}
+    for p in placements_for(type(env).__name__):
+        if not hasattr(env, p.kwarg):
+            continue
+        pos = np.array(env.sim.model.body_pos[env.sim.model.body_name2id(p.body)], dtype=np.float64)
+        old[p.kwarg] = getattr(env, p.kwarg)
+        setattr(env, p.kwarg, plane.reflect_points(pos[None])[0] if plane is not None else pos)
+    return old
+
+
 def reflected_success(env, scene, goal=None):
     """A success check of the mirrored task for an env whose own check reads Python-side
     constants off the mirror plane (PickPlace's ``bin2_pos``, which the twin's ``model_file``
     cannot move): ``goal(env)`` (default robosuite's check) at the reflection of the env's
-    current state (the twin's state mirrored back with ``scene``, the twin's own scene), the
-    state put back after."""
+    current state (the twin's state mirrored back with ``scene``, the twin's own scene), and the
+    Python-side reset placements at the reflection of the bodies they place
+    (:func:`sync_reset_placements`), both put back after."""
     from mirrorgen.scene.states import mirror_states
     from mirrorgen.validators.record import reset_to_state
 
@@ -231,9 +257,12 @@ def reflected_success(env, scene, goal=None):
     def check() -> bool:
         x = env.sim.get_state().flatten()
         reset_to_state(env, mirror_states(x, scene))
+        placed = sync_reset_placements(env, scene.plane)  # the reflection of the twin's bins: the source's
         try:
             return bool(goal(env))
         finally:
+            for k, v in placed.items():
+                setattr(env, k, v)
             reset_to_state(env, x)
     return check
 
@@ -310,6 +339,7 @@ def replay_demo(env, grp: h5py.Group, name: str, *, success_at: str = "any", kee
         keys = [f"next_obs/robot{i}_eef_pos" for i in range(arms)]
         ref = np.stack([grp[k][()] for k in keys], axis=1) if all(k in grp for k in keys) else None
         load_model_xml(env, xml)
+        sync_reset_placements(env)  # the success check's bins where this file's model_file has them
         reset_to_state(env, states[0])
         first = None
         if arms == 1:   # a twin replays in its own world: the controller starts at the twin of init_qpos

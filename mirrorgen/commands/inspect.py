@@ -23,11 +23,12 @@ import numpy as np
 from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
 from mirrorgen.io import dataset
-from mirrorgen.io.hdf5 import decode
+from mirrorgen.io.hdf5 import decode, json_attr
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.mirror.layouts import derivable_shape
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.progress import progress_bar
+from mirrorgen.scene import reset_placements
 from mirrorgen.scene.states import mirror_limit_slack
 
 ERROR, WARNING = "error", "warning"
@@ -397,6 +398,40 @@ def _facts(f: h5py.File, names: list[str], builder, problems: _Problems, file: s
     }
 
 
+def _environment_notes(f: h5py.File, env_name: str) -> list[str]:
+    """What an environment built from the file's ``env_args`` resets into, and what robosuite's
+    success check of a twin cannot mirror (:mod:`mirrorgen.scene.reset_placements`), one line each."""
+    env = str(env_name or "")
+    prov = json_attr(f["data"].attrs.get("mirrorgen"))
+    prov = prov if isinstance(prov, dict) else {}
+    record = prov.get("env_args") if isinstance(prov.get("env_args"), dict) else {}
+    placements = reset_placements.placements_for(env)
+    notes = []
+    if prov.get("kind") == "merge":
+        differ = record.get("differ_in") or {}
+        if differ:
+            notes.append(f"env_args are the originals' ({', '.join(differ)} differ from the twins', kept in "
+                         "data.attrs['mirrorgen_twin_env_args']): tools that build the environment from env_args "
+                         "(robomimic's playback, MimicGen) reset the twins' demos among the original's "
+                         + ", ".join(str(d.get("body")) for d in differ.values()))
+    elif record.get("env_kwargs_mirrored"):
+        notes.append("env_args mirrored: " + ", ".join(f"{k} {v.get('from')} -> {v.get('to')}" for k, v in
+                                                        record["env_kwargs_mirrored"].items())
+                     + f" ({env} re-places {', '.join(p.body for p in placements) or 'those bodies'} from them on "
+                       "every reset: an env built from these env_args resets into the twin's scene)")
+    elif placements and prov.get("source_digest"):  # a twin written before its env_args were mirrored
+        notes.append(f"env_args are the source's: an env built from them resets this twin among the source's "
+                     f"{', '.join(p.body for p in placements)} (mirror the source again to mirror them)")
+    elif placements:
+        notes.append(f"{env} re-places {', '.join(p.body for p in placements)} from env_kwargs on every reset, an "
+                     f"XML reset included: the twin's env_args get {', '.join(p.kwarg for p in placements)} at "
+                     "their reflections")
+    success = reset_placements.success_note(env)
+    if success:
+        notes.append(f"{env}: {success}")
+    return notes
+
+
 def _layouts(planner) -> dict[str, Any]:
     """The layout of ``obs/object`` and of every derived key, as mirror uses them."""
     out = {}
@@ -434,6 +469,9 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
                     if k["role"] == "two_arm":
                         k["rule"] = "mirrored from the partner robot's key (mirrorgen.mirror.two_arm)"
         scene_info = _scene(planner, f["data"][names[0]], names[0], options, problems, file)
+        env_notes = _environment_notes(f, facts["env_name"])
+        if scene_info is not None:  # shown with the scene's notes
+            scene_info["warnings"] = [*scene_info["warnings"], *env_notes]
         reference = _reference(planner, f, options, problems, file) if planned else None
         dry = (_dry_run(planner, f, names, check_all, progress, problems, file) if planned else
                {"demos": [], "failed": [], "slack_min_rad": None, "slack_joint": None, "slack_demo": None})
@@ -444,5 +482,6 @@ def inspect_dataset(path: str | Path, options=None, *, check_all: bool = False,
                 "centre": options.centre, "object_layout": options.object_layout,
                 "arm": options.arm}
     return {"file": file, "size_bytes": size, **facts, "settings": settings, "scene": scene_info,
+            "environment_notes": env_notes,
             "recentre_reference": reference, "dry_run": dry,
             "would_mirror": not any(p["severity"] == ERROR for p in problems), "problems": list(problems)}

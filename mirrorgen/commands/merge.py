@@ -3,8 +3,9 @@
 robomimic trains on one HDF5 file, so ``merge`` writes SOURCE and its TWIN (made by
 ``mirrorgen mirror``) into one::
 
-    data/                  attrs: total (recomputed), env_args (SOURCE's = TWIN's), SOURCE's
-                           other attrs, mirrorgen (JSON provenance of the merge)
+    data/                  attrs: total (recomputed), env_args (SOURCE's), SOURCE's other attrs,
+                           mirrorgen (JSON provenance of the merge), and where TWIN's env_args
+                           differ (mirrored reset placements) mirrorgen_twin_env_args (TWIN's)
         demo_0 .. demo_{n-1}     SOURCE's demos in source order (sorted by integer index)
         demo_n .. demo_{2n-1}    their twins, same order
                            each with attrs mirrorgen_origin ("original" / "mirrored") and
@@ -21,7 +22,13 @@ the original's poses to 1e-15).
 
 Before writing, TWIN is checked to be the twin of SOURCE: its ``data.attrs["mirrorgen"]``
 ``source_digest`` equals SOURCE's BLAKE2b digest (skippable), it has the same demos with the
-same lengths, the same keys (shape, dtype) in every demo, and the same ``env_args``.
+same lengths, the same keys (shape, dtype) in every demo, and the same ``env_args`` but for
+the constructor arguments that place bodies on every reset, which a twin's ``env_args`` hold at
+the bodies' reflections (PickPlace's ``bin1_pos``/``bin2_pos``,
+:mod:`mirrorgen.scene.reset_placements`) and its provenance records as mirrored. A robomimic file
+has one ``env_args``: the merged file keeps SOURCE's, so a tool that builds the environment from
+them resets the twins' demos among the originals' bins; TWIN's are kept beside them
+(``mirrorgen_twin_env_args``) and the provenance's ``env_args`` says which arguments differ.
 
 Demo groups are copied with HDF5's object copy (``h5py.Group.copy``): every dataset keeps
 its dtype, chunks, compression and attributes, bytes are copied without decoding, and only
@@ -50,15 +57,18 @@ from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output
 from mirrorgen.io.dataset import is_recentred_key
 from mirrorgen.io.content_digest import source_matches
-from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, json_attr
+from mirrorgen.io.hdf5 import copy_attrs, creation_kwargs, datasets, decode, json_attr
 from mirrorgen.io.episode_stores import episode_arrays, open_episode_stores
 from mirrorgen.progress import progress_bar
+from mirrorgen.scene.reset_placements import placements_for
 
 log = logging.getLogger("mirrorgen")
 
 ORIGIN_ATTR = "mirrorgen_origin"
 SOURCE_DEMO_ATTR = "mirrorgen_source_demo"
 ORIGINAL, MIRRORED = "original", "mirrored"
+#: where a merged file keeps TWIN's env_args when they differ from SOURCE's (mirrored reset placements)
+TWIN_ENV_ARGS_ATTR = "mirrorgen_twin_env_args"
 #: masks every merged file gets
 HALF_MASKS = (ORIGINAL, MIRRORED)
 _MASK_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
@@ -208,11 +218,41 @@ def verify_twin(fs: h5py.File, ft: h5py.File, source: Path, twin: Path, *,
             raise MirrorgenError(f"keys differ from {source.name}'s: {what}", file=t_file, demo=name, key=key,
                                  hint="every demo of a robomimic file needs the same keys; mirror without "
                                       "--drop to merge")
-    e_s, e_t = dataset.env_args(fs, s_file), dataset.env_args(ft, t_file)
-    if e_s != e_t:
-        raise MirrorgenError(f"env_args differ from {source.name}'s at {_first_difference(e_s, e_t)}",
-                             file=t_file, key="env_args", hint="both halves must come from the same environment")
+    result["env_args"] = _env_args_difference(dataset.env_args(fs, s_file), dataset.env_args(ft, t_file), prov,
+                                              source, t_file)
     return result
+
+
+def _env_kwargs(env_args: dict[str, Any]) -> dict[str, Any]:
+    kwargs = env_args.get("env_kwargs")
+    return kwargs if isinstance(kwargs, dict) else {}
+
+
+def _env_args_difference(e_s: dict[str, Any], e_t: dict[str, Any], prov: dict[str, Any], source: Path,
+                         t_file: str) -> dict[str, Any]:
+    """The env kwargs in which TWIN's env_args differ from SOURCE's, each a reset placement the
+    twin's provenance records as mirrored (kwarg -> body, SOURCE's value, TWIN's); any other
+    difference is one error line."""
+    bodies = {p.kwarg: p.body for p in placements_for(str(e_s.get("env_name", "")))}
+    record = prov.get("env_args") if isinstance(prov.get("env_args"), dict) else {}
+    mirrored = record.get("env_kwargs_mirrored") if isinstance(record.get("env_kwargs_mirrored"), dict) else {}
+
+    def rest(e: dict[str, Any]) -> dict[str, Any]:
+        return {**e, "env_kwargs": {k: v for k, v in _env_kwargs(e).items() if k not in bodies}}
+    where, why, differ = _first_difference(rest(e_s), rest(e_t)), "", {}
+    s_kw, t_kw = _env_kwargs(e_s), _env_kwargs(e_t)
+    for kwarg in ([] if where is not None else bodies):
+        if s_kw.get(kwarg) == t_kw.get(kwarg):
+            continue
+        rec = mirrored.get(kwarg)
+        if not isinstance(rec, dict) or rec.get("to") != t_kw.get(kwarg):
+            where, why = f"env_kwargs.{kwarg}", ", which the twin's provenance does not record as mirrored"
+            break
+        differ[kwarg] = {"body": bodies[kwarg], "source": s_kw.get(kwarg, rec.get("from")), "twin": t_kw[kwarg]}
+    if where is not None:
+        raise MirrorgenError(f"env_args differ from {source.name}'s at {where}{why}", file=t_file, key="env_args",
+                             hint="both halves must come from the same environment")
+    return differ
 
 
 def _short_digest(d: str) -> str:
@@ -318,9 +358,21 @@ def _provenance(plan: _Plan, fs: h5py.File, source: Path, twin: Path, options: M
                    "order": "source order (integer demo index); twins in the same order"},
         "masks": sorted([*plan.s_masks, *HALF_MASKS, *(fk.name for fk in options.filter_keys)]),
         "filter_keys": {fk.name: fk.as_json() for fk in options.filter_keys},
+        "env_args": _env_args_provenance(plan.checked["env_args"]),
         "twin_mirrorgen": plan.checked["provenance"],
         "source_mirrorgen": json_attr(fs["data"].attrs.get("mirrorgen")),
     }
+
+
+def _env_args_provenance(differ: dict[str, Any]) -> dict[str, Any]:
+    """What the merged file's provenance says about its env_args (SOURCE's)."""
+    out: dict[str, Any] = {"kept": "source", "differ_in": differ}
+    if differ:
+        out["twin_env_args"] = f"data.attrs['{TWIN_ENV_ARGS_ATTR}']"
+        out["note"] = ("a robomimic file has one env_args: these are the originals', so tools that build the "
+                       "environment from them (robomimic's playback, MimicGen) reset the twins' demos among the "
+                       "originals' " + ", ".join(d["body"] for d in differ.values()))
+    return out
 
 
 def _copy_demo(data: h5py.Group, f: h5py.File, ft: h5py.File, old: str, new: str, origin: str,
@@ -419,6 +471,8 @@ def merge_files(source: str | Path, twin: str | Path, output: str | Path, option
         mask_sizes = _write_masks(out, fs, plan, options)
         copy_attrs(fs["data"], data, skip=("mirrorgen", "total"))
         data.attrs["total"] = total
+        if checked["env_args"]:
+            data.attrs[TWIN_ENV_ARGS_ATTR] = decode(ft["data"].attrs["env_args"])
         data.attrs["mirrorgen"] = json.dumps(provenance)
     n = plan.n
     return {"source": str(source), "twin": str(twin), "output": str(output), "originals": n, "mirrored": n,

@@ -6,10 +6,16 @@ compression), attributes and demo names; only values change, each by its key's r
 demo); the output is written beside the target and renamed into place
 (:mod:`mirrorgen.io.atomic`). ``--zarr`` adds the merged store, ``--lerobot`` a LeRobot
 dataset of originals and twins, ``--centred-source`` the source with ``--centre``'d images.
+
+The twin's ``env_args`` are the source's, except the constructor arguments that place bodies on
+every reset (PickPlace's ``bin1_pos``/``bin2_pos``, :mod:`mirrorgen.scene.reset_placements`): they
+are set to the bodies' places in the twin's ``model_file``, so that an environment built from
+the twin's ``env_args`` resets into the twin's scene; the provenance's ``env_args`` says which.
 """
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
 import time
@@ -22,12 +28,13 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.io import dataset
 from mirrorgen.io.atomic import atomic_output, refuse_input_as_output, scratch_directory
 from mirrorgen.io.content_digest import combine, header_digest, resolved
-from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, write_demo
+from mirrorgen.io.hdf5 import copy_attrs, copy_image_groups, decode, set_attrs, write_demo
 from mirrorgen.io.write_behind import WriteBehind
 from mirrorgen.io.episode_stores import episode_arrays, open_episode_stores
 from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
 from mirrorgen.mirror.workers import Packing, centred_attrs, choose_workers, mirrored_demos
 from mirrorgen.progress import progress_bar
+from mirrorgen.scene import reset_placements
 
 __all__ = ["MirrorOptions", "mirror_file"]
 
@@ -46,12 +53,66 @@ def _open_hdf5_output(stack: contextlib.ExitStack, path, f: h5py.File, options: 
     return out.create_group("data", track_order=True), behind
 
 
-def _finish(f: h5py.File, data: h5py.Group, provenance: dict[str, Any]) -> None:
-    """The input's masks and ``data`` attributes, and the provenance, in an output."""
+def _finish(f: h5py.File, data: h5py.Group, provenance: dict[str, Any], env_args: str | None = None) -> None:
+    """The input's masks and ``data`` attributes (``env_args`` replaced by the given JSON text,
+    in its place), and the provenance, in an output."""
     if "mask" in f:
         f.copy(f["mask"], data.file, name="mask")
-    copy_attrs(f["data"], data, skip=("mirrorgen",))
+    attrs = {k: v for k, v in f["data"].attrs.items() if k != "mirrorgen"}
+    if env_args is not None:
+        attrs["env_args"] = env_args
+    set_attrs(data, attrs)
     data.attrs["mirrorgen"] = json.dumps(provenance)
+
+
+class _ResetPlacements:
+    """The twin's values of the constructor arguments that place bodies on every reset
+    (:mod:`mirrorgen.scene.reset_placements`): read from the first twin demo's ``model_file``,
+    every other demo's checked to agree (``env_args`` hold one value per file)."""
+
+    def __init__(self, env_args: dict[str, Any], file: str):
+        self.env_args, self.file = env_args, file
+        self.placements = reset_placements.placements_for(env_args.get("env_name", ""))
+        self.first: str | None = None
+        self.source: dict[str, list[float]] = {}
+        self.twin: dict[str, list[float]] = {}
+        self._seen: set[str] = set()  # digests of the twin model_files already checked (demos may share one)
+
+    def add(self, name: str, src_grp, twin_grp: h5py.Group) -> None:
+        if not self.placements:
+            return
+        xml = dataset.model_xml(twin_grp, file=self.file, demo=name)
+        key = hashlib.blake2b(xml.encode("utf-8", "replace"), digest_size=16).hexdigest()
+        if key in self._seen:
+            return
+        self._seen.add(key)
+        values = reset_placements.placement_values(xml, self.placements, file=self.file, demo=name)
+        if self.first is None:
+            self.first, self.twin = name, values
+            src_xml = dataset.model_xml(src_grp, file=self.file, demo=name)
+            self.source = reset_placements.placement_values(src_xml, self.placements, file=self.file, demo=name)
+            return
+        reset_placements.check_same_placements(self.twin, values, first_demo=self.first, file=self.file, demo=name)
+
+    def provenance(self) -> dict[str, Any]:
+        """The provenance's ``env_args``: which env_kwargs were mirrored, from what to what."""
+        env = self.env_args.get("env_name", "")
+        out: dict[str, Any] = {"env_kwargs_mirrored": {}, "success_check": reset_placements.success_note(env)}
+        if self.twin:
+            out["env_kwargs_mirrored"] = reset_placements.mirrored_kwargs(self.env_args, self.placements,
+                                                                          self.source, self.twin)
+            out["reason"] = (f"{env} puts these bodies at these constructor arguments on every reset, "
+                             "reset_from_xml_string included: set to the bodies' places in the twin's model_file, "
+                             "an env built from the twin's env_args resets into the twin's scene")
+        return out
+
+    def env_args_json(self, raw: Any) -> str | None:
+        """The twin's ``data.attrs["env_args"]`` (None: the source's, unchanged)."""
+        if not self.twin:
+            return None
+        text = decode(raw)
+        indent = 4 if isinstance(text, str) and "\n" in text else None  # as the source was written
+        return json.dumps(reset_placements.with_placements(self.env_args, self.twin), indent=indent)
 
 
 class _Outputs:
@@ -63,6 +124,7 @@ class _Outputs:
         self.f, self.store, self.packed = f, store, packed
         self.lerobot = lerobot
         self.digests: list[tuple[str, Any]] = []  # (demo, its content digest or a future of it)
+        self.placements: _ResetPlacements | None = None  # set by mirror_file
 
     @property
     def want_original(self) -> bool:
@@ -98,6 +160,8 @@ class _Outputs:
             if self.centred is not None:
                 write_demo(self.centred, src_grp, name, original, centred_attrs(src_grp, attrs), tree,
                            self.centred_behind)
+        if self.placements is not None:
+            self.placements.add(name, tree if tree is not None else src_grp, self.data[name])
         if self.store is not None:
             self.store.add_episode(episode_arrays(original), mirrored=False, source=name)
             self.store.add_episode(episode_arrays(arrays), mirrored=True, source=name)
@@ -157,6 +221,7 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         provenance = builder.provenance(f)
         outputs = _open_outputs(stack, f, src, dst, options, provenance, zarr_path, image_codec,
                                 centred_source, packed, lerobot_path, lerobot_settings)
+        outputs.placements = _ResetPlacements(builder.env_args, str(src))
         packing = None
         if packed:  # local workers hand over each demo as a file in a scratch directory
             parts = str(stack.enter_context(scratch_directory())) if executor == "local" else None
@@ -167,10 +232,12 @@ def mirror_file(src: str | Path, dst: str | Path, options: MirrorOptions | None 
         for demo in progress_bar(demos, desc="mirror", total=len(builder.names), enabled=progress):
             steps += outputs.add(*demo)
         provenance["source_digest"] = outputs.source_digest()
+        provenance["env_args"] = outputs.placements.provenance()
         outputs.set_provenance(provenance)
-        _finish(f, outputs.data, provenance)
-        if outputs.centred is not None:
-            _finish(f, outputs.centred, {**provenance, "kind": "centred source"})
+        _finish(f, outputs.data, provenance, outputs.placements.env_args_json(f["data"].attrs.get("env_args")))
+        if outputs.centred is not None:  # the source's env_args, unchanged
+            _finish(f, outputs.centred, {**{k: v for k, v in provenance.items() if k != "env_args"},
+                                         "kind": "centred source"})
     return {"input": str(src), "output": str(dst), "demos": len(builder.names), "steps": steps,
             "keys": len(builder.roles),
             "images": sorted(k for k, r in builder.roles.items()

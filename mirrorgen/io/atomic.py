@@ -123,6 +123,7 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
             if not tmp.exists():
                 raise MirrorgenError("the output was not written (the writer created no file)", file=str(target))
             os.chmod(tmp, 0o666 & ~current_umask())
+        _pause_before_publish(tmp)
         _publish(tmp, target, overwrite=overwrite, directory=directory)
     except BaseException:
         if directory:
@@ -130,6 +131,20 @@ def atomic_output(target: str | os.PathLike, *, overwrite: bool = False, directo
         else:
             _remove(tmp)
         raise
+
+
+#: fault injection for tests: a path in this variable makes a run that has written its temporary
+#: create that file and wait there to be killed (tests/test_faults.py kills it at a known point)
+PAUSE_VARIABLE = "MIRRORGEN_PAUSE_BEFORE_PUBLISH"
+
+
+def _pause_before_publish(tmp: Path) -> None:
+    mark = os.environ.get(PAUSE_VARIABLE)
+    if not mark:
+        return
+    Path(mark).write_text(str(tmp))
+    while True:
+        time.sleep(3600)
 
 
 def _fresh_name(prefix: str, parent: Path) -> Path:

@@ -163,6 +163,7 @@ class DemoContext:
     layouts: dict[str, Any] = field(default_factory=dict)   # key (obs/...) -> derived ObjectLayout
     _mirrored: np.ndarray | None = field(default=None, repr=False)
     ik_stats: dict = field(default_factory=dict)   # arms mirrored by IK: worst errors (mm, deg)
+    ik_rows: dict = field(default_factory=dict)   # arms mirrored by IK: (joints, velocities) per obs/ or next_obs/
     _xquat: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     #: bodies the twin's model_file holds as mirror images (SceneModel.mirror_image_normals)
     mirror_image_bodies: frozenset = frozenset()
@@ -173,6 +174,11 @@ class DemoContext:
 
     def error(self, key: str, message: str, hint: str | None = None) -> MirrorgenError:
         return MirrorgenError(message, file=self.file, demo=self.demo, key=key, hint=hint)
+
+    def check_width(self, key: str, x: np.ndarray, width: int) -> None:
+        """``x`` must be ``(T, width)``."""
+        if x.ndim != 2 or x.shape[1] != width:
+            raise self.error(key, f"expected shape (T, {width}), got {x.shape}")
 
     def place(self, exc: MirrorgenError, key: str) -> MirrorgenError:
         """``exc`` placed at this demo's ``key``."""

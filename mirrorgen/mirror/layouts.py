@@ -23,7 +23,8 @@ import h5py
 import numpy as np
 
 from mirrorgen.errors import MirrorgenError
-from mirrorgen.scene.derived_layout import MATCH_TOL, SUBSTEP_NOTE, derive_layout, scene_candidates, two_arm_candidates
+from mirrorgen.scene.derived_layout import (LAG_NOTE, MATCH_TOL, SUBSTEP_NOTE, derive_layout, lagged, scene_candidates,
+                                            two_arm_candidates)
 from mirrorgen.scene.object_state import ObjectLayout, load_object_layout
 
 OBJECT_KEY = "obs/object"
@@ -56,13 +57,24 @@ def shipped_layout(env_name: str) -> ObjectLayout | None:
         return None
 
 
+#: robosuite's default ``control_freq`` (Hz)
+DEFAULT_CONTROL_FREQ = 20
+
+
+def control_substeps(env_args: dict, model) -> int:
+    """Physics steps in one control step: ``1 / control_freq`` over the model's timestep."""
+    freq = float(env_args.get("env_kwargs", {}).get("control_freq", DEFAULT_CONTROL_FREQ))
+    return max(1, int(round(1.0 / (freq * float(model.opt.timestep)))))
+
+
 class _Candidates:
     """The scene's candidates for the first demo, as of its states and (computed when a key
     needs them) one physics step before them (:func:`scene_candidates`)."""
 
-    def __init__(self, frames, ctx):
+    def __init__(self, frames, ctx, env_args: dict):
         self.scene, self.ctx = frames.scene, ctx
         self.twin_model = frames.twin_model()
+        self.substeps = control_substeps(env_args, self.scene.model)
         self._by_timing: dict[bool, list] = {}
 
     def __call__(self, substep_before: bool = False) -> list:
@@ -77,8 +89,9 @@ class _TwoArmCandidates:
     for the bodies held in their hands, displacements from each robot's grip site and between held
     bodies) for the first demo's ``states``."""
 
-    def __init__(self, scene, states: np.ndarray):
+    def __init__(self, scene, states: np.ndarray, env_args: dict):
         self.scene, self.states = scene, np.asarray(states, dtype=np.float64)
+        self.substeps = control_substeps(env_args, scene.model)
         self.twin_states = scene.mirror_states(self.states)
         held = {h.body_id for h in scene.held}  # the peg and the hole: quantities of their own
         self.robots = sorted((set(scene.arms[0].robot_body_ids) | set(scene.arms[1].robot_body_ids)) - held)
@@ -128,14 +141,21 @@ def _derive(key: str, x: np.ndarray, cands: _Candidates, env_name: str) -> tuple
 
 def _derive_timed(key: str, x: np.ndarray, cands: _Candidates, env_name: str,
                   reference: ObjectLayout | None = None) -> tuple[ObjectLayout, list]:
+    """:func:`derive_layout` for the observations' timing: at their states
+    (``dataset_states_to_obs``), one physics step before them (:data:`SUBSTEP_NOTE`), else at
+    some physics step of the control step before them (:data:`LAG_NOTE`). The error is the
+    exact timing's."""
     try:
         return derive_layout(key, x, cands(), env_name, reference), cands()
     except MirrorgenError as exact:
-        try:
-            layout = derive_layout(key, x, cands(substep_before=True), env_name, reference)
-        except MirrorgenError:
-            raise exact from None
-        return dataclasses.replace(layout, source=f"{layout.source}; {SUBSTEP_NOTE}"), cands(substep_before=True)
+        for note, timed in ((SUBSTEP_NOTE, lambda: cands(substep_before=True)),
+                            (LAG_NOTE, lambda: lagged(cands(), cands(substep_before=True), cands.substeps))):
+            try:
+                layout = derive_layout(key, x, timed(), env_name, reference)
+            except MirrorgenError:
+                continue
+            return dataclasses.replace(layout, source=f"{layout.source}; {note}"), timed()
+        raise exact from None
 
 
 def _table_flags(x: np.ndarray, reference: ObjectLayout | None) -> list:
@@ -173,11 +193,21 @@ def _check_twin(key: str, layout: ObjectLayout, mirrored: np.ndarray, cands) -> 
         err = np.abs(got - want)
         if c.signless:
             err = np.minimum(err, np.abs(got + want))
+        err = err.max(axis=1, initial=0.0)
+        if c.twin_slack is not None:
+            err = np.maximum(err - c.twin_slack, 0.0)
         worst = float(np.nanmax(err, initial=0.0))
         if worst > TWIN_TOL:
             raise MirrorgenError(f"slice [{comp.start}:{comp.stop}] is {c.label}, but its {comp.kind} rule gives "
                                  f"the twin a value {worst:.2g} away from the same quantity in the twin's states",
                                  key=key, hint=f"pass --object-layout FILE.json, --rule {key}=ROLE or --drop {key}")
+
+
+def _timed_as(shipped: ObjectLayout, derived: ObjectLayout) -> ObjectLayout:
+    """``shipped`` read at the derived layout's observation timing: both mirror the same rows,
+    and the signs of half turns depend on it (:func:`mirrorgen.mirror.rules.mirror_with_layout`)."""
+    notes = [n for n in (SUBSTEP_NOTE, LAG_NOTE) if n in derived.source and n not in shipped.source]
+    return dataclasses.replace(shipped, source="; ".join([shipped.source, *notes])) if notes else shipped
 
 
 def _check_table(key: str, derived: ObjectLayout, shipped: ObjectLayout, mine: np.ndarray, theirs: np.ndarray) -> None:
@@ -218,7 +248,7 @@ def resolve_layouts(builder, f: h5py.File, context) -> dict[str, ObjectLayout]:
     read = DemoReader(grp, builder.file, name, int(grp["actions"].shape[0]))
     xml = dataset.model_xml(grp, file=builder.file, demo=name)
     ctx = context(grp, name, xml, read)
-    cands = _Candidates(ctx.frames, ctx)
+    cands = _Candidates(ctx.frames, ctx, builder.env_args)
     for key in keys:
         if key not in grp:
             continue
@@ -229,7 +259,7 @@ def resolve_layouts(builder, f: h5py.File, context) -> dict[str, ObjectLayout]:
             shipped = shipped_layout(env_name) if key == OBJECT_KEY else None
             if shipped is not None:
                 _check_table(key, layout, shipped, mirror_with_layout(x, ctx, key, layout),
-                             mirror_with_layout(x, ctx, key, shipped))
+                             mirror_with_layout(x, ctx, key, _timed_as(shipped, layout)))
                 layout = dataclasses.replace(layout, source=f"{layout.source}; agrees with {shipped.source}")
         except MirrorgenError as exc:
             raise exc.at(file=builder.file, demo=name, key=key) from None
@@ -272,7 +302,7 @@ def resolve_two_arm_layout(builder, f: h5py.File, scene_for) -> dict[str, Object
     env_name = builder.env_args.get("env_name", "")
     x = read(OBJECT_KEY).astype(np.float64)
     try:
-        cands = _TwoArmCandidates(scene, read("states"))
+        cands = _TwoArmCandidates(scene, read("states"), builder.env_args)
         layout, matched = _derive(OBJECT_KEY, x, cands, env_name)
         eef = {f"robot{i}_eef_pos": read(f"obs/robot{i}_eef_pos") for i in (0, 1) if f"obs/robot{i}_eef_pos" in grp}
         normals = object_normals(scene, cands.states)

@@ -20,17 +20,11 @@ from mirrorgen.geometry.rotations import (matrix_to_quat_xyzw_mat2quat, matrix_t
 from mirrorgen.io.buffers import large_arrays
 from mirrorgen.mirror.frames import HAND_BODY, DemoContext
 from mirrorgen.scene.centring import roll_images
-from mirrorgen.scene.derived_layout import SUBSTEP_NOTE
-from mirrorgen.scene.ik import solve_mirrored_arm
+from mirrorgen.scene.derived_layout import LAG_NOTE, SUBSTEP_NOTE
+from mirrorgen.mirror.ik_rows import ik_arm_rows
 from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
 
 QUAT_TOL = 1e-3
-
-
-def check_width(ctx: DemoContext, key: str, x: np.ndarray, width: int) -> None:
-    """``x`` must be ``(T, width)``."""
-    if x.ndim != 2 or x.shape[1] != width:
-        raise ctx.error(key, f"expected shape (T, {width}), got {x.shape}")
 
 
 def _unit_quats(ctx: DemoContext, key: str, q: np.ndarray) -> None:
@@ -49,50 +43,8 @@ def _check_poses(ctx: DemoContext, key: str, x: np.ndarray) -> None:
 def _arm(ctx: DemoContext, key: str, x: np.ndarray):
     """``q_ref`` and the joint signs, after checking ``x`` has one column per arm joint."""
     s = ctx.frames.scene
-    check_width(ctx, key, x, len(s.joint_signs))
+    ctx.check_width(key, x, len(s.joint_signs))
     return s.q_ref, s.joint_signs
-
-
-def ik_arm_rows(ctx: DemoContext, key: str, x: np.ndarray, velocity: bool) -> np.ndarray | None:
-    """For an arm mirrored by IK: the twin's arm joint positions (or velocities) for the rows
-    of ``key``, read from the twin's own states (``obs/``: ``states[t]``, ``next_obs/``:
-    ``states[t + 1]``; the last ``next_obs`` row, which has no state, is the original's last
-    row solved by IK from the last state on). None for arms with a joint map."""
-    scene = ctx.frames.scene
-    if scene.arm_mirror != "ik":
-        return None
-    check_width(ctx, key, x, len(scene.arm_joints))
-    if ctx.states is None:
-        raise ctx.error(key, f"{scene.ik_reason}: the twin's arm joints come from IK of the demo's states, "
-                             "and this demo has none")
-    twin = ctx.mirrored_states()
-    base = 1 + (scene.nq if velocity else 0)
-    cols = [base + (j.qvel_adr if velocity else j.qpos_adr) for j in scene.arm_joints]
-    rows = twin[:, cols]
-    if not key.startswith("next_obs/"):
-        return rows
-    last = _ik_last_row(ctx, key, velocity)
-    return np.concatenate([rows[1:], last[None]])
-
-
-def _ik_last_row(ctx: DemoContext, key: str, velocity: bool) -> np.ndarray:
-    """The twin's arm joints after the last action: the original's last next_obs joints (and
-    velocities) mirrored by IK, seeded with the twin's last state."""
-    scene = ctx.frames.scene
-    try:
-        q = ctx.sibling("next_obs/robot0_joint_pos")[-1]
-        qd = ctx.sibling("next_obs/robot0_joint_vel")[-1]
-    except (KeyError, MirrorgenError):
-        raise ctx.error(key, "IK of the last next_obs row needs next_obs/robot0_joint_pos and "
-                             "next_obs/robot0_joint_vel") from None
-    nq = scene.nq
-    qpos, qvel = np.array(ctx.states[-1:, 1:1 + nq]), np.array(ctx.states[-1:, 1 + nq:])
-    qpos[0, [j.qpos_adr for j in scene.arm_joints]] = q
-    qvel[0, [j.qvel_adr for j in scene.arm_joints]] = qd
-    seed = ctx.mirrored_states()[-1, [1 + j.qpos_adr for j in scene.arm_joints]]
-    m = np.asarray(scene.tool_normal, dtype=np.float64)
-    sol = solve_mirrored_arm(scene, qpos, qvel, np.eye(3) - 2.0 * np.outer(m, m), seed=seed)
-    return sol.qd[0] if velocity else sol.q[0]
 
 
 #: below this, numpy's flip is as fast as OpenCV's and spares importing it (inspect's dry run)
@@ -132,7 +84,7 @@ def rule_image(x, ctx, key):
 
 
 def rule_world_point(x, ctx, key):
-    check_width(ctx, key, x, 3)
+    ctx.check_width(key, x, 3)
     return ctx.plane.reflect_points(x)
 
 
@@ -140,7 +92,7 @@ def rule_eef_quat(x, ctx, key):
     """The hand body's ``xquat`` (xyzw) in the twin: the mirrored rotation with the sign MuJoCo's
     forward kinematics of the twin's state gives (without states: the sign that holds for
     every configuration, found at the reference one)."""
-    check_width(ctx, key, x, 4)
+    ctx.check_width(key, x, 4)
     _unit_quats(ctx, key, x)
     q = mirror_pos_quat_xyzw(np.zeros((len(x), 3)), x, ctx.plane, ctx.frames.hand_normal)[1]
     ref = ctx.simulated_quats_xyzw(key, HAND_BODY)
@@ -198,9 +150,9 @@ def rule_gripper(x, ctx, key):
             name, why = next((n, w) for n, w in ctx.frames.scene.uncovered
                              if n.startswith(ctx.frames.scene.gripper_prefix))
             raise ctx.error(key, f"cannot mirror the gripper joints ({name}): {why}")
-        check_width(ctx, key, x, 2)
+        ctx.check_width(key, x, 2)
         return mirror_parallel_gripper(x)
-    check_width(ctx, key, x, len(g.names))
+    ctx.check_width(key, x, len(g.names))
     return g.mirror(x)
 
 
@@ -237,12 +189,12 @@ def rule_joint_sin(x, ctx, key):
 
 
 def rule_world_vector(x, ctx, key):
-    check_width(ctx, key, x, 3)
+    ctx.check_width(key, x, 3)
     return ctx.plane.reflect_vectors(x)
 
 
 def rule_world_pseudovector(x, ctx, key):
-    check_width(ctx, key, x, 3)
+    ctx.check_width(key, x, 3)
     return -ctx.plane.reflect_vectors(x)
 
 
@@ -282,7 +234,7 @@ def _half_turns(out, ctx, key, layout):
     at yaw 0 whose symmetry normal is its x axis is a half turn). ``frame_quat`` components and
     relative ones of geoms and sites (and of layouts read one physics step before the states) keep
     the formula's sign: robosuite's arithmetic for them is the task's own code."""
-    substep = SUBSTEP_NOTE in layout.source
+    substep, lag = SUBSTEP_NOTE in layout.source, LAG_NOTE in layout.source
     for c in layout.components:
         if c.precision != "float32" or not c.frame or c.frame[0] not in _FRAME_TYPES:
             continue
@@ -292,20 +244,26 @@ def _half_turns(out, ctx, key, layout):
         rows = np.flatnonzero(np.abs(out[..., c.stop - 1]) <= HALF_TURN_W) if out.ndim == 2 else np.zeros(0, int)
         if not rows.size:
             continue
-        if relative:
-            hand, body = ctx.simulated_quats_xyzw(key, HAND_BODY), ctx.simulated_quats_xyzw(key, c.frame[1])
-            if hand is None or body is None:
-                continue
-            known = rows[~np.isnan(hand[rows, 0]) & ~np.isnan(body[rows, 0])]
-            if known.size:
-                out[known, c.start:c.stop] = relative_quat_xyzw_mat2pose(hand[known], body[known])
-            continue
-        rot = ctx.twin_rotations(key, [tuple(c.frame)], rows, substep_before=substep)
-        if rot is None:
-            continue
-        known = ~np.isnan(rot[0, :, 0, 0])
-        out[rows[known], c.start:c.stop] = matrix_to_quat_xyzw_mat2quat(rot[0, known])
+        rows, sim = _simulated_rows(ctx, key, c, rows, relative, substep)
+        if rows.size:  # lagged rows: their values are of another physics step, only the sign is the state's
+            out[rows, c.start:c.stop] = quat_xyzw_signs_like(out[rows, c.start:c.stop], sim) if lag else sim
     return out
+
+
+def _simulated_rows(ctx, key, c, rows, relative: bool, substep: bool):
+    """The rows of ``rows`` the twin's states know, and component ``c``'s value there as
+    robosuite's sensor computes it (see :func:`_half_turns`)."""
+    if relative:
+        hand, body = ctx.simulated_quats_xyzw(key, HAND_BODY), ctx.simulated_quats_xyzw(key, c.frame[1])
+        if hand is None or body is None:
+            return rows[:0], None
+        known = rows[~np.isnan(hand[rows, 0]) & ~np.isnan(body[rows, 0])]
+        return known, relative_quat_xyzw_mat2pose(hand[known], body[known])
+    rot = ctx.twin_rotations(key, [tuple(c.frame)], rows, substep_before=substep)
+    if rot is None:
+        return rows[:0], None
+    known = ~np.isnan(rot[0, :, 0, 0])
+    return rows[known], matrix_to_quat_xyzw_mat2quat(rot[0, known])
 
 
 def rule_object(x, ctx, key):
@@ -403,7 +361,7 @@ def rule_unchanged(x, ctx, key):
 
 
 def rule_recentred_pose(x, ctx, key):
-    check_width(ctx, key, x, 9)
+    ctx.check_width(key, x, 9)
     return x * RHO
 
 

@@ -8,7 +8,13 @@ single-arm rule applied to the source's ``robot{j}_*``:
 
 * ``eef_pos``: ``P p``; ``eef_quat`` (hand body, xyzw): ``(n, 0) ⊗ q ⊗ (m, 0)`` with the hand's
   flip ``C = I - 2 m m^T = R_j^T S R_i`` read at the reference configuration, its sign the one
-  MuJoCo's forward kinematics gives for the twin's own state (a sensor reads ``xquat``);
+  MuJoCo's forward kinematics gives for the twin's own state (a sensor reads ``xquat``). The
+  mirror itself is checked on the states, not on the observation: the twin's hand in the twin's
+  states must be the reflection of the partner's hand in the source's states
+  (:data:`HAND_MIRROR_ATOL`). The observation may be off its own state's hand (robosuite's
+  ``env.step`` samples it within the control step before the state: up to 0.5 deg, 3.8e-3 in the
+  components, on fast-moving arms), and the twin's is then off the twin's state by that rotation,
+  mirrored: what the twin's sensor reads;
 * ``joint_pos`` / ``_cos`` / ``_sin`` / ``_vel``: the joint partners' map ``q_ref + s (q - q_ref)``;
 * ``gripper_qpos`` / ``_qvel``: ``sign_k q[partner_k]`` (the Panda's fingers swap; none for arms without a
   gripper, TwoArmPegInHole's);
@@ -37,7 +43,7 @@ from mirrorgen.geometry.actions import exchange_robot_actions, mirror_osc_pose_d
 from mirrorgen.geometry.joints import mirror_joint_cos_sin, mirror_joint_positions, mirror_joint_velocities
 from mirrorgen.geometry.poses import mirror_pos_quat_xyzw
 from mirrorgen.geometry.reflection import reflection_normal
-from mirrorgen.geometry.rotations import matrix_to_quat_xyzw_mat2quat
+from mirrorgen.geometry.rotations import matrix_to_quat_xyzw_mat2quat, quat_xyzw_signs_like
 from mirrorgen.mirror.frames import camera_check
 from mirrorgen.mirror.rules import HALF_TURN_W
 from mirrorgen.scene.object_state import mirror_object_obs, sensor_quat_bodies
@@ -73,20 +79,54 @@ def hand_normals(scene: TwoArmScene) -> dict[int, np.ndarray]:
     return out
 
 
+#: |reflection of the source's hand - the twin's hand| allowed, both MuJoCo's float64 forward
+#: kinematics of the states (xyzw components): the joint map carries the hand to ``S R C`` at every
+#: configuration, not only at the reference one where ``C`` is read. Measured 1.2e-15 on robosuite's
+#: Pandas (TwoArmLift, TwoArmTransport, TwoArmHandover, TwoArmPegInHole, both planes); a joint paired
+#: with an axis off its reflection (``TwoArmScene.from_xml``'s ``axis_atol`` lets 1e-3 through) shows
+#: here as that error times the joint's travel. Equal to the tests' sensor tolerance of float64 keys.
+HAND_MIRROR_ATOL = 1e-9
+#: the most an observed hand may be from the hand of its own state and still take its sign from it:
+#: robosuite's ``env.step`` samples observations up to a control step (0.05 s) before the state it
+#: leaves (each observable's timer), in which a Panda hand turns at most ~0.83 rad (its joints' speed
+#: limits, 2.175-2.61 rad/s, summed; fast two-arm motions measure up to 0.5 deg); a quaternion 90 deg
+#: (|dot| 0.707) from its state's hand is no observation of it, and the state gives it no sign
+HAND_LAG_MAX_DEG = 90.0
+
+
+def _check_hand_mirror(fk_twin: np.ndarray, fk_source: np.ndarray, scene: TwoArmScene, m: np.ndarray,
+                       i: int) -> None:
+    """The twin's robot ``i`` hand in the twin's states against the reflection of its partner's hand
+    in the source's states (both forward kinematics), within :data:`HAND_MIRROR_ATOL`."""
+    j = scene.robot_partner[i]
+    want = quat_xyzw_signs_like(mirror_pos_quat_xyzw(np.zeros((len(fk_source), 3)), fk_source, scene.plane, m)[1],
+                                fk_twin)
+    err = np.max(np.abs(want - fk_twin), axis=-1) if len(fk_twin) else np.zeros(0)
+    if err.size and float(err.max()) > HAND_MIRROR_ATOL:
+        t = int(np.argmax(err))
+        raise MirrorgenError(f"at row {t} the twin's robot{i} hand is {err[t]:.2e} off the reflection of the "
+                             f"source's robot{j} hand (xyzw {np.round(fk_twin[t], 6).tolist()} in the twin's state, "
+                             f"{np.round(want[t], 6).tolist()} reflected from the source's): its joint map does not "
+                             "mirror the hand away from the reference configuration", key=f"robot{i}_eef_quat")
+
+
 def _eef_quat(q_src: np.ndarray, fk_twin: np.ndarray, scene: TwoArmScene, m: np.ndarray, key: str) -> np.ndarray:
-    """The formula's quaternion with the sign of the twin's forward kinematics, checked against it.
-    ``fk_twin`` may have one row fewer (``next_obs``: the state after the last action is not
-    stored): that row keeps the sign continuous with the row before, as the sensor's is."""
+    """The formula's quaternion with the sign of the twin's forward kinematics (a sensor reads
+    ``xquat``). The observation may be off its own state's hand (robosuite's ``env.step`` samples
+    it within the control step before the state); the twin's is off the twin's state's hand by the
+    same rotation, mirrored, which is what the twin's sensor reads at that instant. ``fk_twin`` may
+    have one row fewer (``next_obs``: the state after the last action is not stored): that row keeps
+    the sign continuous with the row before, as the sensor's is."""
     formula = mirror_pos_quat_xyzw(np.zeros((len(q_src), 3)), q_src, scene.plane, m)[1]
     n = len(fk_twin)
-    sign = np.where(np.sum(formula[:n] * fk_twin, axis=-1) < 0.0, -1.0, 1.0)
-    out = formula.copy()
-    out[:n] *= sign[:, None]
-    if len(out) > n > 0 and float(out[n] @ out[n - 1]) < 0.0:
-        out[n] = -out[n]
-    err = float(np.max(np.abs(out[:n] - fk_twin))) if n else 0.0
-    if err > 1e-6:
-        raise MirrorgenError(f"the twin's hand is {err:.2e} off the reflection of its partner's", key=key)
+    out = quat_xyzw_signs_like(formula, _rows_of(fk_twin, len(formula)))
+    dot = np.abs(np.sum(out[:n] * fk_twin, axis=-1)) / np.linalg.norm(out[:n], axis=-1)
+    if n and float(dot.min()) < np.cos(np.radians(HAND_LAG_MAX_DEG) / 2.0):
+        t = int(np.argmin(dot))
+        raise MirrorgenError(f"at row {t} the observed hand is {np.degrees(2 * np.arccos(min(dot[t], 1.0))):.1f} deg "
+                             f"from the hand of its own state (xyzw {np.round(out[t], 6).tolist()} mirrored, "
+                             f"{np.round(fk_twin[t], 6).tolist()} in the twin's state; at most "
+                             f"{HAND_LAG_MAX_DEG:g} deg): the state gives it no sign", key=key)
     return out
 
 
@@ -204,15 +244,30 @@ def mirror_two_arm_object(x: np.ndarray, obs: dict, layout, scene: TwoArmScene, 
     return _half_turns(out, layout, scene, np.asarray(twin_states, dtype=np.float64))
 
 
+def _hand_quats(scene: TwoArmScene, twin_states: np.ndarray, source_states: np.ndarray | None,
+                normals: dict[int, np.ndarray]) -> dict[str, np.ndarray]:
+    """Both hands' ``xquat`` (xyzw) in the twin's states, each checked against the reflection of
+    its partner's in the source's states (:func:`_check_hand_mirror`). ``source_states`` default:
+    the twin's mirrored back (the joint map is an involution; the hands depend on no object)."""
+    if source_states is None:
+        source_states = scene.mirror_states(twin_states)
+    hands = [_hand(0), _hand(1)]
+    fk = body_quats_xyzw(twin_states, scene.arms[0], hands, model=scene.twin_model)
+    src = body_quats_xyzw(np.asarray(source_states, dtype=np.float64), scene.arms[0], hands, model=scene.model)
+    for i in (0, 1):
+        _check_hand_mirror(fk[_hand(i)], src[_hand(scene.robot_partner[i])], scene, normals[i], i)
+    return fk
+
+
 def mirror_two_arm_lowdim(obs: dict[str, np.ndarray], twin_states: np.ndarray, scene: TwoArmScene,
-                          layout, normals: dict) -> dict[str, np.ndarray]:
+                          layout, normals: dict, source_states: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The twin's low-dim observations (keys without ``obs/``: ``robot0_eef_pos``, ...,
     ``object``), each row observed at the matching row of ``twin_states`` (the twin's MuJoCo
-    states: :meth:`TwoArmScene.mirror_states` of the source's; for ``next_obs``, ``states[1:]``,
-    one row fewer). ``layout``: ``obs/object``'s; ``normals``: :func:`object_normals`."""
+    states: :meth:`TwoArmScene.mirror_states` of the source's ``source_states``; for ``next_obs``,
+    ``states[1:]``, one row fewer). ``layout``: ``obs/object``'s; ``normals``: :func:`object_normals`."""
     twin_states = np.asarray(twin_states, dtype=np.float64)
-    fk = body_quats_xyzw(twin_states, scene.arms[0], [_hand(0), _hand(1)], model=scene.twin_model)
-    out = _robot_keys(obs, scene, fk, hand_normals(scene))
+    hands = hand_normals(scene)
+    out = _robot_keys(obs, scene, _hand_quats(scene, twin_states, source_states, hands), hands)
     for key, x in obs.items():
         if key == "object":
             out[key] = mirror_two_arm_object(x, obs, layout, scene, normals, twin_states)
@@ -290,14 +345,14 @@ def mirror_two_arm_demo(arrays: dict[str, np.ndarray], scene: TwoArmScene, flip,
     twin_states = scene.mirror_states(states)
     normals = object_normals(scene, states)
     out = {"states": twin_states}
-    for prefix, rows in (("obs/", twin_states), ("next_obs/", twin_states[1:])):
+    for prefix, rows, source_rows in (("obs/", twin_states, states), ("next_obs/", twin_states[1:], states[1:])):
         low = {k[len(prefix):]: np.asarray(v) for k, v in arrays.items()
                if k.startswith(prefix) and not k.endswith("_image")}
         if low:
             if "object" in low and layout is None:
                 raise MirrorgenError("no layout for obs/object", key=prefix + "object")
             try:
-                twin = mirror_two_arm_lowdim(low, rows, scene, layout, normals)
+                twin = mirror_two_arm_lowdim(low, rows, scene, layout, normals, source_rows)
             except MirrorgenError as exc:
                 raise exc.at(key=prefix + (exc.key or "")) from None
             out.update({prefix + k: v for k, v in twin.items()})

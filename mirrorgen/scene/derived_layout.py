@@ -46,7 +46,7 @@ from mirrorgen.scene.object_state import EEF_SITE, ObjectLayout, layout_from_dic
 from mirrorgen.scene.states import quat_wxyz_to_matrix, set_qpos_of_state
 from mirrorgen.scene.symmetry import choose_axis
 
-__all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "Candidate", "scene_candidates", "two_arm_candidates", "match_columns",
+__all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "LAG_NOTE", "LAG_SLACK", "Candidate", "lagged", "scene_candidates", "two_arm_candidates", "match_columns",
            "derive_layout",
            "fixed_body_normals", "HAND_BODY"]
 
@@ -54,6 +54,13 @@ __all__ = ["MATCH_TOL", "SUBSTEP_NOTE", "Candidate", "scene_candidates", "two_ar
 MATCH_TOL = 2e-5
 #: the layout source's note for observations one physics step behind their states
 SUBSTEP_NOTE = "observations one physics step before their states (robosuite's env.step, as MimicGen writes them)"
+#: the layout source's note for observations sampled at some physics step within the control step
+#: before their states: what robosuite's ``env.step`` itself returns (each observable samples on a
+#: timer of its own, never reset by ``env.reset``, so the substep depends on the env's history)
+LAG_NOTE = "observations sampled within the control step before their states (robosuite's env.step)"
+#: a lagged row may differ from its state's quantity by this many times the most the quantity moves in
+#: a control step around it (:func:`lagged`), with room for the motion's curvature within the step
+LAG_SLACK = 1.5
 HAND_BODY = "robot0_right_hand"
 _WIDTHS = (3, 4, 1)
 _NEAREST = 3
@@ -71,10 +78,48 @@ class Candidate:
     twin: np.ndarray
     fields: dict[str, Any]
     signless: bool = False
+    #: ``(T,)`` per-row slack of comparisons with ``values`` and ``twin`` (lagged observations)
+    slack: np.ndarray | None = None
+    twin_slack: np.ndarray | None = None
 
     @property
     def width(self) -> int:
         return int(self.values.shape[1])
+
+
+def _row_change(a: np.ndarray, b: np.ndarray, signless: bool) -> np.ndarray:
+    """``(T,)`` max |a - b| per row (up to sign for ``signless`` quaternions); NaN rows: inf."""
+    d = np.abs(a - b).max(axis=1)
+    if signless:
+        d = np.minimum(d, np.abs(a + b).max(axis=1))
+    return np.nan_to_num(d, nan=np.inf)
+
+
+def _lag_slack(values: np.ndarray, before: np.ndarray, substeps: int, signless: bool) -> np.ndarray:
+    """:data:`LAG_SLACK` times the most a quantity moves in one control step around each row: its
+    change over the control steps before and after the row, or its velocity at the row's state
+    (``before``: its value one physics step earlier) times the ``substeps`` of a control step (a
+    body resting in contact jitters within a step more than between steps). None for the first row,
+    the reset's exact observation."""
+    out = np.zeros(values.shape[0])
+    if values.shape[0] > 1:
+        step = _row_change(values[1:], values[:-1], signless)
+        out[1:] = np.maximum(step, np.append(step[1:], 0.0))
+        out[1:] = np.maximum(out[1:], substeps * _row_change(values[1:], before[1:], signless))
+    return LAG_SLACK * out
+
+
+def lagged(candidates: Sequence[Candidate], before: Sequence[Candidate], substeps: int) -> list[Candidate]:
+    """``candidates`` compared with the slack of observations sampled within the control step before
+    their states (:data:`LAG_NOTE`); ``before`` are the same candidates one physics step earlier
+    (``substep_before=True``), ``substeps`` the physics steps of one control step."""
+    out = []
+    for c, b in zip(candidates, before):
+        if c.label != b.label:
+            raise ValueError(f"candidates out of step: {c.label} vs {b.label}")
+        out.append(replace(c, slack=_lag_slack(c.values, b.values, substeps, c.signless),
+                           twin_slack=_lag_slack(c.twin, b.twin, substeps, c.signless)))
+    return out
 
 
 @dataclass
@@ -424,6 +469,13 @@ def _errors(data: np.ndarray, cands: Sequence[Candidate]) -> np.ndarray:
         rows = np.where(signless[:, None], np.minimum(err.max(axis=2), flipped), err.max(axis=2))
     else:
         rows = err.max(axis=2)
+    canonical = np.array([c.signless and c.width == 4 for c in cands])
+    if canonical.any():  # a w >= 0 sensor cannot have written rows whose w is negative
+        slack = np.stack([np.zeros(len(data)) if c.slack is None else c.slack for c in cands])
+        negative = (data[None, :, 3] < -(MATCH_TOL + slack)).any(axis=1)
+        rows = np.where((canonical & negative)[:, None], np.inf, rows)
+    if any(c.slack is not None for c in cands):
+        rows = np.maximum(rows - np.stack([np.zeros(len(rows[0])) if c.slack is None else c.slack for c in cands]), 0.0)
     return np.where(np.isfinite(rows), rows, np.inf).max(axis=1)
 
 
@@ -487,31 +539,68 @@ def _stem(body: str) -> str:
     return body
 
 
-def _preferred(key: str, hits: list[Candidate], previous: Candidate | None) -> list[Candidate]:
+def _preferred(key: str, hits: list[Candidate], previous: Candidate | None, lagged: bool = False) -> list[Candidate]:
     """Hits that mirror alike are one thing; name it after the body the key names, else the body
-    of the slice before (robosuite groups an object's observables), else the first."""
+    of the slice before (robosuite groups an object's observables), else the first. ``lagged``
+    hits may mirror apart by less than their rows' timing: then the grouping decides too, a
+    quantity of the slice before's own frame body first, one of a single frame before one
+    between two."""
     def score(c: Candidate) -> int:
         named = any(_stem(b) in key for b in _bodies(c))
         near = previous is not None and bool(_bodies(c) & _bodies(previous))
-        return 2 * named + near
+        if not lagged:
+            return 2 * named + near
+        same = previous is not None and c.fields.get("body") is not None \
+            and c.fields.get("body") == previous.fields.get("body")
+        return 4 * named + 2 * same + near + (c.fields.get("ref_body") is None)
 
     return sorted(hits, key=score, reverse=True)
 
 
+def _mirror_apart(first: Candidate, other: Candidate, tol: float) -> bool:
+    """Whether two candidates' twins differ by more than ``tol`` (beyond lagged rows' timing)."""
+    diff = _row_change(other.twin, first.twin, other.signless or first.signless)
+    slack = [c.twin_slack for c in (first, other) if c.twin_slack is not None]
+    if slack:  # lagged observations: twins closer than their rows' timing cannot be told apart
+        diff = np.maximum(diff - np.maximum.reduce(slack), 0.0)
+    return bool(np.max(diff, initial=0.0) > tol)
+
+
+def _closest(data: np.ndarray, hits: list[Candidate]) -> Candidate | None:
+    """Of lagged hits, the one the rows tell apart from every hit that mirrors apart from it: on the
+    rows where two hits differ by more than both their slacks, its error is the smaller on each.
+    None when the rows cannot tell (a body resting on another chatters within a physics step by
+    more than the two differ): then the grouping of the observables decides (:func:`_preferred`)."""
+    if not any(c.slack is not None for c in hits):
+        return None
+    errs = [_row_change(data, c.values, c.signless) for c in hits]
+
+    def beats(i: int, j: int) -> bool:
+        apart = _row_change(hits[i].values, hits[j].values, hits[i].signless or hits[j].signless)
+        rows = apart > 2.0 * np.maximum(hits[i].slack, hits[j].slack)
+        return bool(rows.any()) and bool((errs[i][rows] < errs[j][rows]).all())
+
+    for i, c in enumerate(hits):
+        rivals = [j for j, o in enumerate(hits) if j != i and _mirror_apart(c, o, MATCH_TOL)]
+        if rivals and all(beats(i, j) for j in rivals):
+            return c
+    return None
+
+
 def _pick(key: str, start: int, stop: int, hits: list[Candidate], tol: float,
-          previous: Candidate | None = None, tie_break=None) -> Candidate:
-    """The one candidate of a slice: the one ``tie_break(start, stop, hits)`` names, else the
-    preferred one; an error when matching ones differ in the twin."""
+          previous: Candidate | None = None, tie_break=None, data: np.ndarray | None = None) -> Candidate:
+    """The one candidate of a slice: the one ``tie_break(start, stop, hits)`` names, else (lagged
+    rows, ``data`` the slice's) the clearly closest, else the preferred one; an error when matching
+    ones differ in the twin."""
     chosen = tie_break(start, stop, hits) if tie_break is not None else None
+    if chosen is None and data is not None:
+        chosen = _closest(data, hits)
     if chosen is not None:
         return chosen
-    hits = _preferred(key, hits, previous)
+    hits = _preferred(key, hits, previous, lagged=any(c.slack is not None for c in hits))
     first = hits[0]
     for other in hits[1:]:
-        diff = np.abs(other.twin - first.twin)
-        if other.signless or first.signless:
-            diff = np.minimum(diff, np.abs(other.twin + first.twin))
-        if np.nanmax(diff, initial=0.0) > tol:
+        if _mirror_apart(first, other, tol):
             raise MirrorgenError(f"slice [{start}:{stop}] matches {first.label} and {other.label}, which mirror "
                                  "differently", key=key,
                                  hint=f"pass --object-layout FILE.json, --rule {key}=ROLE or --drop {key}")
@@ -532,7 +621,7 @@ def match_columns(key: str, data, candidates: Sequence[Candidate], tol: float = 
         raise m.unmatched_error()
     out, prev = [], None
     for a, b, hits in tiles:
-        prev = _pick(key, a, b, hits, tol, prev, tie_break)
+        prev = _pick(key, a, b, hits, tol, prev, tie_break, x[:, a:b])
         out.append((a, b, prev))
     return out
 
