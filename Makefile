@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export PYTHONHASHSEED := 0
 
-.PHONY: install test demo bench bench-transfer sample clean sysdeps
+.PHONY: install test demo bench bench-transfer foreign sample clean sysdeps
 
 install: $(STAMP)
 
@@ -45,6 +45,12 @@ bench-transfer: install
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $$($(PY) -c "import tomllib; \
 	  print(*tomllib.load(open('pyproject.toml', 'rb'))['project']['optional-dependencies']['bench'])")
 	OMP_NUM_THREADS=1 $(PY) -m bench.transfer $(TRANSFER_ARGS)
+
+# Foreign recordings (bench/foreign.py, issue #31): every task and arm the docs claim, recorded the
+# way other people's data looks, mirrored and judged in robosuite (about an hour on 2 cores).
+# FOREIGN_ARGS e.g. --seeds 3 --update-docs, or --only Lift,Coffee_D2.
+foreign: install
+	$(PY) -m bench.foreign $(FOREIGN_ARGS)
 
 # Regenerate the shipped sample dataset (deterministic: fixed seeds).
 sample: install

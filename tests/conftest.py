@@ -642,7 +642,8 @@ def twins(request, tmp_path_factory) -> _Twins:
 
 @pytest.fixture(scope="session")
 def replay_env():
-    """A robosuite env per environment name (built from a file's env_args, no cameras)."""
+    """A robosuite env per ``env_args`` (built from a file's, no cameras): a twin's may differ from
+    its source's (PickPlace's ``bin1_pos`` / ``bin2_pos``), and its success check reads them."""
     import json
 
     import h5py
@@ -654,9 +655,10 @@ def replay_env():
     def get(path):
         with h5py.File(path, "r") as f:
             args = json.loads(f["data"].attrs["env_args"])
-        if args["env_name"] not in envs:
-            envs[args["env_name"]] = make_env(args, render_cameras=False)
-        return envs[args["env_name"]]
+        key = json.dumps(args, sort_keys=True)
+        if key not in envs:
+            envs[key] = make_env(args, render_cameras=False)
+        return envs[key]
 
     yield get
     for e in envs.values():

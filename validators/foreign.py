@@ -65,46 +65,53 @@ class ForeignSpec:
 
 
 class ExplorePolicy:
-    """Noisy OSC_POSE deltas toward the free body nearest the grip site (re-chosen every
+    """Noisy OSC_POSE deltas toward the free body nearest each arm's grip site (re-chosen every
     ``retarget`` steps), random wrist turns, the gripper toggled at random: exploratory,
-    contact-rich motion like a teleoperator's first minutes. Deterministic in ``rng``."""
+    contact-rich motion like a teleoperator's first minutes. Every arm of a two-arm env moves.
+    Deterministic in ``rng``."""
 
     retarget = 25
 
-    def __init__(self, env, rng: np.random.Generator, arm: int = 0):
+    def __init__(self, env, rng: np.random.Generator):
         import mujoco
 
-        self.env, self.rng, self.arm = env, rng, arm
+        self.env, self.rng = env, rng
         m = env.sim.model._model
         self.free_bodies = sorted({int(m.jnt_bodyid[j]) for j in range(m.njnt)
                                    if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE})
-        self.site = env.sim.model.site_name2id(f"gripper{arm}_grip_site")
-        self.t, self.body, self.grip = 0, None, -1.0
+        self.sites = [env.sim.model.site_name2id(f"gripper{i}_grip_site") for i in range(len(env.robots))]
+        self.t = 0
+        self.bodies: list[int | None] = [None] * len(self.sites)
+        self.grips = [-1.0] * len(self.sites)
 
     def act(self) -> np.ndarray:
-        data = self.env.sim.data
-        eef = np.array(data.site_xpos[self.site])
-        if self.t % self.retarget == 0 or self.body is None:
-            self._choose(eef)
-        if self.rng.random() < 0.06:
-            self.grip = -self.grip
-        self.t += 1
-        target = eef + self.rng.normal(0.0, 0.03, 3) if self.body is None else \
-            np.array(data.xpos[self.body]) + self.rng.normal(0.0, 0.02, 3)
         width = self.env.action_dim // len(self.env.robots)
+        out = [self._arm_action(i, width) for i in range(len(self.sites))]
+        self.t += 1
+        return np.concatenate(out)
+
+    def _arm_action(self, i: int, width: int) -> np.ndarray:
+        data = self.env.sim.data
+        eef = np.array(data.site_xpos[self.sites[i]])
+        if self.t % self.retarget == 0:
+            self.bodies[i] = self._nearest(eef)
+        if self.rng.random() < 0.06:
+            self.grips[i] = -self.grips[i]
+        body = self.bodies[i]
+        target = eef + self.rng.normal(0.0, 0.03, 3) if body is None else \
+            np.array(data.xpos[body]) + self.rng.normal(0.0, 0.02, 3)
         a = np.zeros(width)
         a[:3] = np.clip(8.0 * (target - eef) + self.rng.normal(0.0, 0.15, 3), -1.0, 1.0)
         a[3:6] = np.clip(self.rng.normal(0.0, 0.25, 3), -0.5, 0.5)
         if width > 6:
-            a[6] = self.grip
+            a[6] = self.grips[i]
         return a
 
-    def _choose(self, eef: np.ndarray) -> None:
+    def _nearest(self, eef: np.ndarray) -> int | None:
         if not self.free_bodies:
-            self.body = None
-            return
+            return None
         pos = self.env.sim.data.xpos[self.free_bodies]
-        self.body = self.free_bodies[int(np.argmin(np.linalg.norm(pos - eef, axis=1)))]
+        return self.free_bodies[int(np.argmin(np.linalg.norm(pos - eef, axis=1)))]
 
 
 def keep_yaw_policy(cls):

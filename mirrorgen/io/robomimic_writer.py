@@ -8,7 +8,7 @@ Layout written (robomimic v0.1-v0.3 / MimicGen convention)::
         states    (T, S)  float64   (robosuite: [time, qpos, qvel])
         rewards   (T,)    float64
         dones     (T,)    int64
-        obs/<key>       low-dim float64 (T, D), images uint8 (T, H, W, 3)
+        obs/<key>       low-dim float64 (T, D) (float32 arrays stay float32), images uint8 (T, H, W, 3)
         next_obs/<key>
       demo_1/ ...
     mask/
@@ -257,7 +257,7 @@ class RobomimicWriter:
                     raise MirrorgenError(f"images must be uint8, got {arr.dtype}", file=str(self.path),
                                          demo=demo, key=f"{group}/{key}")
             elif arr.dtype.kind in "fiub":
-                arr = arr.astype(np.float64) if arr.dtype.kind == "f" else arr
+                arr = arr.astype(np.float64) if arr.dtype.kind == "f" and arr.dtype != np.float32 else arr
                 if arr.ndim == 1:
                     arr = arr[:, None]
             else:

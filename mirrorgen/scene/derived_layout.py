@@ -539,22 +539,24 @@ def _stem(body: str) -> str:
     return body
 
 
+def _score(key: str, c: Candidate, previous: Candidate | None, lagged: bool) -> int:
+    """How well ``c`` fits robosuite's grouping of an object's observables: named after the body the
+    key names, of the slice before's body; ``lagged`` (see :func:`_preferred`): of its own frame
+    body first, a quantity of one frame before one between two."""
+    named = any(_stem(b) in key for b in _bodies(c))
+    near = previous is not None and bool(_bodies(c) & _bodies(previous))
+    if not lagged:
+        return 2 * named + near
+    same = previous is not None and c.fields.get("body") is not None \
+        and c.fields.get("body") == previous.fields.get("body")
+    return 4 * named + 2 * same + near + (c.fields.get("ref_body") is None)
+
+
 def _preferred(key: str, hits: list[Candidate], previous: Candidate | None, lagged: bool = False) -> list[Candidate]:
     """Hits that mirror alike are one thing; name it after the body the key names, else the body
     of the slice before (robosuite groups an object's observables), else the first. ``lagged``
-    hits may mirror apart by less than their rows' timing: then the grouping decides too, a
-    quantity of the slice before's own frame body first, one of a single frame before one
-    between two."""
-    def score(c: Candidate) -> int:
-        named = any(_stem(b) in key for b in _bodies(c))
-        near = previous is not None and bool(_bodies(c) & _bodies(previous))
-        if not lagged:
-            return 2 * named + near
-        same = previous is not None and c.fields.get("body") is not None \
-            and c.fields.get("body") == previous.fields.get("body")
-        return 4 * named + 2 * same + near + (c.fields.get("ref_body") is None)
-
-    return sorted(hits, key=score, reverse=True)
+    hits the rows cannot tell apart (:func:`_closest`) are told by that grouping alone."""
+    return sorted(hits, key=lambda c: _score(key, c, previous, lagged), reverse=True)
 
 
 def _mirror_apart(first: Candidate, other: Candidate, tol: float) -> bool:
@@ -597,9 +599,12 @@ def _pick(key: str, start: int, stop: int, hits: list[Candidate], tol: float,
         chosen = _closest(data, hits)
     if chosen is not None:
         return chosen
-    hits = _preferred(key, hits, previous, lagged=any(c.slack is not None for c in hits))
+    lagged = any(c.slack is not None for c in hits)
+    hits = _preferred(key, hits, previous, lagged)
     first = hits[0]
     for other in hits[1:]:
+        if lagged and _score(key, other, previous, True) < _score(key, first, previous, True):
+            continue  # the rows cannot tell them apart, the grouping can
         if _mirror_apart(first, other, tol):
             raise MirrorgenError(f"slice [{start}:{stop}] matches {first.label} and {other.label}, which mirror "
                                  "differently", key=key,
