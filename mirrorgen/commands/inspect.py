@@ -24,7 +24,7 @@ from mirrorgen.errors import MirrorgenError
 from mirrorgen.geometry.rotations import matrix_to_quat_xyzw, matrix_to_rotvec
 from mirrorgen.io import dataset
 from mirrorgen.io.hdf5 import decode, json_attr
-from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder
+from mirrorgen.mirror.builder import MirrorOptions, TwinBuilder, standard_replay_note
 from mirrorgen.mirror.layouts import derivable_shape
 from mirrorgen.mirror.roles import ROLES, RoleRegistry
 from mirrorgen.progress import progress_bar
@@ -221,7 +221,8 @@ def _scene_info(frames, options) -> dict[str, Any]:
         "fixed_bodies": [b.body for b in scene.fixed_bodies],
         "mirror_images": scene.mirror_image_info(),
         "uncovered": [n for n, _ in scene.uncovered],
-        "warnings": list(scene.warnings),
+        "standard_replay": standard_replay_note(scene),
+        "warnings": list(scene.warnings) + [n for n in (standard_replay_note(scene),) if n],
     }
 
 

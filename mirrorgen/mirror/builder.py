@@ -64,6 +64,19 @@ def _arm_mirror_note(scene: SceneModel) -> str | None:
             "mirrorgen_ik_error_mm / _deg); the flipped images show a mirror-image arm its states do not hold")
 
 
+def standard_replay_note(scene: SceneModel) -> str | None:
+    """What a standard replay (an env built from ``env_args``: robomimic's ``playback_dataset``,
+    MimicGen) does with the twin, where the twin of ``init_qpos`` is another posture (IK arms; a joint
+    map about a ``q_ref`` far from ``init_qpos``); None where it is its own twin."""
+    if scene.arm_mirror == "mirror_image" or not (scene.arm_mirror == "ik" or scene.reference_moved):
+        return None
+    return ("the twin of init_qpos is another posture: a standard replay (robomimic's playback_dataset, MimicGen, "
+            "an env built from env_args) starts robosuite's OSC at init_qpos and holds init_qpos in its null space, "
+            "so the twin leaves its path (docs/tasks.md, robomimic's own playback: the Jaco's twins 0 of 2, up to "
+            "239 mm off; the UR5e's and the Kinova3's succeed); mirrorgen validate --replay starts it in its own "
+            "world (demo attr mirrorgen_first_action), and --arm mirror-image makes a twin any replay reproduces")
+
+
 def site_poses(eef_pos: np.ndarray, eef_quat_xyzw: np.ndarray, frames: SceneFrames) -> np.ndarray:
     """World-from-site poses from robosuite's observations (site position, hand quaternion)."""
     return pose_matrices(eef_pos, quat_xyzw_to_matrix(eef_quat_xyzw) @ frames.hand_to_site)
@@ -350,6 +363,7 @@ class TwinBuilder:
             "joint_signs": first.scene.joint_signs.tolist(),
             "arm_mirror": first.scene.arm_mirror,
             "arm_mirror_note": _arm_mirror_note(first.scene),
+            "standard_replay_note": standard_replay_note(first.scene),
             "q_ref": np.asarray(first.scene.q_ref).tolist(),
             "action_space": self.space.name,
             "rules": list(opts.rules), "dropped": list(opts.drop),
