@@ -159,16 +159,17 @@ def main() -> None:
     a = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     specs = plan(a.seeds, set(a.only.split(",")) if a.only else None)
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout.strip()
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    out = RESULTS / f"foreign-{rev}-{stamp}.json"
     t0, rows = time.perf_counter(), []
     with cf.ProcessPoolExecutor(a.workers) as pool:
         for row in pool.map(run_one, specs):
             rows.append(row)
             print(f"{row['name']}: {verdict(row)}", flush=True)
-    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout.strip()
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / f"foreign-{rev}-{stamp}.json"
-    out.write_text(json.dumps({"revision": rev, "seconds": round(time.perf_counter() - t0), "rows": rows}, indent=1))
+            out.write_text(json.dumps({"revision": rev, "seconds": round(time.perf_counter() - t0),
+                                       "planned": len(specs), "rows": rows}, indent=1))  # a stopped run keeps its rows
     text = table(rows)
     print(text, f"\n{len(rows)} recordings in {time.perf_counter() - t0:.0f} s; {out}", sep="\n")
     if a.update_docs:
