@@ -112,6 +112,9 @@ def sampling_substep(env, grp, substeps: int) -> int:
     return best + 1
 
 
+#: velocities sampled within a step come out of MuJoCo's iterative constraint solver (its tolerance
+#: 1e-8, relative to the forces), not from the state's kinematics: rad/s or m/s
+SOLVER_VEL_TOL = 1e-7
 #: a sample within a step may depart from the simulator's own step from the twin's state by this many
 #: times that step's departure from the twin's next state (the largest of the row's and its
 #: neighbours'): an arm held by its joints' dry friction sticks and slips within the step
@@ -177,6 +180,8 @@ def sensor_error(env, grp, layouts: dict, step_k: int | None, rows: int | None =
         got, ref, gap = got[:rows], ref[:rows], [g[:rows] for g in gap]
         err = np.abs(got - ref) - (GAP_FACTOR * gap[0] if gap else 0.0)
         tol = tolerances(layouts, key, ref.shape[1])
+        if gap and key.endswith(("_vel", "_qvel")):  # within a step a velocity is the constraint solver's output
+            tol = np.maximum(tol, SOLVER_VEL_TOL)
         if got.dtype == np.float32:  # stored in float32: its rounding, whatever robosuite computed in
             tol = np.maximum(tol, FLOAT32_TOL)
         rel = np.maximum(err, 0.0) / tol

@@ -36,6 +36,10 @@ CASES = {
     "coffee_d2_explore_step": (dict(task="Coffee_D2", motion="explore", obs="step", demos=1, steps=60, seed=0), "auto"),
     "coffeeprep_d0_explore_step": (dict(task="CoffeePreparation_D0", motion="explore", obs="step", demos=1, steps=40,
                                         seed=1), "auto"),
+    # the hand down over an upright can: the can near a half turn from the hand, turning through w = 0
+    # within a control step; env.step's rows keep mat2pose's w >= 0, not the state's sign
+    "pickplacecan_scripted_step_f32": (dict(task="PickPlaceCan", motion="scripted", obs="step", object_dtype="float32",
+                                            demos=1, steps=40, seed=0), "auto"),
     "lift_kinova3_default_obs": (dict(task="Lift", robot="Kinova3", motion="scripted", obs="step", demos=1,
                                       steps=70, seed=2), "mirror-image"),
 }

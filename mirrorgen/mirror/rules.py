@@ -218,6 +218,11 @@ def mirror_with_layout(x, ctx, key, layout):
 
 #: |w| at or below which a ``mat2quat`` quaternion is a half turn whose sign float32 rounding decides
 HALF_TURN_W = 1e-4
+#: the same for rows sampled within the control step before their state (LAG_NOTE): the state's value
+#: is of another instant, so only where ``w`` is within float32 rounding of 0 is its sign the better
+#: guess; above it the formula's ``w >= 0`` is robosuite's (a hand turning 6e-5 in ``w`` within the
+#: step crosses 0 between the sample and the state)
+LAGGED_HALF_TURN_W = 2e-6
 
 
 _FRAME_TYPES = ("body", "geom", "site")
@@ -241,7 +246,8 @@ def _half_turns(out, ctx, key, layout):
         relative = c.kind == "eef_frame_quat" and c.frame[0] == "body" and not substep  # xquat: no substep
         if c.kind != "world_quat" and not relative:
             continue
-        rows = np.flatnonzero(np.abs(out[..., c.stop - 1]) <= HALF_TURN_W) if out.ndim == 2 else np.zeros(0, int)
+        w_max = LAGGED_HALF_TURN_W if lag else HALF_TURN_W
+        rows = np.flatnonzero(np.abs(out[..., c.stop - 1]) <= w_max) if out.ndim == 2 else np.zeros(0, int)
         if not rows.size:
             continue
         rows, sim = _simulated_rows(ctx, key, c, rows, relative, substep)
