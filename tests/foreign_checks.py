@@ -214,12 +214,14 @@ def _nudged_replay(env, grp) -> np.ndarray:
 def check(src: Path, twin: Path, demos: int | None = None) -> dict:
     """Every check of one foreign recording: a JSON-serialisable row."""
     from mirrorgen.validators.envs import make_env
+    from mirrorgen.validators.foreign import set_observables
     from mirrorgen.validators.servo import scene_of
 
     with h5py.File(src, "r") as fs, h5py.File(twin, "r") as ft:
         env_args = json.loads(fs["data"].attrs["env_args"])
         spec = json.loads(fs["data"].attrs["mirrorgen_foreign"])
         env = make_env(env_args, render_cameras=False)
+        set_observables(env, spec["observables"])  # the recording's (ToolHang's object-state widens otherwise)
         try:
             names = sorted(fs["data"], key=lambda n: int(n.split("_")[1]))[:demos]
             substeps = int(round(env.control_timestep / env.model_timestep))

@@ -145,7 +145,7 @@ def _policy(spec: ForeignSpec, env, rng: np.random.Generator):
     return policy
 
 
-def _set_observables(env, observables: str) -> None:
+def set_observables(env, observables: str) -> None:
     """robosuite's default activation (``make_env`` applies robomimic's) when ``default``."""
     if observables == "default":
         for name in env.observation_names:
@@ -188,7 +188,7 @@ def record_foreign(out_path, spec: ForeignSpec, *, overwrite: bool = False) -> d
     out_path = Path(out_path)
     import_robosuite()
     env, env_args, model_xml, _ = recording_env(spec.task, "any", spec.seed, [], 84, spec.robot)
-    _set_observables(env, spec.observables)
+    set_observables(env, spec.observables)
     try:
         with RobomimicWriter(out_path, env_args, overwrite=overwrite) as writer:
             for i in range(spec.demos):
