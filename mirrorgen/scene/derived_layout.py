@@ -469,13 +469,12 @@ def _errors(data: np.ndarray, cands: Sequence[Candidate]) -> np.ndarray:
         rows = np.where(signless[:, None], np.minimum(err.max(axis=2), flipped), err.max(axis=2))
     else:
         rows = err.max(axis=2)
+    slack = np.stack([np.zeros(len(data)) if c.slack is None else c.slack for c in cands])
     canonical = np.array([c.signless and c.width == 4 for c in cands])
     if canonical.any():  # a w >= 0 sensor cannot have written rows whose w is negative
-        slack = np.stack([np.zeros(len(data)) if c.slack is None else c.slack for c in cands])
         negative = (data[None, :, 3] < -(MATCH_TOL + slack)).any(axis=1)
         rows = np.where((canonical & negative)[:, None], np.inf, rows)
-    if any(c.slack is not None for c in cands):
-        rows = np.maximum(rows - np.stack([np.zeros(len(rows[0])) if c.slack is None else c.slack for c in cands]), 0.0)
+    rows = np.maximum(rows - slack, 0.0)
     return np.where(np.isfinite(rows), rows, np.inf).max(axis=1)
 
 
@@ -560,12 +559,15 @@ def _preferred(key: str, hits: list[Candidate], previous: Candidate | None, lagg
 
 
 def _mirror_apart(first: Candidate, other: Candidate, tol: float) -> bool:
-    """Whether two candidates' twins differ by more than ``tol`` (beyond lagged rows' timing)."""
-    diff = _row_change(other.twin, first.twin, other.signless or first.signless)
+    """Whether two candidates' twins differ by more than ``tol`` anywhere (element by element, up to
+    sign for ``signless`` ones; unknown, NaN, values ignored), beyond lagged rows' timing."""
+    diff = np.abs(other.twin - first.twin)
+    if other.signless or first.signless:
+        diff = np.minimum(diff, np.abs(other.twin + first.twin))
     slack = [c.twin_slack for c in (first, other) if c.twin_slack is not None]
     if slack:  # lagged observations: twins closer than their rows' timing cannot be told apart
-        diff = np.maximum(diff - np.maximum.reduce(slack), 0.0)
-    return bool(np.max(diff, initial=0.0) > tol)
+        diff = np.maximum(np.fmax.reduce(diff, axis=1) - np.maximum.reduce(slack), 0.0)
+    return bool(np.nanmax(diff, initial=0.0) > tol)
 
 
 def _closest(data: np.ndarray, hits: list[Candidate]) -> Candidate | None:
